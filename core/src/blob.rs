@@ -1,0 +1,1 @@
+//! Binary dictionary blob (in progress).

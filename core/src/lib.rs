@@ -1,0 +1,25 @@
+//! `stprim-core`: the model, the exact activation solver and the dictionary
+//! blob of stprim, for devices and hosts alike.
+//!
+//! `no_std`, no allocation, no `unsafe`, no panics on any input: every buffer
+//! comes from the caller and every input is validated at the boundary, with
+//! errors returned as values.
+//!
+//! - [`model`]: primitives, activations, reconstruction and the other linear
+//!   maps of SPEC §1.
+//! - [`solver`]: the exact activation solver of SPEC §2 with its certificate.
+//! - [`blob`]: the versioned little-endian binary dictionary format.
+//! - [`dictionary`]: a fixed-capacity dictionary (shapes in const generics)
+//!   loaded from a blob, with its stored preprocessing.
+//! - [`real`]: the scalar trait (`f32`, `f64`).
+#![cfg_attr(not(any(test, feature = "std")), no_std)]
+#![forbid(unsafe_code)]
+#![deny(missing_docs)]
+
+pub mod blob;
+pub mod dictionary;
+pub mod model;
+pub mod real;
+pub mod solver;
+
+pub use real::Real;

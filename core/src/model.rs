@@ -1,0 +1,369 @@
+//! The model of SPEC §1: primitives, activations and the linear maps between
+//! them and the frames.
+//!
+//! A [`Primitives`] view borrows the weights of `P` primitives over `D`
+//! channels (primitive `p` has `Q_p` frames). Activations of a sequence of `L`
+//! frames are laid out primitive by primitive, onset by onset:
+//! `a_p(s)` for `s = -(Q_p-1) ..= L-1` sits at
+//! [`Primitives::activation_index`]`(p, s, L)`.
+//!
+//! ```text
+//!   ŷ_t = Σ_p Σ_{q=0}^{Q_p-1} a_p(t-q) · w_{p,q}          (reconstruct)
+//!   g_p(s) = Σ_{q} <r_{s+q}, w_{p,q}>,  0 ≤ s+q < L        (correlate: Φᵀ r)
+//!   c_t = Σ_p Σ_{q} a_p(t-q)                               (coverage)
+//! ```
+//!
+//! These are the building blocks every solver of the crate shares (the batch
+//! interior-point solver, the certificate, the streaming encoder).
+
+use crate::real::Real;
+
+/// Why a set of primitives was rejected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ModelError {
+    /// The number of channels is zero.
+    NoChannels,
+    /// Primitive `primitive` has length zero.
+    EmptyPrimitive {
+        /// Index of the primitive.
+        primitive: usize,
+    },
+    /// The stride between primitives is shorter than the longest primitive.
+    StrideTooShort {
+        /// Given stride, in scalars.
+        stride: usize,
+        /// Stride needed: `max Q_p · D`.
+        needed: usize,
+    },
+    /// `weights.len()` is not `P · stride`.
+    WeightsLength {
+        /// Expected number of scalars.
+        expected: usize,
+        /// Given number of scalars.
+        actual: usize,
+    },
+    /// A weight is NaN or infinite.
+    NonFiniteWeight {
+        /// Primitive of the weight.
+        primitive: usize,
+        /// Frame of the weight within the primitive.
+        frame: usize,
+        /// Channel of the weight.
+        channel: usize,
+    },
+}
+
+impl core::fmt::Display for ModelError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            ModelError::NoChannels => write!(f, "a dictionary needs at least one channel"),
+            ModelError::EmptyPrimitive { primitive } => {
+                write!(f, "primitive {primitive} has no frames")
+            }
+            ModelError::StrideTooShort { stride, needed } => {
+                write!(f, "primitive stride {stride} is shorter than {needed}")
+            }
+            ModelError::WeightsLength { expected, actual } => {
+                write!(f, "expected {expected} weights, got {actual}")
+            }
+            ModelError::NonFiniteWeight {
+                primitive,
+                frame,
+                channel,
+            } => write!(
+                f,
+                "weight of primitive {primitive}, frame {frame}, channel {channel} is not finite"
+            ),
+        }
+    }
+}
+
+/// A borrowed, validated set of primitives: `P` primitives, primitive `p` of
+/// `Q_p` frames of `D` channels.
+///
+/// Weight `w_{p,q}[d]` is `weights[p * stride + q * D + d]`; the scalars past
+/// `Q_p · D` in each primitive's stride are ignored (padding).
+///
+/// # Examples
+/// ```
+/// use stprim_core::model::Primitives;
+/// // Two primitives over one channel: lengths 2 and 1, stride 2.
+/// let w = [1.0f64, 2.0, 5.0, 0.0];
+/// let prims = Primitives::new(1, &[2, 1], &w, 2).unwrap();
+/// assert_eq!(prims.column(0, 1), &[2.0]);
+/// assert_eq!(prims.activation_len(10), (10 + 1) + 10);
+/// ```
+#[derive(Debug, Clone, Copy)]
+pub struct Primitives<'a, T> {
+    channels: usize,
+    lengths: &'a [usize],
+    weights: &'a [T],
+    stride: usize,
+}
+
+impl<'a, T: Real> Primitives<'a, T> {
+    /// Validates and wraps primitives: `D = channels`, `Q_p = lengths[p]`.
+    pub fn new(
+        channels: usize,
+        lengths: &'a [usize],
+        weights: &'a [T],
+        stride: usize,
+    ) -> Result<Self, ModelError> {
+        if channels == 0 {
+            return Err(ModelError::NoChannels);
+        }
+        let mut longest = 0;
+        for (primitive, &q) in lengths.iter().enumerate() {
+            if q == 0 {
+                return Err(ModelError::EmptyPrimitive { primitive });
+            }
+            longest = longest.max(q);
+        }
+        let needed = longest.saturating_mul(channels);
+        if stride < needed {
+            return Err(ModelError::StrideTooShort { stride, needed });
+        }
+        let expected = lengths.len().saturating_mul(stride);
+        if weights.len() != expected {
+            return Err(ModelError::WeightsLength {
+                expected,
+                actual: weights.len(),
+            });
+        }
+        for (primitive, &q) in lengths.iter().enumerate() {
+            let base = primitive * stride;
+            for (k, w) in weights[base..base + q * channels].iter().enumerate() {
+                if !w.is_finite() {
+                    return Err(ModelError::NonFiniteWeight {
+                        primitive,
+                        frame: k / channels,
+                        channel: k % channels,
+                    });
+                }
+            }
+        }
+        Ok(Primitives {
+            channels,
+            lengths,
+            weights,
+            stride,
+        })
+    }
+
+    /// Number of channels `D`.
+    #[inline]
+    pub fn channels(&self) -> usize {
+        self.channels
+    }
+
+    /// Number of primitives `P`.
+    #[inline]
+    pub fn count(&self) -> usize {
+        self.lengths.len()
+    }
+
+    /// Lengths `Q_p` of all primitives.
+    #[inline]
+    pub fn lengths(&self) -> &'a [usize] {
+        self.lengths
+    }
+
+    /// Length `Q_p` of primitive `p`.
+    #[inline]
+    pub fn length(&self, p: usize) -> usize {
+        self.lengths[p]
+    }
+
+    /// Length of the longest primitive (0 without primitives).
+    pub fn max_length(&self) -> usize {
+        self.lengths.iter().copied().max().unwrap_or(0)
+    }
+
+    /// Frame `q` of primitive `p`: `w_{p,q}`, `D` scalars.
+    #[inline]
+    pub fn column(&self, p: usize, q: usize) -> &'a [T] {
+        let start = p * self.stride + q * self.channels;
+        &self.weights[start..start + self.channels]
+    }
+
+    /// Frames `0..Q_p` of primitive `p`, `Q_p · D` scalars, frame-major.
+    #[inline]
+    pub fn primitive(&self, p: usize) -> &'a [T] {
+        let start = p * self.stride;
+        &self.weights[start..start + self.lengths[p] * self.channels]
+    }
+
+    /// Number of onsets of primitive `p` over `frames` frames: `L + Q_p - 1`.
+    #[inline]
+    pub fn onsets(&self, p: usize, frames: usize) -> usize {
+        frames + self.lengths[p] - 1
+    }
+
+    /// Number of activations over `frames` frames: `Σ_p (L + Q_p - 1)`.
+    pub fn activation_len(&self, frames: usize) -> usize {
+        (0..self.count()).map(|p| self.onsets(p, frames)).sum()
+    }
+
+    /// Index of the first activation of primitive `p` (onset `-(Q_p-1)`).
+    pub fn activation_offset(&self, p: usize, frames: usize) -> usize {
+        (0..p).map(|k| self.onsets(k, frames)).sum()
+    }
+
+    /// Index of `a_p(s)`; `s` must lie in `-(Q_p-1) ..= L-1`.
+    #[inline]
+    pub fn activation_index(&self, p: usize, onset: isize, frames: usize) -> usize {
+        let first = 1 - self.lengths[p] as isize;
+        self.activation_offset(p, frames) + (onset - first) as usize
+    }
+
+    /// First onset of primitive `p`: `-(Q_p - 1)`.
+    #[inline]
+    pub fn first_onset(&self, p: usize) -> isize {
+        1 - self.lengths[p] as isize
+    }
+
+    /// `out = ŷ`, the reconstruction of `frames` frames (`L · D` scalars,
+    /// frame-major) from `activations`. Zero activations cost nothing.
+    pub fn reconstruct(&self, activations: &[T], out: &mut [T]) {
+        let d = self.channels;
+        let frames = out.len() / d;
+        out.iter_mut().for_each(|v| *v = T::ZERO);
+        let mut offset = 0;
+        for p in 0..self.count() {
+            let q_len = self.lengths[p];
+            let first = self.first_onset(p);
+            let acts = &activations[offset..offset + self.onsets(p, frames)];
+            for (k, &a) in acts.iter().enumerate() {
+                if a == T::ZERO {
+                    continue;
+                }
+                let s = first + k as isize;
+                let q_lo = (-s).max(0) as usize;
+                let q_hi = q_len.min((frames as isize - s) as usize);
+                for q in q_lo..q_hi {
+                    let t = (s + q as isize) as usize;
+                    let w = self.column(p, q);
+                    for (o, &wv) in out[t * d..(t + 1) * d].iter_mut().zip(w) {
+                        *o += a * wv;
+                    }
+                }
+            }
+            offset += acts.len();
+        }
+    }
+
+    /// `out = Φᵀ r`: the correlation of a residual (`L · D` scalars) with
+    /// every shifted primitive, in the activation layout.
+    pub fn correlate(&self, residual: &[T], out: &mut [T]) {
+        let d = self.channels;
+        let frames = residual.len() / d;
+        let mut offset = 0;
+        for p in 0..self.count() {
+            let q_len = self.lengths[p];
+            let first = self.first_onset(p);
+            let n = self.onsets(p, frames);
+            for (k, o) in out[offset..offset + n].iter_mut().enumerate() {
+                let s = first + k as isize;
+                let q_lo = (-s).max(0) as usize;
+                let q_hi = q_len.min((frames as isize - s) as usize);
+                let mut acc = T::ZERO;
+                for q in q_lo..q_hi {
+                    let t = (s + q as isize) as usize;
+                    acc += dot(&residual[t * d..(t + 1) * d], self.column(p, q));
+                }
+                *o = acc;
+            }
+            offset += n;
+        }
+    }
+
+    /// `out[t] = c_t`, the coverage of every frame (`out.len()` = `L`).
+    pub fn coverage(&self, activations: &[T], out: &mut [T]) {
+        let frames = out.len();
+        out.iter_mut().for_each(|v| *v = T::ZERO);
+        let mut offset = 0;
+        for p in 0..self.count() {
+            let q_len = self.lengths[p];
+            let n = self.onsets(p, frames);
+            let acts = &activations[offset..offset + n];
+            // c_t gets a_p(s) for s in t-Q_p+1 ..= t, which in this layout is
+            // the window acts[t .. t+Q_p]: a running sum.
+            let mut window = T::ZERO;
+            for &a in &acts[..q_len - 1] {
+                window += a;
+            }
+            for (t, c) in out.iter_mut().enumerate() {
+                window += acts[t + q_len - 1];
+                *c += window;
+                window -= acts[t];
+            }
+            offset += n;
+        }
+    }
+
+    /// `out = Aᵀ v` for the coverage operator `A`: activation `a_p(s)` gets
+    /// `Σ v_t` over the frames it covers. `prefix` needs `L + 1` scalars.
+    pub fn coverage_adjoint(&self, v: &[T], prefix: &mut [T], out: &mut [T]) {
+        let frames = v.len();
+        prefix_sums(v, prefix);
+        let mut offset = 0;
+        for p in 0..self.count() {
+            let first = self.first_onset(p);
+            let q_len = self.lengths[p] as isize;
+            let n = self.onsets(p, frames);
+            for (k, o) in out[offset..offset + n].iter_mut().enumerate() {
+                let s = first + k as isize;
+                let lo = s.max(0) as usize;
+                let hi = (s + q_len).min(frames as isize) as usize;
+                *o = prefix[hi] - prefix[lo];
+            }
+            offset += n;
+        }
+    }
+}
+
+/// `prefix[k] = Σ_{t<k} v_t`, `prefix.len() = v.len() + 1`.
+pub(crate) fn prefix_sums<T: Real>(v: &[T], prefix: &mut [T]) {
+    let mut acc = T::ZERO;
+    prefix[0] = T::ZERO;
+    for (p, &x) in prefix[1..].iter_mut().zip(v) {
+        acc += x;
+        *p = acc;
+    }
+}
+
+/// Inner product of two equally long slices.
+#[inline]
+pub fn dot<T: Real>(a: &[T], b: &[T]) -> T {
+    let mut acc = T::ZERO;
+    for (&x, &y) in a.iter().zip(b) {
+        acc += x * y;
+    }
+    acc
+}
+
+/// `½ Σ_t m_t ||y_t − ŷ_t||²` given the reconstruction `yhat`; `mask[t]` is
+/// `false` for a missing frame.
+pub fn masked_half_sq_error<T: Real>(
+    frames: &[T],
+    yhat: &[T],
+    mask: Option<&[bool]>,
+    channels: usize,
+) -> T {
+    let mut acc = T::ZERO;
+    for (t, (y, r)) in frames
+        .chunks_exact(channels)
+        .zip(yhat.chunks_exact(channels))
+        .enumerate()
+    {
+        if mask.is_some_and(|m| !m[t]) {
+            continue;
+        }
+        for (&a, &b) in y.iter().zip(r) {
+            let e = a - b;
+            acc += e * e;
+        }
+    }
+    acc * T::of(0.5)
+}

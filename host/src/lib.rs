@@ -1,0 +1,1 @@
+//! stprim host library.

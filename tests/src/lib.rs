@@ -1,0 +1,314 @@
+//! Shared helpers of the integration tests: seeded random instances of the
+//! activation problem, and an independent oracle that solves it with the
+//! Clarabel conic interior-point solver in a different formulation.
+//!
+//! The oracle does not use `stprim-core`'s maps: it builds the shift matrix Φ
+//! explicitly, entry by entry from SPEC §1, and solves
+//! `min ½||r||²  s.t.  r = M(Φa − y), 0 ≤ a ≤ 1, Aa ≤ δ` over `(a, r)`.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, ZeroConeT,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// An owned activation problem.
+#[derive(Debug, Clone)]
+pub struct Instance {
+    /// Channels D.
+    pub channels: usize,
+    /// Lengths Q_p.
+    pub lengths: Vec<usize>,
+    /// Weights with stride `max Q · D`.
+    pub weights: Vec<f64>,
+    /// Stride between primitives.
+    pub stride: usize,
+    /// Frames, `L · D`.
+    pub frames: Vec<f64>,
+    /// Observed frames.
+    pub mask: Option<Vec<bool>>,
+    /// Coverage bound.
+    pub delta: f64,
+}
+
+/// Shape of a random instance.
+#[derive(Debug, Clone)]
+pub struct Shape {
+    /// Channels.
+    pub channels: usize,
+    /// Primitive lengths.
+    pub lengths: Vec<usize>,
+    /// Frames.
+    pub frames: usize,
+    /// δ.
+    pub delta: f64,
+    /// Probability that a frame is missing (0: no mask).
+    pub missing: f64,
+    /// Noise standard deviation relative to the signal.
+    pub noise: f64,
+}
+
+impl Instance {
+    /// Number of frames L.
+    pub fn frame_count(&self) -> usize {
+        self.frames.len() / self.channels
+    }
+
+    /// `w_{p,q}[d]`.
+    pub fn w(&self, p: usize, q: usize, d: usize) -> f64 {
+        self.weights[p * self.stride + q * self.channels + d]
+    }
+
+    /// The core view of the primitives.
+    pub fn primitives(&self) -> stprim_core::model::Primitives<'_, f64> {
+        stprim_core::model::Primitives::new(self.channels, &self.lengths, &self.weights, self.stride)
+            .expect("valid primitives")
+    }
+
+    /// The core problem.
+    pub fn problem(&self) -> stprim_core::solver::Problem<'_, f64> {
+        stprim_core::solver::Problem {
+            primitives: self.primitives(),
+            frames: &self.frames,
+            mask: self.mask.as_deref(),
+            delta: self.delta,
+        }
+    }
+
+    /// `(p, s)` of every activation, in the layout of SPEC §1 (primitive by
+    /// primitive, onsets `-(Q_p-1) ..= L-1`).
+    pub fn activations(&self) -> Vec<(usize, isize)> {
+        let l = self.frame_count() as isize;
+        let mut v = Vec::new();
+        for (p, &q) in self.lengths.iter().enumerate() {
+            for s in (1 - q as isize)..l {
+                v.push((p, s));
+            }
+        }
+        v
+    }
+
+    fn observed(&self, t: usize) -> bool {
+        self.mask.as_ref().is_none_or(|m| m[t])
+    }
+
+    /// `½ Σ_t m_t ||y_t − ŷ_t||²` computed densely from the definition.
+    pub fn dense_objective(&self, a: &[f64]) -> f64 {
+        let l = self.frame_count();
+        let d = self.channels;
+        let mut yhat = vec![0.0; l * d];
+        for (k, &(p, s)) in self.activations().iter().enumerate() {
+            for q in 0..self.lengths[p] {
+                let t = s + q as isize;
+                if t >= 0 && (t as usize) < l {
+                    for c in 0..d {
+                        yhat[t as usize * d + c] += a[k] * self.w(p, q, c);
+                    }
+                }
+            }
+        }
+        let mut f = 0.0;
+        for t in 0..l {
+            if self.observed(t) {
+                for c in 0..d {
+                    let e = self.frames[t * d + c] - yhat[t * d + c];
+                    f += e * e;
+                }
+            }
+        }
+        0.5 * f
+    }
+
+    /// Largest violation of the box and coverage constraints.
+    pub fn dense_violation(&self, a: &[f64]) -> f64 {
+        let l = self.frame_count();
+        let mut cov = vec![0.0; l];
+        let mut worst: f64 = 0.0;
+        for (k, &(p, s)) in self.activations().iter().enumerate() {
+            worst = worst.max(-a[k]).max(a[k] - 1.0);
+            for q in 0..self.lengths[p] {
+                let t = s + q as isize;
+                if t >= 0 && (t as usize) < l {
+                    cov[t as usize] += a[k];
+                }
+            }
+        }
+        for c in cov {
+            worst = worst.max(c - self.delta);
+        }
+        worst
+    }
+}
+
+/// A random instance: smooth random primitives, data made of a few random
+/// occurrences plus noise, optional random missing frames.
+pub fn random_instance(seed: u64, shape: &Shape) -> Instance {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let d = shape.channels;
+    let qmax = shape.lengths.iter().copied().max().unwrap_or(1);
+    let stride = qmax * d;
+    let mut weights = vec![0.0; shape.lengths.len() * stride];
+    for (p, &q) in shape.lengths.iter().enumerate() {
+        for c in 0..d {
+            let f1: f64 = rng.random_range(0.5..2.5);
+            let ph: f64 = rng.random_range(0.0..6.3);
+            let amp: f64 = rng.random_range(0.3..1.5);
+            let off: f64 = rng.random_range(-0.3..0.3);
+            for k in 0..q {
+                let x = k as f64 / q.max(2) as f64;
+                weights[p * stride + k * d + c] =
+                    amp * (std::f64::consts::TAU * f1 * x + ph).sin() + off;
+            }
+        }
+    }
+    let l = shape.frames;
+    let mut frames = vec![0.0; l * d];
+    let occurrences = 1 + l / (qmax + 1);
+    for _ in 0..occurrences {
+        let p = rng.random_range(0..shape.lengths.len());
+        let q = shape.lengths[p];
+        let s = rng.random_range((1 - q as i64)..l as i64) as isize;
+        let a: f64 = rng.random_range(0.2..1.2);
+        for k in 0..q {
+            let t = s + k as isize;
+            if t >= 0 && (t as usize) < l {
+                for c in 0..d {
+                    frames[t as usize * d + c] += a * weights[p * stride + k * d + c];
+                }
+            }
+        }
+    }
+    for v in frames.iter_mut() {
+        let n: f64 = rng.random_range(-1.0..1.0);
+        *v += shape.noise * n;
+    }
+    let mask = (shape.missing > 0.0).then(|| {
+        (0..l)
+            .map(|_| rng.random_range(0.0..1.0) >= shape.missing)
+            .collect()
+    });
+    Instance {
+        channels: d,
+        lengths: shape.lengths.clone(),
+        weights,
+        stride,
+        frames,
+        mask,
+        delta: shape.delta,
+    }
+}
+
+/// What the oracle found.
+#[derive(Debug, Clone)]
+pub struct OracleSolution {
+    /// Activations in the SPEC layout.
+    pub activations: Vec<f64>,
+    /// Objective recomputed densely at those activations.
+    pub objective: f64,
+    /// Clarabel's own status.
+    pub status: SolverStatus,
+}
+
+/// Solves the instance with Clarabel (see the module docs for the form).
+pub fn oracle(inst: &Instance) -> OracleSolution {
+    let l = inst.frame_count();
+    let d = inst.channels;
+    let acts = inst.activations();
+    let n = acts.len();
+    let observed: Vec<usize> = (0..l).filter(|&t| inst.observed(t)).collect();
+    let m = observed.len() * d;
+    // Row of residual (t, c) among the equality rows.
+    let mut row_of = vec![usize::MAX; l];
+    for (k, &t) in observed.iter().enumerate() {
+        row_of[t] = k * d;
+    }
+    let rows = m + 2 * n + l;
+    let mut colptr = vec![0usize];
+    let mut rowval = Vec::new();
+    let mut nzval = Vec::new();
+    for (k, &(p, s)) in acts.iter().enumerate() {
+        let mut col: Vec<(usize, f64)> = Vec::new();
+        for q in 0..inst.lengths[p] {
+            let t = s + q as isize;
+            if t < 0 || t as usize >= l {
+                continue;
+            }
+            let t = t as usize;
+            if row_of[t] != usize::MAX {
+                for c in 0..d {
+                    let w = inst.w(p, q, c);
+                    if w != 0.0 {
+                        col.push((row_of[t] + c, -w));
+                    }
+                }
+            }
+        }
+        col.push((m + k, -1.0));
+        col.push((m + n + k, 1.0));
+        for q in 0..inst.lengths[p] {
+            let t = s + q as isize;
+            if t >= 0 && (t as usize) < l {
+                col.push((m + 2 * n + t as usize, 1.0));
+            }
+        }
+        col.sort_by_key(|e| e.0);
+        for (r, v) in col {
+            rowval.push(r);
+            nzval.push(v);
+        }
+        colptr.push(rowval.len());
+    }
+    for j in 0..m {
+        rowval.push(j);
+        nzval.push(1.0);
+        colptr.push(rowval.len());
+    }
+    let a_mat = CscMatrix::new(rows, n + m, colptr, rowval, nzval);
+    let mut b = vec![0.0; rows];
+    for (k, &t) in observed.iter().enumerate() {
+        for c in 0..d {
+            b[k * d + c] = inst.frames[t * d + c];
+        }
+    }
+    for k in 0..n {
+        b[m + n + k] = 1.0;
+    }
+    for t in 0..l {
+        b[m + 2 * n + t] = inst.delta;
+    }
+    // r − Φa = −y would be the natural sign; with r = Φa − y written as
+    // −Φa + r = −y, we flip b for the residual rows.
+    for v in b[..m].iter_mut() {
+        *v = -*v;
+    }
+    let mut pcol = vec![0usize; n + 1];
+    let mut prow = Vec::new();
+    let mut pval = Vec::new();
+    for j in 0..m {
+        prow.push(n + j);
+        pval.push(1.0);
+        pcol.push(prow.len());
+    }
+    let p_mat = CscMatrix::new(n + m, n + m, pcol, prow, pval);
+    let q = vec![0.0; n + m];
+    let cones = [ZeroConeT(m), NonnegativeConeT(2 * n + l)];
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .max_iter(400)
+        .tol_gap_abs(1e-13)
+        .tol_gap_rel(1e-13)
+        .tol_feas(1e-12)
+        .build()
+        .expect("settings");
+    let mut solver =
+        DefaultSolver::new(&p_mat, &q, &a_mat, &b, &cones, settings).expect("clarabel setup");
+    solver.solve();
+    let activations = solver.solution.x[..n].to_vec();
+    let objective = inst.dense_objective(&activations);
+    OracleSolution {
+        activations,
+        objective,
+        status: solver.solution.status,
+    }
+}

@@ -76,14 +76,20 @@ impl core::fmt::Display for InputError {
                 "{len} frame values are not a whole number of {channels}-channel frames"
             ),
             InputError::MaskLength { expected, actual } => {
-                write!(f, "mask has {actual} entries, expected one per frame ({expected})")
+                write!(
+                    f,
+                    "mask has {actual} entries, expected one per frame ({expected})"
+                )
             }
             InputError::NonFiniteFrame { frame, channel } => {
                 write!(f, "frame {frame}, channel {channel} is not a finite number")
             }
             InputError::BadDelta => write!(f, "the coverage bound δ must be finite and ≥ 0"),
             InputError::ActivationsLength { expected, actual } => {
-                write!(f, "activation buffer has {actual} entries, expected {expected}")
+                write!(
+                    f,
+                    "activation buffer has {actual} entries, expected {expected}"
+                )
             }
             InputError::WorkspaceTooSmall { reals, indices } => write!(
                 f,
@@ -144,19 +150,26 @@ impl<T: Real> Certificate<T> {
 /// Solver settings: values at run time.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Settings<T> {
-    /// Stop once `gap ≤ tolerance · max(objective, ½ Σ_t m_t ||y_t||² · 1e-12)`.
+    /// Relative tolerance: stop once
+    /// `gap ≤ tolerance · objective + energy_tolerance · ½ Σ_t m_t ||y_t||²`.
     pub tolerance: T,
+    /// Absolute tolerance in units of the data energy `½ Σ_t m_t ||y_t||²`;
+    /// it matters only when the optimum is (nearly) an exact fit, where the
+    /// gap cannot fall below the rounding level of the gradient.
+    pub energy_tolerance: T,
     /// Cap on interior-point iterations.
     pub max_iterations: usize,
 }
 
 impl<T: Real> Default for Settings<T> {
     /// `tolerance` 1e-8 for `f64` (as Clarabel's default relative gap) and
-    /// 2e-5 for `f32`, 100 iterations.
+    /// 2e-5 for `f32`; `energy_tolerance` 1e-14 for `f64` and 1e-7 for
+    /// `f32`; 100 iterations.
     fn default() -> Self {
         let double = T::EPSILON.to_f64() < 1e-10;
         Settings {
             tolerance: T::of(if double { 1e-8 } else { 2e-5 }),
+            energy_tolerance: T::of(if double { 1e-14 } else { 1e-7 }),
             max_iterations: 100,
         }
     }
@@ -212,7 +225,7 @@ impl<'a, T: Real> Problem<'a, T> {
         let d = self.primitives.channels();
         let band = n.saturating_mul(order.bandwidth + 1);
         WorkspaceLen {
-            reals: 2 * band + 13 * n + 8 * l + 1 + l * d,
+            reals: 2 * band + 13 * n + 7 * l + 1 + l * d,
             indices: 2 * n + self.primitives.lengths().iter().sum::<usize>(),
         }
     }
@@ -506,7 +519,6 @@ struct Ipm<'p, 'a, 'w, T> {
     adxa: &'w mut [T],
     weight: &'w mut [T],
     tmp_l: &'w mut [T],
-    best_u: &'w mut [T],
     prefix: &'w mut [T],
     // L·D.
     frames_buf: &'w mut [T],
@@ -551,7 +563,6 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             adxa: take(&mut r, l),
             weight: take(&mut r, l),
             tmp_l: take(&mut r, l),
-            best_u: take(&mut r, l),
             prefix: take(&mut r, l + 1),
             frames_buf: take(&mut r, l * d),
             public: take(&mut k, n),
@@ -576,7 +587,8 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         // frames_buf holds ŷ, then the masked residual.
         prims.reconstruct(self.x, self.frames_buf);
         let d = prims.channels();
-        let objective = masked_half_sq_error(self.problem.frames, self.frames_buf, self.problem.mask, d);
+        let objective =
+            masked_half_sq_error(self.problem.frames, self.frames_buf, self.problem.mask, d);
         for (t, (r, y)) in self
             .frames_buf
             .chunks_exact_mut(d)
@@ -629,7 +641,8 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
                 let gmax = self.grad.iter().fold(T::ZERO, |m, g| m.max(g.abs()));
                 self.u.iter_mut().for_each(|v| *v = gmax);
             }
-            return self.finish(activations, 0, true, energy);
+            let (objective, gap) = self.evaluate(true);
+            return self.finish(activations, 0, true, energy, objective - gap);
         }
         self.assemble_hessian();
 
@@ -654,37 +667,31 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
 
         let complementarity_count = T::of_usize(2 * free_count + l);
         let tol = self.settings.tolerance;
-        let floor = energy * T::of(1e-12);
-        let mut best_bound = T::MAX;
+        let floor = energy * self.settings.energy_tolerance;
+        // Every iterate is feasible, so the best one is the one with the
+        // lowest objective, and every certificate gives a lower bound
+        // f* ≥ f_k − gap_k: keep the best of each.
+        let mut best_objective = T::MAX;
+        let mut lower = -T::MAX;
         let mut iterations = 0;
         let mut converged = false;
         let mut stalls = 0;
         let mut regularization = T::EPSILON * T::of(16.0);
         loop {
             self.update_slacks();
-            let (objective, gap_u) = self.evaluate(true);
-            let gap = gap_u;
-            #[cfg(feature = "std")]
-            if option_env!("STPRIM_TRACE").is_some() { std::eprintln!("it {iterations} f {:e} gap {:e} reg {:e}", objective.to_f64(), gap.to_f64(), regularization.to_f64()); }
-            if gap < best_bound {
-                best_bound = gap;
+            let (objective, gap) = self.evaluate(true);
+            let before = best_objective - lower;
+            lower = lower.max(objective - gap);
+            if objective < best_objective {
+                best_objective = objective;
                 self.best.copy_from_slice(self.x);
-                self.best_u.copy_from_slice(self.u);
+            }
+            if best_objective - lower < before {
                 stalls = 0;
             } else {
                 stalls += 1;
             }
-            #[cfg(feature = "std")]
-            if option_env!("STPRIM_TRACE").is_some() {
-                let (mut rd, mut c_us, mut c_free, mut c_low, mut c_up) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0.0f64);
-                for i in 0..n { if self.free[i]==1 { let r = self.grad[i] + self.z1[i] - self.z0[i] + self.tmp[i]; rd = rd.max(r.to_f64().abs());
-                    let red = (self.grad[i] + self.tmp[i]).to_f64(); let x = self.x[i].to_f64();
-                    let term = if red >= 0.0 { x*red } else { (1.0-x)*(-red) };
-                    if x < 1e-6 { c_low += term } else if x > 1.0-1e-6 { c_up += term } else { c_free += term } } }
-                for t in 0..l { c_us += (self.u[t]*self.slack[t]).to_f64(); }
-                std::eprintln!("   rd {rd:e} us {c_us:e} free {c_free:e} low {c_low:e} up {c_up:e}");
-            }
-            if gap <= tol * objective.max(floor) {
+            if best_objective - lower <= tol * best_objective + floor {
                 converged = true;
                 break;
             }
@@ -780,16 +787,12 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             // Dual directions, computed in place into the step.
             let alpha_max = self.step_length_corrector();
             let alpha = (alpha_max * T::of(0.99)).min(T::ONE);
-            #[cfg(feature = "std")]
-            if option_env!("STPRIM_TRACE").is_some() { std::eprintln!("   mu {:e} sigma {:e} alpha_aff {:e} alpha {:e}", mu.to_f64(), (sigma_mu/mu).to_f64(), alpha_aff.to_f64(), alpha.to_f64()); }
             if !self.take_step(alpha) {
                 stalls = 8;
             }
         }
-        let (x_best, u_best) = (&*self.best, &*self.best_u);
-        self.x.copy_from_slice(x_best);
-        self.u.copy_from_slice(u_best);
-        self.finish(activations, iterations, converged, energy)
+        self.x.copy_from_slice(self.best);
+        self.finish(activations, iterations, converged, energy, lower)
     }
 
     /// Writes the public-order index of every activation and marks the ones
@@ -943,7 +946,11 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         let ridge = rho * max_diag;
         for i in 0..n {
             self.chol[i * w + b] += ridge;
-            let h = if self.free[self.public[i]] == 1 { self.hess[i * w + b] } else { T::ZERO };
+            let h = if self.free[self.public[i]] == 1 {
+                self.hess[i * w + b]
+            } else {
+                T::ZERO
+            };
             self.kdiag[i] = self.chol[i * w + b] - h - self.cov_diag(i);
         }
         cholesky_band(self.chol, n, b)
@@ -958,7 +965,11 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         let b = self.b();
         for i in 0..n {
             let k = self.public[i];
-            let v = if self.free[k] == 1 { self.rhs[k] } else { T::ZERO };
+            let v = if self.free[k] == 1 {
+                self.rhs[k]
+            } else {
+                T::ZERO
+            };
             self.rhs_int[i] = v;
             self.sol[i] = v;
         }
@@ -973,7 +984,11 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
                 self.sol[i] += self.tmp[i];
             }
         }
-        let out = if affine { &mut *self.dxa } else { &mut *self.dx };
+        let out = if affine {
+            &mut *self.dxa
+        } else {
+            &mut *self.dx
+        };
         for i in 0..n {
             out[self.public[i]] = self.sol[i];
         }
@@ -1139,39 +1154,44 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
 
     /// Rounds activations that are zero to tolerance to exactly zero (when
     /// the certificate stays within tolerance), writes them out and
-    /// certifies the result.
+    /// certifies the result against the best lower bound `lower` found.
     fn finish(
         &mut self,
         activations: &mut [T],
         iterations: usize,
         converged: bool,
         energy: T,
+        mut lower: T,
     ) -> Certificate<T> {
         let tol = self.settings.tolerance;
-        let floor = energy * T::of(1e-12);
+        let floor = energy * self.settings.energy_tolerance;
+        let within = |obj: T, lower: T| obj - lower <= tol * obj + floor;
         let (objective, gap) = self.evaluate(true);
-        let mut result = (objective, gap);
-        let within = |obj: T, gap: T| gap <= tol * obj.max(floor);
-        // Try to snap tiny activations to 0 (a sparse answer), keeping the
-        // certificate honest.
-        let mut threshold = T::of(1e-3);
+        lower = lower.max(objective - gap);
+        let mut kept = objective;
+        // Snap tiny activations to 0 (a sparse answer) at the largest
+        // threshold that keeps the certificate within tolerance (or, short of
+        // convergence, does not worsen the objective).
         self.best.copy_from_slice(self.x);
+        let mut threshold = T::of(1e-3);
         while threshold > T::EPSILON {
             for (x, &b) in self.x.iter_mut().zip(self.best.iter()) {
                 *x = if b < threshold { T::ZERO } else { b };
             }
             let (o, g) = self.evaluate(true);
-            if within(o, g) || (!converged && g <= result.1) {
-                result = (o, g);
+            let lb = lower.max(o - g);
+            if within(o, lb) || (!converged && o <= objective) {
+                lower = lb;
+                kept = o;
                 break;
             }
             threshold *= T::of(0.01);
-            if threshold <= T::EPSILON {
-                self.x.copy_from_slice(self.best);
-                result = self.evaluate(true);
-            }
         }
-        let (objective, gap) = result;
+        if threshold <= T::EPSILON {
+            self.x.copy_from_slice(self.best);
+        }
+        let objective = kept;
+        let gap = (objective - lower).max(T::ZERO);
         activations.copy_from_slice(self.x);
         let violation = max_violation(
             &self.problem.primitives,
@@ -1179,7 +1199,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             self.problem.delta,
             self.slack,
         );
-        let outcome = if converged || within(objective, gap) {
+        let outcome = if converged || within(objective, lower) {
             Outcome::Converged
         } else if iterations >= self.settings.max_iterations {
             Outcome::IterationLimit

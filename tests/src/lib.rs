@@ -62,8 +62,13 @@ impl Instance {
 
     /// The core view of the primitives.
     pub fn primitives(&self) -> stprim_core::model::Primitives<'_, f64> {
-        stprim_core::model::Primitives::new(self.channels, &self.lengths, &self.weights, self.stride)
-            .expect("valid primitives")
+        stprim_core::model::Primitives::new(
+            self.channels,
+            &self.lengths,
+            &self.weights,
+            self.stride,
+        )
+        .expect("valid primitives")
     }
 
     /// The core problem.

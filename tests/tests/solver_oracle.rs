@@ -13,7 +13,10 @@ fn ours_f64(inst: &Instance) -> (stprim_core::solver::Certificate<f64>, Vec<f64>
         &problem,
         &Settings::default(),
         &mut a,
-        Workspace { reals: &mut reals, indices: &mut indices },
+        Workspace {
+            reals: &mut reals,
+            indices: &mut indices,
+        },
     );
     (cert, a)
 }
@@ -46,9 +49,315 @@ fn matches_clarabel_on_random_instances() {
             orc.objective, cert.gap, cert.iterations, cert.outcome, orc.status
         );
         assert_eq!(cert.outcome, Outcome::Converged, "seed {seed}");
-        assert!(rel < 1e-6, "seed {seed}: ours {ours} oracle {}", orc.objective);
+        assert!(
+            rel < 1e-6,
+            "seed {seed}: ours {ours} oracle {}",
+            orc.objective
+        );
         assert!(inst.dense_violation(&a) <= 1e-9, "seed {seed}");
         assert!((cert.objective - ours).abs() <= 1e-9 * ours.max(1.0));
     }
     println!("worst relative difference {worst:.2e}");
+}
+
+fn ours_f32(inst: &Instance) -> (stprim_core::solver::Certificate<f32>, Vec<f64>) {
+    let w: Vec<f32> = inst.weights.iter().map(|&v| v as f32).collect();
+    let y: Vec<f32> = inst.frames.iter().map(|&v| v as f32).collect();
+    let prims =
+        stprim_core::model::Primitives::new(inst.channels, &inst.lengths, &w, inst.stride).unwrap();
+    let problem = stprim_core::solver::Problem {
+        primitives: prims,
+        frames: &y,
+        mask: inst.mask.as_deref(),
+        delta: inst.delta as f32,
+    };
+    let len = problem.workspace_len();
+    let mut reals = vec![0.0f32; len.reals];
+    let mut indices = vec![0; len.indices];
+    let mut a = vec![0.0f32; problem.activation_len()];
+    let cert = solve(
+        &problem,
+        &Settings::default(),
+        &mut a,
+        Workspace {
+            reals: &mut reals,
+            indices: &mut indices,
+        },
+    );
+    (cert, a.iter().map(|&v| v as f64).collect())
+}
+
+#[test]
+fn f32_matches_clarabel_to_1e4() {
+    for seed in 100..130u64 {
+        let shape = Shape {
+            channels: 1 + (seed as usize % 5),
+            lengths: match seed % 3 {
+                0 => vec![6],
+                1 => vec![5, 9],
+                _ => vec![4, 4, 10],
+            },
+            frames: 30 + (seed as usize * 11) % 50,
+            delta: if seed % 2 == 0 { 1.0 } else { 1.3 },
+            missing: if seed % 4 == 0 { 0.25 } else { 0.0 },
+            noise: 0.1,
+        };
+        let inst = random_instance(seed, &shape);
+        let (cert, a) = ours_f32(&inst);
+        let orc = oracle(&inst);
+        let ours = inst.dense_objective(&a);
+        let rel = (ours - orc.objective) / orc.objective.max(1e-12);
+        println!(
+            "seed {seed}: rel {rel:.2e} gap {:.2e} {:?}",
+            cert.gap, cert.outcome
+        );
+        assert!(
+            matches!(cert.outcome, Outcome::Converged | Outcome::Stalled),
+            "seed {seed}: {:?}",
+            cert.outcome
+        );
+        assert!(
+            rel < 1e-4,
+            "seed {seed}: ours {ours} oracle {}",
+            orc.objective
+        );
+        // f32 rounding of a coverage sum of ~ΣQ terms.
+        assert!(inst.dense_violation(&a) <= 1e-5, "seed {seed}");
+    }
+}
+
+#[test]
+fn larger_instance_with_mask_matches_clarabel() {
+    let shape = Shape {
+        channels: 8,
+        lengths: vec![12, 16, 20, 16],
+        frames: 160,
+        delta: 1.3,
+        missing: 0.1,
+        noise: 0.05,
+    };
+    let inst = random_instance(7, &shape);
+    let (cert, a) = ours_f64(&inst);
+    let orc = oracle(&inst);
+    let ours = inst.dense_objective(&a);
+    assert_eq!(cert.outcome, Outcome::Converged);
+    assert!(
+        (ours - orc.objective) / orc.objective < 1e-6,
+        "{ours} vs {}",
+        orc.objective
+    );
+    assert!(inst.dense_violation(&a) <= 1e-9);
+}
+
+fn shape(channels: usize, lengths: Vec<usize>, frames: usize, delta: f64) -> Shape {
+    Shape {
+        channels,
+        lengths,
+        frames,
+        delta,
+        missing: 0.0,
+        noise: 0.1,
+    }
+}
+
+#[test]
+fn all_frames_masked_gives_zero_activations() {
+    let mut inst = random_instance(3, &shape(3, vec![5, 8], 30, 1.0));
+    inst.mask = Some(vec![false; 30]);
+    let (cert, a) = ours_f64(&inst);
+    assert_eq!(cert.outcome, Outcome::Converged);
+    assert_eq!(cert.objective, 0.0);
+    assert!(a.iter().all(|&v| v == 0.0));
+    assert_eq!(cert.active, 0);
+}
+
+#[test]
+fn zero_data_gives_zero_activations() {
+    let mut inst = random_instance(4, &shape(2, vec![6], 25, 1.3));
+    inst.frames.iter_mut().for_each(|v| *v = 0.0);
+    let (cert, a) = ours_f64(&inst);
+    assert_eq!(cert.outcome, Outcome::Converged);
+    assert_eq!(cert.objective, 0.0);
+    assert!(a.iter().all(|&v| v == 0.0));
+}
+
+#[test]
+fn tiny_and_zero_delta() {
+    for (seed, delta) in [(5u64, 1e-6), (6, 1e-3), (7, 0.0)] {
+        let inst = random_instance(seed, &shape(2, vec![4, 7], 30, delta));
+        let (cert, a) = ours_f64(&inst);
+        let orc = oracle(&inst);
+        let ours = inst.dense_objective(&a);
+        assert_eq!(cert.outcome, Outcome::Converged, "δ = {delta}");
+        assert!(
+            (ours - orc.objective) <= 1e-6 * orc.objective,
+            "δ = {delta}: {ours} vs {}",
+            orc.objective
+        );
+        assert!(inst.dense_violation(&a) <= 1e-9 * delta.max(1e-3));
+        if delta == 0.0 {
+            assert!(a.iter().all(|&v| v == 0.0));
+            assert_eq!(cert.gap, 0.0);
+        }
+    }
+}
+
+#[test]
+fn primitive_longer_than_sequence() {
+    for seed in 10..14u64 {
+        let inst = random_instance(seed, &shape(2, vec![25, 6], 12, 1.3));
+        let (cert, a) = ours_f64(&inst);
+        let orc = oracle(&inst);
+        let ours = inst.dense_objective(&a);
+        assert_eq!(cert.outcome, Outcome::Converged);
+        assert!(
+            (ours - orc.objective) <= 1e-6 * orc.objective.max(1e-12),
+            "{ours} vs {}",
+            orc.objective
+        );
+        assert!(inst.dense_violation(&a) <= 1e-9);
+    }
+}
+
+#[test]
+fn certificate_bounds_the_true_gap() {
+    // With a loose tolerance the solver stops early; the certified gap must
+    // still bound the distance to the oracle's optimum.
+    for seed in 200..210u64 {
+        let inst = random_instance(seed, &shape(3, vec![5, 9], 40, 1.3));
+        let problem = inst.problem();
+        let len = problem.workspace_len();
+        let mut reals = vec![0.0; len.reals];
+        let mut indices = vec![0; len.indices];
+        let mut a = vec![0.0; problem.activation_len()];
+        let settings = Settings {
+            tolerance: 1e-2,
+            ..Settings::default()
+        };
+        let cert = solve(
+            &problem,
+            &settings,
+            &mut a,
+            Workspace {
+                reals: &mut reals,
+                indices: &mut indices,
+            },
+        );
+        let orc = oracle(&inst);
+        let true_gap = inst.dense_objective(&a) - orc.objective;
+        assert!(
+            true_gap <= cert.gap * (1.0 + 1e-9) + 1e-12,
+            "seed {seed}: {true_gap} > {}",
+            cert.gap
+        );
+        let capped = Settings {
+            tolerance: 1e-12,
+            max_iterations: 2,
+            ..Settings::default()
+        };
+        let cert = solve(
+            &problem,
+            &capped,
+            &mut a,
+            Workspace {
+                reals: &mut reals,
+                indices: &mut indices,
+            },
+        );
+        assert_eq!(cert.outcome, Outcome::IterationLimit);
+        assert!(inst.dense_violation(&a) <= 1e-12, "iterates stay feasible");
+        let true_gap = inst.dense_objective(&a) - orc.objective;
+        assert!(true_gap <= cert.gap * (1.0 + 1e-9) + 1e-12);
+    }
+}
+
+#[test]
+fn bad_input_is_an_outcome_not_a_panic() {
+    use stprim_core::solver::{InputError, Problem};
+    let mut inst = random_instance(1, &shape(2, vec![3], 10, 1.0));
+    let run = |p: &Problem<'_, f64>, a: &mut Vec<f64>| {
+        let len = p.workspace_len();
+        let mut reals = vec![0.0; len.reals];
+        let mut indices = vec![0; len.indices];
+        solve(
+            p,
+            &Settings::default(),
+            a,
+            Workspace {
+                reals: &mut reals,
+                indices: &mut indices,
+            },
+        )
+    };
+    let mut a = vec![7.0; inst.problem().activation_len()];
+    inst.frames[5] = f64::NAN;
+    let c = run(&inst.problem(), &mut a);
+    assert_eq!(
+        c.outcome,
+        Outcome::BadInput(InputError::NonFiniteFrame {
+            frame: 2,
+            channel: 1
+        })
+    );
+    assert!(a.iter().all(|&v| v == 7.0), "activations untouched");
+    inst.frames[5] = 0.0;
+    inst.mask = Some(vec![true; 3]);
+    let c = run(&inst.problem(), &mut a);
+    assert_eq!(
+        c.outcome,
+        Outcome::BadInput(InputError::MaskLength {
+            expected: 10,
+            actual: 3
+        })
+    );
+    inst.mask = None;
+    inst.delta = -1.0;
+    assert_eq!(
+        run(&inst.problem(), &mut a).outcome,
+        Outcome::BadInput(InputError::BadDelta)
+    );
+    inst.delta = f64::INFINITY;
+    assert_eq!(
+        run(&inst.problem(), &mut a).outcome,
+        Outcome::BadInput(InputError::BadDelta)
+    );
+    inst.delta = 1.0;
+    let mut short = vec![0.0; 3];
+    assert!(matches!(
+        run(&inst.problem(), &mut short).outcome,
+        Outcome::BadInput(InputError::ActivationsLength { .. })
+    ));
+    let problem = inst.problem();
+    let mut reals = vec![0.0; 10];
+    let mut indices = vec![0; 10];
+    let c = solve(
+        &problem,
+        &Settings::default(),
+        &mut a,
+        Workspace {
+            reals: &mut reals,
+            indices: &mut indices,
+        },
+    );
+    assert!(matches!(
+        c.outcome,
+        Outcome::BadInput(InputError::WorkspaceTooSmall { .. })
+    ));
+    let odd = [1.0; 7];
+    let p = Problem {
+        frames: &odd,
+        ..problem
+    };
+    assert!(matches!(
+        run(&p, &mut a).outcome,
+        Outcome::BadInput(InputError::FramesLength { .. })
+    ));
+    let p = Problem {
+        frames: &[],
+        ..problem
+    };
+    assert_eq!(
+        run(&p, &mut a).outcome,
+        Outcome::BadInput(InputError::NoFrames)
+    );
 }

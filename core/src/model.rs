@@ -151,6 +151,22 @@ impl<'a, T: Real> Primitives<'a, T> {
         })
     }
 
+    /// Wraps primitives already known to be valid (e.g. from a parsed blob).
+    pub(crate) fn from_validated(
+        channels: usize,
+        lengths: &'a [usize],
+        weights: &'a [T],
+        stride: usize,
+    ) -> Self {
+        debug_assert!(Self::new(channels, lengths, weights, stride).is_ok());
+        Primitives {
+            channels,
+            lengths,
+            weights,
+            stride,
+        }
+    }
+
     /// Number of channels `D`.
     #[inline]
     pub fn channels(&self) -> usize {

@@ -1,0 +1,346 @@
+//! The `stprim` command line.
+
+use crate::csv::{format_activations, read_frames, read_mask};
+use crate::dictionary::{Dictionary, DEFAULT_DELTA};
+use crate::encode::encode;
+use crate::error::{read_file, write_file, Error, Result};
+use crate::synth::{generate, SynthSpec};
+use clap::{Parser, Subcommand};
+use serde_json::json;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use stprim_core::blob::{self, BlobView};
+
+/// Learn and detect interpretable spatio-temporal motion primitives.
+#[derive(Debug, Parser)]
+#[command(name = "stprim", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Solve for the activations of a sequence (SPEC §2, exact).
+    Encode {
+        /// Dictionary: JSON, or a blob from `stprim export`.
+        #[arg(long, value_name = "D.json")]
+        dict: PathBuf,
+        /// Frames, one per row, D comma-separated values (a header row of
+        /// names is allowed); M raw values when the dictionary stores a
+        /// projection.
+        #[arg(long, value_name = "Y.csv")]
+        input: PathBuf,
+        /// One 0/1 per row (0 = missing frame).
+        #[arg(long, value_name = "M.csv")]
+        mask: Option<PathBuf>,
+        /// Coverage bound δ [default: the dictionary's, else 1.3].
+        #[arg(long)]
+        delta: Option<f64>,
+        /// Write the nonzero activations as CSV `primitive,onset,strength`.
+        #[arg(long, value_name = "A.csv")]
+        out: Option<PathBuf>,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write the device blob of a dictionary.
+    Export {
+        /// Dictionary (JSON).
+        #[arg(long, value_name = "D.json")]
+        dict: PathBuf,
+        /// Output blob.
+        #[arg(long, value_name = "D.bin")]
+        out: PathBuf,
+    },
+    /// Show the dimensions, sizes and checksum of a dictionary (JSON or blob).
+    Inspect {
+        /// The dictionary file.
+        path: PathBuf,
+        /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Generate a synthetic sequence from random smooth primitives with known
+    /// onsets: dict.json, frames.csv and truth.csv in a directory.
+    Synth {
+        /// Output directory (created if missing).
+        #[arg(long, value_name = "DIR")]
+        out_dir: PathBuf,
+        /// Channels D.
+        #[arg(long, default_value_t = 4)]
+        channels: usize,
+        /// Primitive lengths, comma-separated.
+        #[arg(long, value_delimiter = ',', default_values_t = vec![40usize, 60])]
+        lengths: Vec<usize>,
+        /// Frames L.
+        #[arg(long, default_value_t = 600)]
+        frames: usize,
+        /// Noise standard deviation relative to the signal RMS.
+        #[arg(long, default_value_t = 0.05)]
+        noise: f64,
+        /// Seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+}
+
+/// Runs the CLI with `args` (program name first); returns the exit code.
+pub fn run<I, S>(args: I, out: &mut dyn Write, err: &mut dyn Write) -> i32
+where
+    I: IntoIterator<Item = S>,
+    S: Into<std::ffi::OsString> + Clone,
+{
+    let cli = match Cli::try_parse_from(args) {
+        Ok(cli) => cli,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let text = e.render().to_string();
+            let _ = if e.use_stderr() {
+                write!(err, "{text}")
+            } else {
+                write!(out, "{text}")
+            };
+            return code;
+        }
+    };
+    match dispatch(cli.command, out, err) {
+        Ok(()) => 0,
+        Err(e) => {
+            let _ = writeln!(err, "error: {e}");
+            1
+        }
+    }
+}
+
+fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Result<()> {
+    match command {
+        Command::Encode {
+            dict,
+            input,
+            mask,
+            delta,
+            out: out_path,
+            json,
+        } => cmd_encode(&dict, &input, mask.as_deref(), delta, out_path.as_deref(), json, out, err),
+        Command::Export { dict, out: path } => {
+            let d = Dictionary::load(&dict)?;
+            let bytes = d.to_blob().map_err(|e| Error::file(&dict, e))?;
+            write_file(&path, &bytes)?;
+            let crc = BlobView::parse(&bytes).map(|b| b.crc()).unwrap_or(0);
+            say(out, format!("wrote {} ({} bytes, CRC-32 {crc:#010x})", path.display(), bytes.len()))
+        }
+        Command::Inspect { path, json } => cmd_inspect(&path, json, out),
+        Command::Synth {
+            out_dir,
+            channels,
+            lengths,
+            frames,
+            noise,
+            seed,
+        } => {
+            if channels == 0 || lengths.is_empty() || lengths.contains(&0) || frames == 0 {
+                return Err(Error::new("synth: channels, lengths and frames must be ≥ 1"));
+            }
+            let s = generate(&SynthSpec {
+                channels,
+                lengths,
+                frames,
+                noise,
+                seed,
+            });
+            std::fs::create_dir_all(&out_dir)
+                .map_err(|e| Error::file(&out_dir, format!("cannot create: {e}")))?;
+            let mut dict = s.dictionary.clone();
+            dict.delta = Some(DEFAULT_DELTA);
+            dict.training = Some(json!({"method": "synthetic ground truth", "seed": seed, "noise": noise}));
+            write_file(&out_dir.join("dict.json"), dict.to_json().as_bytes())?;
+            let mut csv = (0..channels).map(|c| format!("ch{c}")).collect::<Vec<_>>().join(",") + "\n";
+            for f in s.frames.chunks_exact(channels) {
+                let row: Vec<String> = f.iter().map(|v| format!("{v:.6}")).collect();
+                csv += &row.join(",");
+                csv.push('\n');
+            }
+            write_file(&out_dir.join("frames.csv"), csv.as_bytes())?;
+            write_file(&out_dir.join("truth.csv"), format_activations(&s.truth).as_bytes())?;
+            say(
+                out,
+                format!(
+                    "wrote {dir}/dict.json, {dir}/frames.csv ({frames} frames), {dir}/truth.csv ({n} occurrences)",
+                    dir = out_dir.display(),
+                    n = s.truth.len()
+                ),
+            )
+        }
+    }
+    .map_err(|e| {
+        let _ = err.flush();
+        e
+    })
+}
+
+fn say(out: &mut dyn Write, line: String) -> Result<()> {
+    writeln!(out, "{line}").map_err(|e| Error::new(format!("cannot write output: {e}")))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn cmd_encode(
+    dict_path: &Path,
+    input: &Path,
+    mask_path: Option<&Path>,
+    delta: Option<f64>,
+    out_path: Option<&Path>,
+    json: bool,
+    out: &mut dyn Write,
+    err: &mut dyn Write,
+) -> Result<()> {
+    let dict = Dictionary::load(dict_path)?;
+    let d = dict.channels;
+    let mut accepted = vec![d];
+    if let Some(pre) = &dict.preprocessing {
+        accepted.push(pre.raw_channels());
+    }
+    let frames = read_frames(input, &accepted)?;
+    let values = match &dict.preprocessing {
+        Some(pre) if frames.channels == pre.raw_channels() && frames.channels != d => {
+            pre.project(&frames.values, d)
+        }
+        _ => frames.values.clone(),
+    };
+    let l = values.len() / d;
+    let mask = match mask_path {
+        Some(p) => {
+            let m = read_mask(p)?;
+            if m.len() != l {
+                return Err(Error::file(
+                    p,
+                    format!("{} mask rows, but {} has {l} frames", m.len(), input.display()),
+                ));
+            }
+            Some(m)
+        }
+        None => None,
+    };
+    let delta = delta.or(dict.delta).unwrap_or(DEFAULT_DELTA);
+    if !(delta.is_finite() && delta >= 0.0) {
+        return Err(Error::new(format!("--delta {delta}: expected a finite number ≥ 0")));
+    }
+    let start = Instant::now();
+    let enc = encode(&dict, &values, mask.as_deref(), delta)?;
+    let seconds = start.elapsed().as_secs_f64();
+    let cert = enc.certificate;
+    let acts = enc.nonzero(&dict);
+    if let Some(p) = out_path {
+        write_file(p, format_activations(&acts).as_bytes())?;
+    }
+    let outcome = format!("{:?}", cert.outcome);
+    if !matches!(cert.outcome, stprim_core::solver::Outcome::Converged) {
+        let _ = writeln!(
+            err,
+            "warning: the solver stopped with outcome {outcome}; the certified gap is {:.3e}",
+            cert.gap
+        );
+    }
+    if json {
+        let v = json!({
+            "objective": cert.objective,
+            "gap": cert.gap,
+            "iterations": cert.iterations,
+            "outcome": outcome,
+            "frames": l,
+            "channels": d,
+            "primitives": dict.lengths.len(),
+            "delta": delta,
+            "active": cert.active,
+            "max_violation": cert.max_violation,
+            "masked_frames": mask.as_ref().map_or(0, |m| m.iter().filter(|&&x| !x).count()),
+            "seconds": seconds,
+        });
+        say(out, v.to_string())
+    } else {
+        say(
+            out,
+            format!(
+                "encoded {l} frames of {d} channels against {} primitives (δ = {delta})\n\
+                 objective {:.6e}, certified gap {:.2e} ({} interior-point iterations, {outcome})\n\
+                 {} nonzero activations{}; {:.3} s",
+                dict.lengths.len(),
+                cert.objective,
+                cert.gap,
+                cert.iterations,
+                cert.active,
+                out_path.map_or(String::new(), |p| format!(", written to {}", p.display())),
+                seconds
+            ),
+        )
+    }
+}
+
+fn cmd_inspect(path: &Path, json: bool, out: &mut dyn Write) -> Result<()> {
+    let bytes = read_file(path)?;
+    let is_blob = bytes.starts_with(&blob::MAGIC);
+    let (dict, blob_bytes) = if is_blob {
+        let d = Dictionary::from_blob(&bytes).map_err(|e| Error::file(path, e))?;
+        (d, bytes.clone())
+    } else {
+        let d = Dictionary::from_json(&bytes, path)?;
+        let b = d.to_blob().map_err(|e| Error::file(path, e))?;
+        (d, b)
+    };
+    let view = BlobView::parse(&blob_bytes).map_err(|e| Error::file(path, e))?;
+    let frames: usize = dict.lengths.iter().sum();
+    let raw = dict.preprocessing.as_ref().map_or(0, |p| p.raw_channels());
+    if json {
+        let v = json!({
+            "path": path.display().to_string(),
+            "kind": if is_blob { "blob" } else { "json" },
+            "file_bytes": bytes.len(),
+            "blob_bytes": blob_bytes.len(),
+            "blob_version": blob::VERSION,
+            "crc32": format!("{:#010x}", view.crc()),
+            "channels": dict.channels,
+            "primitives": dict.lengths.len(),
+            "lengths": dict.lengths,
+            "weights": frames * dict.channels,
+            "raw_channels": raw,
+            "delta": dict.delta,
+            "scale": dict.scale,
+        });
+        return say(out, v.to_string());
+    }
+    let mut s = if is_blob {
+        format!(
+            "{}: stprim dictionary blob v{}, {} bytes, CRC-32 {:#010x} (valid)\n",
+            path.display(),
+            blob::VERSION,
+            bytes.len(),
+            view.crc()
+        )
+    } else {
+        format!(
+            "{}: stprim dictionary JSON, {} bytes; its blob: {} bytes, CRC-32 {:#010x}\n",
+            path.display(),
+            bytes.len(),
+            blob_bytes.len(),
+            view.crc()
+        )
+    };
+    s += &format!(
+        "channels {}, primitives {}, lengths {:?} ({frames} frames, {} weights)\n",
+        dict.channels,
+        dict.lengths.len(),
+        dict.lengths,
+        frames * dict.channels
+    );
+    s += &match &dict.preprocessing {
+        Some(_) => format!("preprocessing: {raw} raw channels → {} (mean and basis)\n", dict.channels),
+        None => "preprocessing: none (frames are encoded as given)\n".into(),
+    };
+    s += &format!(
+        "delta {}, scale {}",
+        dict.delta.map_or("unset (1.3 when encoding)".into(), |d| d.to_string()),
+        dict.scale.map_or("unset".into(), |d| d.to_string())
+    );
+    say(out, s)
+}

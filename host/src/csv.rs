@@ -1,0 +1,202 @@
+//! The CSV files of the CLI: frames (one frame a row), masks (one 0/1 a row)
+//! and activations (`primitive,onset,strength`).
+//!
+//! Rows are comma-separated; spaces around values are ignored, blank lines
+//! are skipped, CRLF and LF both work. A first row that is not all numbers is
+//! a header (channel names for frames).
+
+use crate::error::{read_file, Error, Result};
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// Frames read from a CSV file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frames {
+    /// Values per frame.
+    pub channels: usize,
+    /// `rows · channels` values, frame-major.
+    pub values: Vec<f64>,
+    /// Header names, if the file had a header.
+    pub names: Option<Vec<String>>,
+}
+
+impl Frames {
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.values.len() / self.channels.max(1)
+    }
+
+    /// No frames at all.
+    pub fn is_empty(&self) -> bool {
+        self.values.is_empty()
+    }
+}
+
+fn text(path: &Path) -> Result<String> {
+    let bytes = read_file(path)?;
+    String::from_utf8(bytes).map_err(|e| {
+        Error::file(
+            path,
+            format!("not UTF-8 text (byte {})", e.utf8_error().valid_up_to()),
+        )
+    })
+}
+
+fn is_number(s: &str) -> bool {
+    s.trim().parse::<f64>().is_ok()
+}
+
+/// Reads frames; `expected` channel counts, when given, are the only ones
+/// accepted (e.g. `[D]`, or `[D, M]` when raw frames may be projected).
+pub fn read_frames(path: &Path, expected: &[usize]) -> Result<Frames> {
+    let text = text(path)?;
+    let mut channels = 0;
+    let mut values = Vec::new();
+    let mut names = None;
+    let mut first = true;
+    for (k, line) in text.lines().enumerate() {
+        let line_no = k + 1;
+        let line = line.trim();
+        if line.is_empty() {
+            continue;
+        }
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        if first {
+            first = false;
+            if !fields.iter().all(|f| is_number(f)) {
+                names = Some(fields.iter().map(|s| s.to_string()).collect::<Vec<_>>());
+                channels = fields.len();
+                if !expected.is_empty() && !expected.contains(&channels) {
+                    return Err(Error::line(
+                        path,
+                        line_no,
+                        format!(
+                            "header has {channels} columns, expected {}",
+                            alternatives(expected)
+                        ),
+                    ));
+                }
+                continue;
+            }
+            channels = fields.len();
+            if !expected.is_empty() && !expected.contains(&channels) {
+                return Err(Error::line(
+                    path,
+                    line_no,
+                    format!(
+                        "expected {} comma-separated values, found {channels}",
+                        alternatives(expected)
+                    ),
+                ));
+            }
+        }
+        if fields.len() != channels {
+            return Err(Error::line(
+                path,
+                line_no,
+                format!("expected {channels} values, found {}", fields.len()),
+            ));
+        }
+        for (c, f) in fields.iter().enumerate() {
+            let v: f64 = f.parse().map_err(|_| {
+                Error::line(
+                    path,
+                    line_no,
+                    format!("column {}: {f:?} is not a number", c + 1),
+                )
+            })?;
+            if !v.is_finite() {
+                return Err(Error::line(
+                    path,
+                    line_no,
+                    format!("column {}: {f:?} is not a finite number", c + 1),
+                ));
+            }
+            values.push(v);
+        }
+    }
+    if values.is_empty() {
+        return Err(Error::file(path, "no frames (the file has no numeric rows)"));
+    }
+    Ok(Frames {
+        channels,
+        values,
+        names,
+    })
+}
+
+fn alternatives(v: &[usize]) -> String {
+    let parts: Vec<String> = v.iter().map(|x| x.to_string()).collect();
+    parts.join(" or ")
+}
+
+/// Reads a mask: one `0` (missing) or `1` (observed) a row.
+pub fn read_mask(path: &Path) -> Result<Vec<bool>> {
+    let text = text(path)?;
+    let mut mask = Vec::new();
+    let mut first = true;
+    for (k, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() {
+            continue;
+        }
+        let was_first = first;
+        first = false;
+        match line {
+            "0" => mask.push(false),
+            "1" => mask.push(true),
+            _ if was_first && !is_number(line) => {}
+            _ => {
+                return Err(Error::line(
+                    path,
+                    k + 1,
+                    format!("expected 0 (missing) or 1 (observed), found {line:?}"),
+                ))
+            }
+        }
+    }
+    Ok(mask)
+}
+
+/// One activation: `ŷ_t += strength · w_{primitive, t − onset}`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Activation {
+    /// Primitive index.
+    pub primitive: usize,
+    /// Onset frame `s` (negative: the occurrence started before frame 0).
+    pub onset: isize,
+    /// Strength `a_p(s)`.
+    pub strength: f64,
+}
+
+/// The activations CSV: a header and one nonzero activation a row.
+pub fn format_activations(acts: &[Activation]) -> String {
+    let mut s = String::from("primitive,onset,strength\n");
+    for a in acts {
+        let _ = writeln!(s, "{},{},{:e}", a.primitive, a.onset, a.strength);
+    }
+    s
+}
+
+/// Reads an activations CSV written by [`format_activations`].
+pub fn read_activations(path: &Path) -> Result<Vec<Activation>> {
+    let text = text(path)?;
+    let mut out = Vec::new();
+    for (k, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || (k == 0 && line.starts_with("primitive")) {
+            continue;
+        }
+        let f: Vec<&str> = line.split(',').map(str::trim).collect();
+        let bad = || Error::line(path, k + 1, "expected primitive,onset,strength");
+        if f.len() != 3 {
+            return Err(bad());
+        }
+        out.push(Activation {
+            primitive: f[0].parse().map_err(|_| bad())?,
+            onset: f[1].parse().map_err(|_| bad())?,
+            strength: f[2].parse().map_err(|_| bad())?,
+        });
+    }
+    Ok(out)
+}

@@ -151,7 +151,10 @@ impl core::fmt::Display for BlobError {
             }
             BlobError::BadMagic => write!(f, "not a stprim dictionary blob (bad magic at byte 0)"),
             BlobError::UnsupportedVersion(v) => {
-                write!(f, "unsupported blob version {v} at byte 4 (this build reads {VERSION})")
+                write!(
+                    f,
+                    "unsupported blob version {v} at byte 4 (this build reads {VERSION})"
+                )
             }
             BlobError::UnknownFlags(v) => write!(f, "unknown flag bits {v:#06x} at byte 6"),
             BlobError::CrcMismatch { stored, computed } => write!(

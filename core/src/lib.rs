@@ -8,6 +8,8 @@
 //! - [`model`]: primitives, activations, reconstruction and the other linear
 //!   maps of SPEC §1.
 //! - [`solver`]: the exact activation solver of SPEC §2 with its certificate.
+//! - [`descent`]: projected coordinate descent, the feasible monotone
+//!   building block for polishing and bounded-work updates.
 //! - [`blob`]: the versioned little-endian binary dictionary format.
 //! - [`dictionary`]: a fixed-capacity dictionary (shapes in const generics)
 //!   loaded from a blob, with its stored preprocessing.
@@ -17,6 +19,7 @@
 #![deny(missing_docs)]
 
 pub mod blob;
+pub mod descent;
 pub mod dictionary;
 pub mod model;
 pub mod real;

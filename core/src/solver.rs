@@ -20,6 +20,7 @@
 //! memory comes from the caller through a [`Workspace`] sized by
 //! [`Problem::workspace_len`], and bad input is an [`Outcome::BadInput`].
 
+use crate::descent::{self, DescentState};
 use crate::model::{dot, masked_half_sq_error, prefix_sums, Primitives};
 use crate::real::Real;
 
@@ -1166,8 +1167,27 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         let tol = self.settings.tolerance;
         let floor = energy * self.settings.energy_tolerance;
         let within = |obj: T, lower: T| obj - lower <= tol * obj + floor;
-        let (objective, gap) = self.evaluate(true);
+        let (mut objective, gap) = self.evaluate(true);
         lower = lower.max(objective - gap);
+        if !within(objective, lower) {
+            // Short of a certificate (rounding stalls the interior-point
+            // method first in f32): polish with feasible coordinate descent,
+            // which only ever lowers the objective.
+            let mut state = DescentState {
+                residual: &mut *self.frames_buf,
+                coverage: &mut *self.slack,
+            };
+            state.reset(self.problem, self.x);
+            for _ in 0..POLISH_SWEEPS {
+                let decrease = descent::sweep(self.problem, self.x, &mut state);
+                if !(decrease > tol * objective * T::of(1e-3)) {
+                    break;
+                }
+            }
+            let (o, g) = self.evaluate(true);
+            objective = o;
+            lower = lower.max(o - g);
+        }
         let mut kept = objective;
         // Snap tiny activations to 0 (a sparse answer) at the largest
         // threshold that keeps the certificate within tolerance (or, short of
@@ -1218,6 +1238,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
 }
 
 const REFINEMENT_ROUNDS: usize = 2;
+const POLISH_SWEEPS: usize = 50;
 
 /// Largest `a ≤ alpha` with `v + a·dv ≥ 0` (for `v > 0`).
 #[inline]

@@ -215,7 +215,11 @@ fn cmd_encode(
             if m.len() != l {
                 return Err(Error::file(
                     p,
-                    format!("{} mask rows, but {} has {l} frames", m.len(), input.display()),
+                    format!(
+                        "{} mask rows, but {} has {l} frames",
+                        m.len(),
+                        input.display()
+                    ),
                 ));
             }
             Some(m)
@@ -224,7 +228,9 @@ fn cmd_encode(
     };
     let delta = delta.or(dict.delta).unwrap_or(DEFAULT_DELTA);
     if !(delta.is_finite() && delta >= 0.0) {
-        return Err(Error::new(format!("--delta {delta}: expected a finite number ≥ 0")));
+        return Err(Error::new(format!(
+            "--delta {delta}: expected a finite number ≥ 0"
+        )));
     }
     let start = Instant::now();
     let enc = encode(&dict, &values, mask.as_deref(), delta)?;
@@ -334,12 +340,16 @@ fn cmd_inspect(path: &Path, json: bool, out: &mut dyn Write) -> Result<()> {
         frames * dict.channels
     );
     s += &match &dict.preprocessing {
-        Some(_) => format!("preprocessing: {raw} raw channels → {} (mean and basis)\n", dict.channels),
+        Some(_) => format!(
+            "preprocessing: {raw} raw channels → {} (mean and basis)\n",
+            dict.channels
+        ),
         None => "preprocessing: none (frames are encoded as given)\n".into(),
     };
     s += &format!(
         "delta {}, scale {}",
-        dict.delta.map_or("unset (1.3 when encoding)".into(), |d| d.to_string()),
+        dict.delta
+            .map_or("unset (1.3 when encoding)".into(), |d| d.to_string()),
         dict.scale.map_or("unset".into(), |d| d.to_string())
     );
     say(out, s)

@@ -116,7 +116,10 @@ pub fn read_frames(path: &Path, expected: &[usize]) -> Result<Frames> {
         }
     }
     if values.is_empty() {
-        return Err(Error::file(path, "no frames (the file has no numeric rows)"));
+        return Err(Error::file(
+            path,
+            "no frames (the file has no numeric rows)",
+        ));
     }
     Ok(Frames {
         channels,

@@ -191,7 +191,9 @@ impl Dictionary {
         }
         if let Some(v) = json.version {
             if v != 1 {
-                return Err(bad(format!("\"version\" {v} is not supported (this build reads 1)")));
+                return Err(bad(format!(
+                    "\"version\" {v} is not supported (this build reads 1)"
+                )));
             }
         }
         let channels = json
@@ -199,9 +201,13 @@ impl Dictionary {
             .iter()
             .find_map(|p| p.weights.first().map(Vec::len))
             .or(json.channel_names.as_ref().map(Vec::len))
-            .ok_or_else(|| bad("no primitives and no channel_names: the channel count is unknown".into()))?;
+            .ok_or_else(|| {
+                bad("no primitives and no channel_names: the channel count is unknown".into())
+            })?;
         if channels == 0 {
-            return Err(bad("primitive 0, frame 0: a frame needs at least one value".into()));
+            return Err(bad(
+                "primitive 0, frame 0: a frame needs at least one value".into(),
+            ));
         }
         let mut frames = Vec::new();
         for (p, prim) in json.primitives.iter().enumerate() {
@@ -324,7 +330,9 @@ impl Dictionary {
                 p.basis.iter().map(|&v| v as f32).collect::<Vec<f32>>(),
             )
         });
-        let pre = pre_f32.as_ref().map(|(mean, basis)| BlobPre { mean, basis });
+        let pre = pre_f32
+            .as_ref()
+            .map(|(mean, basis)| BlobPre { mean, basis });
         let len = blob::encoded_len(&prims, pre.as_ref());
         let mut out = vec![0u8; len];
         let delta = self.delta.unwrap_or(DEFAULT_DELTA) as f32;

@@ -125,6 +125,18 @@ impl Instance {
         0.5 * f
     }
 
+    /// `½ Σ_t m_t ||y_t||²`, the objective of zero activations.
+    pub fn energy(&self) -> f64 {
+        self.dense_objective(&vec![0.0; self.activations().len()])
+    }
+
+    /// Relative difference of an objective from the oracle's, with the
+    /// floor `floor · energy` below which differences are rounding (the
+    /// optimum can be an exact fit, 0 up to rounding).
+    pub fn relative_excess(&self, ours: f64, oracle: f64, floor: f64) -> f64 {
+        (ours - oracle) / oracle.max(floor * self.energy()).max(f64::MIN_POSITIVE)
+    }
+
     /// Largest violation of the box and coverage constraints.
     pub fn dense_violation(&self, a: &[f64]) -> f64 {
         let l = self.frame_count();
@@ -315,5 +327,112 @@ pub fn oracle(inst: &Instance) -> OracleSolution {
         activations,
         objective,
         status: solver.solution.status,
+    }
+}
+
+/// Base of the seeds a test draws: `STPRIM_TEST_SEED` if set (so a checker
+/// can run the suite on instances nobody has seen), else `default`.
+pub fn seed_base(default: u64) -> u64 {
+    std::env::var("STPRIM_TEST_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default)
+}
+
+/// A fresh empty directory under the system temp dir.
+pub fn temp_dir(tag: &str) -> std::path::PathBuf {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    static COUNT: AtomicUsize = AtomicUsize::new(0);
+    let k = COUNT.fetch_add(1, Ordering::Relaxed);
+    let dir = std::env::temp_dir().join(format!("stprim-{tag}-{}-{k}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    dir
+}
+
+/// Runs the `stprim` CLI in-process (the function `main` calls); returns
+/// `(exit code, stdout, stderr)`.
+pub fn run_cli(args: &[&str]) -> (i32, String, String) {
+    let mut out = Vec::new();
+    let mut err = Vec::new();
+    let mut full = vec!["stprim"];
+    full.extend_from_slice(args);
+    let code = stprim::cli::run(full, &mut out, &mut err);
+    (
+        code,
+        String::from_utf8_lossy(&out).into_owned(),
+        String::from_utf8_lossy(&err).into_owned(),
+    )
+}
+
+impl Instance {
+    /// Writes the dictionary as minimal JSON, the frames as CSV with a header
+    /// and the mask (if any) as CSV; returns their paths.
+    pub fn write_files(&self, dir: &std::path::Path) -> (String, String, Option<String>) {
+        let l = self.frame_count();
+        let d = self.channels;
+        let prims: Vec<String> = self
+            .lengths
+            .iter()
+            .enumerate()
+            .map(|(p, &q)| {
+                let frames: Vec<String> = (0..q)
+                    .map(|k| {
+                        let v: Vec<String> =
+                            (0..d).map(|c| format!("{:e}", self.w(p, k, c))).collect();
+                        format!("[{}]", v.join(","))
+                    })
+                    .collect();
+                format!("{{\"weights\": [{}]}}", frames.join(","))
+            })
+            .collect();
+        let dict = dir.join("dict.json");
+        std::fs::write(&dict, format!("{{\"primitives\": [{}]}}", prims.join(","))).expect("write");
+        let mut csv = (0..d)
+            .map(|c| format!("c{c}"))
+            .collect::<Vec<_>>()
+            .join(",")
+            + "\n";
+        for t in 0..l {
+            let row: Vec<String> = (0..d)
+                .map(|c| format!("{:e}", self.frames[t * d + c]))
+                .collect();
+            csv += &row.join(",");
+            csv += "\n";
+        }
+        let frames = dir.join("frames.csv");
+        std::fs::write(&frames, csv).expect("write");
+        let mask = self.mask.as_ref().map(|m| {
+            let path = dir.join("mask.csv");
+            let text: String = m.iter().map(|&b| if b { "1\n" } else { "0\n" }).collect();
+            std::fs::write(&path, text).expect("write");
+            path.display().to_string()
+        });
+        (
+            dict.display().to_string(),
+            frames.display().to_string(),
+            mask,
+        )
+    }
+
+    /// Activations in the SPEC layout from an activations CSV
+    /// (`primitive,onset,strength`).
+    pub fn activations_from_csv(&self, path: &std::path::Path) -> Vec<f64> {
+        let index: std::collections::HashMap<(usize, isize), usize> = self
+            .activations()
+            .into_iter()
+            .enumerate()
+            .map(|(k, ps)| (ps, k))
+            .collect();
+        let mut a = vec![0.0; index.len()];
+        let text = std::fs::read_to_string(path).expect("read");
+        for line in text.lines().skip(1) {
+            let f: Vec<&str> = line.split(',').collect();
+            let p: usize = f[0].parse().expect("primitive");
+            let s: isize = f[1].parse().expect("onset");
+            let v: f64 = f[2].parse().expect("strength");
+            a[index[&(p, s)]] = v;
+        }
+        a
     }
 }

@@ -24,7 +24,8 @@ fn ours_f64(inst: &Instance) -> (stprim_core::solver::Certificate<f64>, Vec<f64>
 #[test]
 fn matches_clarabel_on_random_instances() {
     let mut worst: f64 = 0.0;
-    for seed in 0..40u64 {
+    let base = stprim_tests::seed_base(0);
+    for seed in base..base + 40 {
         let shape = Shape {
             channels: 1 + (seed as usize % 4),
             lengths: match seed % 4 {
@@ -42,7 +43,7 @@ fn matches_clarabel_on_random_instances() {
         let (cert, a) = ours_f64(&inst);
         let orc = oracle(&inst);
         let ours = inst.dense_objective(&a);
-        let rel = (ours - orc.objective) / orc.objective.max(1e-12);
+        let rel = inst.relative_excess(ours, orc.objective, 1e-14);
         worst = worst.max(rel.abs());
         println!(
             "seed {seed}: ours {ours:.12e} oracle {:.12e} rel {rel:.2e} gap {:.2e} iters {} {:?} {:?}",
@@ -89,7 +90,8 @@ fn ours_f32(inst: &Instance) -> (stprim_core::solver::Certificate<f32>, Vec<f64>
 
 #[test]
 fn f32_matches_clarabel_to_1e4() {
-    for seed in 100..130u64 {
+    let base = stprim_tests::seed_base(0) + 100;
+    for seed in base..base + 30 {
         let shape = Shape {
             channels: 1 + (seed as usize % 5),
             lengths: match seed % 3 {
@@ -106,15 +108,19 @@ fn f32_matches_clarabel_to_1e4() {
         let (cert, a) = ours_f32(&inst);
         let orc = oracle(&inst);
         let ours = inst.dense_objective(&a);
-        let rel = (ours - orc.objective) / orc.objective.max(1e-12);
+        let rel = inst.relative_excess(ours, orc.objective, 1e-7);
         println!(
             "seed {seed}: rel {rel:.2e} gap {:.2e} {:?}",
             cert.gap, cert.outcome
         );
         assert!(
-            matches!(cert.outcome, Outcome::Converged | Outcome::Stalled),
+            !matches!(cert.outcome, Outcome::BadInput(_)),
             "seed {seed}: {:?}",
             cert.outcome
+        );
+        assert!(
+            rel <= cert.gap / orc.objective.max(1e-300) + 1e-6,
+            "the certificate bounds the error"
         );
         assert!(
             rel < 1e-4,

@@ -1,0 +1,284 @@
+//! The device blob: round trips through the host and the fixed-capacity core
+//! dictionary, and one specific error for every kind of corruption.
+
+use stprim::synth::{generate, SynthSpec};
+use stprim::Dictionary;
+use stprim_core::blob::{crc32, BlobError, BlobView, Dimension, HEADER_LEN};
+use stprim_core::dictionary::Dictionary as Fixed;
+
+fn sample(seed: u64, preprocessing: bool) -> Dictionary {
+    let mut d = generate(&SynthSpec {
+        channels: 3,
+        lengths: vec![5, 9, 2],
+        frames: 10,
+        noise: 0.0,
+        seed,
+    })
+    .dictionary;
+    d.delta = Some(1.25);
+    d.scale = Some(2.5);
+    if preprocessing {
+        d.preprocessing = Some(stprim::dictionary::Preprocessing {
+            mean: vec![0.5, -1.0, 2.0, 0.25],
+            basis: (0..12).map(|k| k as f64 * 0.1 - 0.5).collect(),
+            raw_channel_names: None,
+        });
+    }
+    d
+}
+
+/// Rewrites the CRC so that a deliberately edited blob passes the CRC check
+/// and reaches the check under test.
+fn reseal(bytes: &mut [u8]) {
+    let n = bytes.len();
+    let crc = crc32(&bytes[..n - 4]);
+    bytes[n - 4..].copy_from_slice(&crc.to_le_bytes());
+}
+
+#[test]
+fn round_trip_host_and_core() {
+    for pre in [false, true] {
+        let d = sample(3, pre);
+        let bytes = d.to_blob().unwrap();
+        let back = Dictionary::from_blob(&bytes).unwrap();
+        assert_eq!(back.lengths, d.lengths);
+        assert_eq!(back.channels, d.channels);
+        for (a, b) in back.weights.iter().zip(&d.weights) {
+            assert_eq!(*a, *b as f32 as f64, "weights round to f32 exactly");
+        }
+        assert_eq!(back.delta, Some(1.25));
+        assert_eq!(back.scale, Some(2.5));
+        assert_eq!(back.preprocessing.is_some(), pre);
+        // Blob → host → blob is byte-identical.
+        assert_eq!(back.to_blob().unwrap(), bytes);
+
+        let mut fixed = Fixed::<3, 4, 16, 4>::new();
+        fixed.load(&bytes).unwrap();
+        let prims = fixed.primitives();
+        assert_eq!(prims.lengths(), &[5, 9, 2]);
+        for p in 0..3 {
+            for q in 0..d.lengths[p] {
+                for c in 0..3 {
+                    let w = d.primitives().column(p, q)[c] as f32;
+                    assert_eq!(prims.column(p, q)[c], w);
+                }
+            }
+        }
+        assert_eq!(fixed.crc(), BlobView::parse(&bytes).unwrap().crc());
+        if pre {
+            let raw = [1.0f32, 2.0, 3.0, 4.0];
+            let mut y = [0.0f32; 3];
+            fixed.project(&raw, &mut y).unwrap();
+            let host = d
+                .preprocessing
+                .as_ref()
+                .unwrap()
+                .project(&[1.0, 2.0, 3.0, 4.0], 3);
+            for (a, b) in y.iter().zip(&host) {
+                assert!((*a as f64 - b).abs() < 1e-5);
+            }
+        }
+    }
+}
+
+#[test]
+fn json_round_trip() {
+    let d = sample(5, true);
+    let text = d.to_json();
+    let back = Dictionary::from_json(text.as_bytes(), std::path::Path::new("x.json")).unwrap();
+    assert_eq!(back, d);
+}
+
+#[test]
+fn minimal_json_loads_as_is() {
+    let text =
+        r#"{"primitives": [{"weights": [[1, 2], [3, 4], [5, 6]]}, {"weights": [[0.5, -0.5]]}]}"#;
+    let d = Dictionary::from_json(text.as_bytes(), std::path::Path::new("m.json")).unwrap();
+    assert_eq!(d.channels, 2);
+    assert_eq!(d.lengths, vec![3, 1]);
+    assert_eq!(d.primitives().column(0, 2), &[5.0, 6.0]);
+    assert_eq!(d.primitives().column(1, 0), &[0.5, -0.5]);
+}
+
+#[test]
+fn every_corruption_has_its_own_error() {
+    let good = sample(7, true).to_blob().unwrap();
+    assert!(BlobView::parse(&good).is_ok());
+
+    // Bad magic.
+    let mut b = good.clone();
+    b[0] = b'X';
+    assert_eq!(BlobView::parse(&b).unwrap_err(), BlobError::BadMagic);
+
+    // Unknown version.
+    let mut b = good.clone();
+    b[4] = 2;
+    assert_eq!(
+        BlobView::parse(&b).unwrap_err(),
+        BlobError::UnsupportedVersion(2)
+    );
+
+    // Unknown flags.
+    let mut b = good.clone();
+    b[6] |= 0x80;
+    assert_eq!(
+        BlobView::parse(&b).unwrap_err(),
+        BlobError::UnknownFlags(0x81)
+    );
+
+    // Truncated at every length, including inside the header.
+    for cut in 0..good.len() {
+        let e = BlobView::parse(&good[..cut]).unwrap_err();
+        assert!(
+            matches!(e, BlobError::Truncated { .. }),
+            "cut at {cut}: {e:?}"
+        );
+    }
+
+    // Trailing bytes.
+    let mut b = good.clone();
+    b.push(0);
+    assert!(matches!(
+        BlobView::parse(&b).unwrap_err(),
+        BlobError::TrailingBytes { .. }
+    ));
+
+    // Any flipped bit in the contents is a CRC mismatch (or caught earlier).
+    for at in HEADER_LEN..good.len() - 4 {
+        let mut b = good.clone();
+        b[at] ^= 0x10;
+        assert!(
+            matches!(
+                BlobView::parse(&b).unwrap_err(),
+                BlobError::CrcMismatch { .. }
+            ),
+            "byte {at}"
+        );
+    }
+    // Flipped CRC.
+    let mut b = good.clone();
+    let n = b.len();
+    b[n - 1] ^= 1;
+    assert!(matches!(
+        BlobView::parse(&b).unwrap_err(),
+        BlobError::CrcMismatch { .. }
+    ));
+
+    // Non-finite weight (CRC resealed so the value check is reached).
+    let mut b = good.clone();
+    let at = HEADER_LEN + 4 * 3 + 8;
+    b[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    reseal(&mut b);
+    assert_eq!(
+        BlobView::parse(&b).unwrap_err(),
+        BlobError::BadValue { offset: at }
+    );
+    let mut b = good.clone();
+    let at = good.len() - 8; // last basis entry
+    b[at..at + 4].copy_from_slice(&f32::INFINITY.to_le_bytes());
+    reseal(&mut b);
+    assert_eq!(
+        BlobView::parse(&b).unwrap_err(),
+        BlobError::BadValue { offset: at }
+    );
+    // Negative δ.
+    let mut b = good.clone();
+    b[20..24].copy_from_slice(&(-1.0f32).to_le_bytes());
+    reseal(&mut b);
+    assert_eq!(
+        BlobView::parse(&b).unwrap_err(),
+        BlobError::BadValue { offset: 20 }
+    );
+
+    // Zero-length primitive.
+    let mut b = good.clone();
+    b[HEADER_LEN..HEADER_LEN + 4].copy_from_slice(&0u32.to_le_bytes());
+    reseal(&mut b);
+    assert_eq!(
+        BlobView::parse(&b).unwrap_err(),
+        BlobError::BadDimension { offset: HEADER_LEN }
+    );
+
+    // Dimensions that disagree with the declared length.
+    let mut b = good.clone();
+    b[HEADER_LEN..HEADER_LEN + 4].copy_from_slice(&6u32.to_le_bytes());
+    reseal(&mut b);
+    assert!(matches!(
+        BlobView::parse(&b).unwrap_err(),
+        BlobError::SizeMismatch { .. }
+    ));
+
+    // Over capacity in the fixed dictionary, for each dimension.
+    let mut f = Fixed::<3, 2, 16, 4>::new();
+    assert_eq!(
+        f.load(&good).unwrap_err(),
+        BlobError::OverCapacity {
+            what: Dimension::Primitives,
+            value: 3,
+            capacity: 2
+        }
+    );
+    let mut f = Fixed::<3, 4, 8, 4>::new();
+    assert_eq!(
+        f.load(&good).unwrap_err(),
+        BlobError::OverCapacity {
+            what: Dimension::Length,
+            value: 9,
+            capacity: 8
+        }
+    );
+    let mut f = Fixed::<2, 4, 16, 4>::new();
+    assert_eq!(
+        f.load(&good).unwrap_err(),
+        BlobError::OverCapacity {
+            what: Dimension::Channels,
+            value: 3,
+            capacity: 2
+        }
+    );
+    let mut f = Fixed::<3, 4, 16, 5>::new();
+    assert_eq!(
+        f.load(&good).unwrap_err(),
+        BlobError::OverCapacity {
+            what: Dimension::RawChannels,
+            value: 4,
+            capacity: 5
+        }
+    );
+    // A failed load leaves the dictionary as it was.
+    let mut f = Fixed::<3, 4, 16, 4>::new();
+    f.load(&good).unwrap();
+    let crc = f.crc();
+    let mut bad = good.clone();
+    bad[50] ^= 1;
+    assert!(f.load(&bad).is_err());
+    assert_eq!(f.crc(), crc);
+    assert_eq!(f.primitives().count(), 3);
+}
+
+#[test]
+fn random_bytes_never_panic() {
+    let good = sample(9, false).to_blob().unwrap();
+    let mut rng = stprim::synth::SplitMix::new(42);
+    let mut f = Fixed::<3, 4, 16, 0>::new();
+    for _ in 0..20_000 {
+        let mut b = good.clone();
+        let flips = 1 + rng.next_u64() % 4;
+        for _ in 0..flips {
+            let at = (rng.next_u64() % b.len() as u64) as usize;
+            b[at] = rng.next_u64() as u8;
+        }
+        let cut = (rng.next_u64() % (b.len() as u64 + 1)) as usize;
+        let _ = BlobView::parse(&b[..cut]);
+        let _ = f.load(&b[..cut]);
+        // Valid CRC over garbage: exercises the checks after the CRC.
+        if cut >= 16 {
+            let mut g = b[..cut].to_vec();
+            let n = g.len() as u32;
+            g[8..12].copy_from_slice(&n.to_le_bytes());
+            reseal(&mut g);
+            let _ = BlobView::parse(&g);
+            let _ = f.load(&g);
+        }
+    }
+}

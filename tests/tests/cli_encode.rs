@@ -1,0 +1,249 @@
+//! `stprim encode` end to end: files in, JSON and CSV out, compared with the
+//! Clarabel oracle on random instances (seeds shift with STPRIM_TEST_SEED).
+
+use stprim_tests::{oracle, random_instance, run_cli, seed_base, temp_dir, Shape};
+
+#[test]
+fn encode_json_objective_matches_oracle() {
+    let base = seed_base(1000);
+    for k in 0..16u64 {
+        let seed = base + k;
+        let masked = k % 2 == 1;
+        let delta = if k % 4 < 2 { 1.0 } else { 1.3 };
+        let shape = Shape {
+            channels: 1 + (seed % 4) as usize,
+            lengths: vec![3 + (seed % 5) as usize, 6 + (seed % 7) as usize],
+            frames: 30 + (seed % 30) as usize,
+            delta,
+            missing: if masked { 0.2 } else { 0.0 },
+            noise: 0.1,
+        };
+        let inst = random_instance(seed, &shape);
+        let dir = temp_dir("encode");
+        let (dict, frames, mask) = inst.write_files(&dir);
+        let out = dir.join("a.csv");
+        let out_s = out.display().to_string();
+        let delta_s = delta.to_string();
+        let mut args = vec![
+            "encode", "--dict", &dict, "--input", &frames, "--delta", &delta_s, "--out", &out_s,
+            "--json",
+        ];
+        if let Some(m) = &mask {
+            args.push("--mask");
+            args.push(m);
+        }
+        let (code, stdout, stderr) = run_cli(&args);
+        assert_eq!(code, 0, "seed {seed}: {stderr}");
+        let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+        for key in [
+            "objective",
+            "gap",
+            "iterations",
+            "frames",
+            "active",
+            "seconds",
+        ] {
+            assert!(v.get(key).is_some(), "missing {key}");
+        }
+        let orc = oracle(&inst);
+        let ours = v["objective"].as_f64().unwrap();
+        let rel = inst.relative_excess(ours, orc.objective, 1e-14).abs();
+        assert!(
+            rel < 1e-4,
+            "seed {seed} masked {masked} δ {delta}: {ours} vs {}",
+            orc.objective
+        );
+        assert_eq!(v["frames"].as_u64().unwrap() as usize, inst.frame_count());
+        // The CSV alone reproduces the objective (interop: any tool can
+        // rebuild ŷ from the JSON dictionary and the activations CSV).
+        let a = inst.activations_from_csv(&out);
+        let from_csv = inst.dense_objective(&a);
+        assert!(
+            (from_csv - ours).abs() <= 1e-9 * ours.max(1.0),
+            "seed {seed}: {from_csv} vs {ours}"
+        );
+        assert_eq!(
+            a.iter().filter(|&&x| x != 0.0).count(),
+            v["active"].as_u64().unwrap() as usize
+        );
+        assert!(inst.dense_violation(&a) <= 1e-9);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+#[test]
+fn export_inspect_and_encode_from_blob() {
+    let inst = random_instance(
+        seed_base(77),
+        &Shape {
+            channels: 3,
+            lengths: vec![6, 9],
+            frames: 50,
+            delta: 1.3,
+            missing: 0.0,
+            noise: 0.1,
+        },
+    );
+    let dir = temp_dir("export");
+    let (dict, frames, _) = inst.write_files(&dir);
+    let bin = dir.join("d.bin").display().to_string();
+    let (code, out, err) = run_cli(&["export", "--dict", &dict, "--out", &bin]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("CRC-32"));
+    let (code, out, _) = run_cli(&["inspect", &bin, "--json"]);
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["channels"], 3);
+    assert_eq!(v["lengths"], serde_json::json!([6, 9]));
+    assert_eq!(v["kind"], "blob");
+    let (code, out2, _) = run_cli(&["inspect", &dict, "--json"]);
+    assert_eq!(code, 0);
+    let v2: serde_json::Value = serde_json::from_str(out2.trim()).unwrap();
+    assert_eq!(
+        v2["crc32"], v["crc32"],
+        "a JSON's blob CRC is the exported blob's"
+    );
+    // Encoding with the f32-rounded blob gives nearly the same objective.
+    let (c1, o1, _) = run_cli(&["encode", "--dict", &dict, "--input", &frames, "--json"]);
+    let (c2, o2, _) = run_cli(&["encode", "--dict", &bin, "--input", &frames, "--json"]);
+    assert_eq!((c1, c2), (0, 0));
+    let f1 = serde_json::from_str::<serde_json::Value>(o1.trim()).unwrap()["objective"]
+        .as_f64()
+        .unwrap();
+    let f2 = serde_json::from_str::<serde_json::Value>(o2.trim()).unwrap()["objective"]
+        .as_f64()
+        .unwrap();
+    assert!((f1 - f2).abs() < 1e-4 * f1, "{f1} vs {f2}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn errors_name_file_and_line() {
+    let inst = random_instance(
+        5,
+        &Shape {
+            channels: 2,
+            lengths: vec![4],
+            frames: 12,
+            delta: 1.0,
+            missing: 0.0,
+            noise: 0.1,
+        },
+    );
+    let dir = temp_dir("errors");
+    let (dict, frames, _) = inst.write_files(&dir);
+    // A short row.
+    let bad = dir.join("bad.csv");
+    std::fs::write(&bad, "a,b\n1,2\n3\n").unwrap();
+    let bad_s = bad.display().to_string();
+    let (code, _, err) = run_cli(&["encode", "--dict", &dict, "--input", &bad_s]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("bad.csv:3") && err.contains("expected 2 values, found 1"),
+        "{err}"
+    );
+    // A non-number.
+    std::fs::write(&bad, "1,2\n3,x4\n").unwrap();
+    let (code, _, err) = run_cli(&["encode", "--dict", &dict, "--input", &bad_s]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("bad.csv:2") && err.contains("column 2") && err.contains("not a number"),
+        "{err}"
+    );
+    // NaN in a frame.
+    std::fs::write(&bad, "1,2\nNaN,4\n").unwrap();
+    let (code, _, err) = run_cli(&["encode", "--dict", &dict, "--input", &bad_s]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("bad.csv:2") && err.contains("not a finite number"),
+        "{err}"
+    );
+    // Wrong channel count.
+    std::fs::write(&bad, "1,2,3\n").unwrap();
+    let (code, _, err) = run_cli(&["encode", "--dict", &dict, "--input", &bad_s]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("bad.csv:1") && err.contains("expected 2"),
+        "{err}"
+    );
+    // Mask of the wrong length, and a bad mask value.
+    let mask = dir.join("m.csv");
+    std::fs::write(&mask, "1\n0\n").unwrap();
+    let mask_s = mask.display().to_string();
+    let (code, _, err) = run_cli(&[
+        "encode", "--dict", &dict, "--input", &frames, "--mask", &mask_s,
+    ]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("m.csv") && err.contains("2 mask rows") && err.contains("12 frames"),
+        "{err}"
+    );
+    std::fs::write(&mask, "1\n2\n").unwrap();
+    let (code, _, err) = run_cli(&[
+        "encode", "--dict", &dict, "--input", &frames, "--mask", &mask_s,
+    ]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("m.csv:2") && err.contains("expected 0 (missing) or 1"),
+        "{err}"
+    );
+    // Malformed JSON: line and column.
+    let bad_dict = dir.join("bad.json");
+    std::fs::write(
+        &bad_dict,
+        "{\"primitives\": [\n  {\"weights\": [[1, 2], [3]]},\n  {\"weights\": [[1, 2]] \n}",
+    )
+    .unwrap();
+    let bd = bad_dict.display().to_string();
+    let (code, _, err) = run_cli(&["encode", "--dict", &bd, "--input", &frames]);
+    assert_ne!(code, 0);
+    assert!(err.contains("bad.json:4:"), "{err}");
+    std::fs::write(
+        &bad_dict,
+        "{\"primitives\": [{\"weights\": [[1, 2], [3]]}]}",
+    )
+    .unwrap();
+    let (code, _, err) = run_cli(&["encode", "--dict", &bd, "--input", &frames]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("bad.json") && err.contains("primitive 0, frame 1: expected 2 values"),
+        "{err}"
+    );
+    std::fs::write(
+        &bad_dict,
+        "{\"primitives\": [{\"weights\": [[1, 2]], \"wieghts\": 1}]}",
+    )
+    .unwrap();
+    let (code, _, err) = run_cli(&["inspect", &bd]);
+    assert_ne!(code, 0);
+    assert!(err.contains("unknown field `wieghts`"), "{err}");
+    // Corrupt blob: the CRC error names the file.
+    let bin = dir.join("d.bin");
+    let bin_s = bin.display().to_string();
+    assert_eq!(run_cli(&["export", "--dict", &dict, "--out", &bin_s]).0, 0);
+    let mut bytes = std::fs::read(&bin).unwrap();
+    bytes[40] ^= 4;
+    std::fs::write(&bin, &bytes).unwrap();
+    let (code, _, err) = run_cli(&["inspect", &bin_s]);
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("d.bin") && err.contains("CRC mismatch"),
+        "{err}"
+    );
+    bytes.truncate(30);
+    std::fs::write(&bin, &bytes).unwrap();
+    let (code, _, err) = run_cli(&["encode", "--dict", &bin_s, "--input", &frames]);
+    assert_ne!(code, 0);
+    assert!(err.contains("d.bin") && err.contains("truncated"), "{err}");
+    // Missing file.
+    let (code, _, err) = run_cli(&[
+        "encode",
+        "--dict",
+        "/nonexistent/d.json",
+        "--input",
+        &frames,
+    ]);
+    assert_ne!(code, 0);
+    assert!(err.contains("/nonexistent/d.json: cannot read"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

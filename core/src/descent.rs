@@ -78,7 +78,7 @@ pub fn coordinate_step<T: Real>(
         room = room.min(problem.delta - state.coverage[t]);
     }
     let old = activations[index];
-    if !(h > T::ZERO) {
+    if h <= T::ZERO || h.is_nan() {
         return T::ZERO;
     }
     let upper = (old + room.max(T::ZERO)).min(T::ONE);

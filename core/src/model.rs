@@ -350,13 +350,26 @@ pub(crate) fn prefix_sums<T: Real>(v: &[T], prefix: &mut [T]) {
 }
 
 /// Inner product of two equally long slices.
+///
+/// Eight independent partial sums let the compiler use SIMD lanes (a single
+/// running sum is a serial dependency chain); the result is deterministic.
 #[inline]
 pub fn dot<T: Real>(a: &[T], b: &[T]) -> T {
-    let mut acc = T::ZERO;
-    for (&x, &y) in a.iter().zip(b) {
-        acc += x * y;
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [T::ZERO; 8];
+    let mut ca = a.chunks_exact(8);
+    let mut cb = b.chunks_exact(8);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
     }
-    acc
+    let mut tail = T::ZERO;
+    for (&x, &y) in ca.remainder().iter().zip(cb.remainder()) {
+        tail += x * y;
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
 }
 
 /// `½ Σ_t m_t ||y_t − ŷ_t||²` given the reconstruction `yhat`; `mask[t]` is

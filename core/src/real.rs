@@ -35,6 +35,8 @@ pub trait Real:
     const MIN_POSITIVE: Self;
     /// Largest finite number.
     const MAX: Self;
+    /// Not a number.
+    const NAN: Self;
     /// The nearest value of this type to `v`.
     fn of(v: f64) -> Self;
     /// The nearest value of this type to `v`.
@@ -47,10 +49,16 @@ pub trait Real:
     fn abs(self) -> Self;
     /// Neither NaN nor infinite.
     fn is_finite(self) -> bool;
+    /// NaN.
+    #[inline]
+    #[allow(clippy::eq_op)]
+    fn is_nan(self) -> bool {
+        self != self
+    }
     /// The larger of two values (NaN-ignoring, like `f64::max`).
     #[inline]
     fn max(self, other: Self) -> Self {
-        if self >= other || other != other {
+        if self >= other || other.is_nan() {
             self
         } else {
             other
@@ -59,7 +67,7 @@ pub trait Real:
     /// The smaller of two values (NaN-ignoring, like `f64::min`).
     #[inline]
     fn min(self, other: Self) -> Self {
-        if self <= other || other != other {
+        if self <= other || other.is_nan() {
             self
         } else {
             other
@@ -73,6 +81,7 @@ impl Real for f32 {
     const EPSILON: Self = f32::EPSILON;
     const MIN_POSITIVE: Self = f32::MIN_POSITIVE;
     const MAX: Self = f32::MAX;
+    const NAN: Self = f32::NAN;
     #[inline]
     fn of(v: f64) -> Self {
         v as f32
@@ -105,6 +114,7 @@ impl Real for f64 {
     const EPSILON: Self = f64::EPSILON;
     const MIN_POSITIVE: Self = f64::MIN_POSITIVE;
     const MAX: Self = f64::MAX;
+    const NAN: Self = f64::NAN;
     #[inline]
     fn of(v: f64) -> Self {
         v

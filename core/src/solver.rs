@@ -361,7 +361,7 @@ pub fn certify<T: Real>(
     let l = problem.frame_count();
     let d = problem.primitives.channels();
     let n = problem.activation_len();
-    let nan = T::ZERO / T::ZERO;
+    let nan = T::NAN;
     if scratch.len() < 2 * l * d + 2 * n + l + 1 || activations.len() != n {
         return (nan, nan);
     }
@@ -1180,7 +1180,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             state.reset(self.problem, self.x);
             for _ in 0..POLISH_SWEEPS {
                 let decrease = descent::sweep(self.problem, self.x, &mut state);
-                if !(decrease > tol * objective * T::of(1e-3)) {
+                if decrease <= tol * objective * T::of(1e-3) || decrease.is_nan() {
                     break;
                 }
             }
@@ -1264,7 +1264,7 @@ pub(crate) fn cholesky_band<T: Real>(a: &mut [T], n: usize, b: usize) -> bool {
             let rj = j * w + b - j;
             let s = a[ri + j] - dot(&a[ri + k0..ri + j], &a[rj + k0..rj + j]);
             if j == i {
-                if !(s > T::ZERO) || !s.is_finite() {
+                if s <= T::ZERO || !s.is_finite() {
                     return false;
                 }
                 a[i * w + b] = s.sqrt();

@@ -123,13 +123,29 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             delta,
             out: out_path,
             json,
-        } => cmd_encode(&dict, &input, mask.as_deref(), delta, out_path.as_deref(), json, out, err),
+        } => cmd_encode(
+            &dict,
+            &input,
+            mask.as_deref(),
+            delta,
+            out_path.as_deref(),
+            json,
+            out,
+            err,
+        ),
         Command::Export { dict, out: path } => {
             let d = Dictionary::load(&dict)?;
             let bytes = d.to_blob().map_err(|e| Error::file(&dict, e))?;
             write_file(&path, &bytes)?;
             let crc = BlobView::parse(&bytes).map(|b| b.crc()).unwrap_or(0);
-            say(out, format!("wrote {} ({} bytes, CRC-32 {crc:#010x})", path.display(), bytes.len()))
+            say(
+                out,
+                format!(
+                    "wrote {} ({} bytes, CRC-32 {crc:#010x})",
+                    path.display(),
+                    bytes.len()
+                ),
+            )
         }
         Command::Inspect { path, json } => cmd_inspect(&path, json, out),
         Command::Synth {
@@ -141,7 +157,9 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             seed,
         } => {
             if channels == 0 || lengths.is_empty() || lengths.contains(&0) || frames == 0 {
-                return Err(Error::new("synth: channels, lengths and frames must be ≥ 1"));
+                return Err(Error::new(
+                    "synth: channels, lengths and frames must be ≥ 1",
+                ));
             }
             let s = generate(&SynthSpec {
                 channels,
@@ -154,16 +172,24 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                 .map_err(|e| Error::file(&out_dir, format!("cannot create: {e}")))?;
             let mut dict = s.dictionary.clone();
             dict.delta = Some(DEFAULT_DELTA);
-            dict.training = Some(json!({"method": "synthetic ground truth", "seed": seed, "noise": noise}));
+            dict.training =
+                Some(json!({"method": "synthetic ground truth", "seed": seed, "noise": noise}));
             write_file(&out_dir.join("dict.json"), dict.to_json().as_bytes())?;
-            let mut csv = (0..channels).map(|c| format!("ch{c}")).collect::<Vec<_>>().join(",") + "\n";
+            let mut csv = (0..channels)
+                .map(|c| format!("ch{c}"))
+                .collect::<Vec<_>>()
+                .join(",")
+                + "\n";
             for f in s.frames.chunks_exact(channels) {
                 let row: Vec<String> = f.iter().map(|v| format!("{v:.6}")).collect();
                 csv += &row.join(",");
                 csv.push('\n');
             }
             write_file(&out_dir.join("frames.csv"), csv.as_bytes())?;
-            write_file(&out_dir.join("truth.csv"), format_activations(&s.truth).as_bytes())?;
+            write_file(
+                &out_dir.join("truth.csv"),
+                format_activations(&s.truth).as_bytes(),
+            )?;
             say(
                 out,
                 format!(
@@ -174,10 +200,6 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             )
         }
     }
-    .map_err(|e| {
-        let _ = err.flush();
-        e
-    })
 }
 
 fn say(out: &mut dyn Write, line: String) -> Result<()> {

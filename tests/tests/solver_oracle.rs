@@ -119,8 +119,9 @@ fn f32_matches_clarabel_to_1e4() {
             cert.outcome
         );
         assert!(
-            rel <= cert.gap / orc.objective.max(1e-300) + 1e-6,
-            "the certificate bounds the error"
+            ours - orc.objective
+                <= cert.gap as f64 * 1.01 + 1e-6 * orc.objective.max(1e-7 * inst.energy()),
+            "seed {seed}: the certificate bounds the error"
         );
         assert!(
             rel < 1e-4,

@@ -1,0 +1,66 @@
+//! The real `stprim` binary: exit codes and messages as a shell sees them.
+
+use std::process::Command;
+
+fn stprim(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_stprim"))
+        .args(args)
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .output()
+        .expect("run stprim")
+}
+
+#[test]
+fn help_lists_the_commands() {
+    let out = stprim(&["--help"]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    for cmd in ["encode", "export", "inspect", "synth"] {
+        assert!(text.contains(cmd), "{text}");
+    }
+    let out = stprim(&["encode", "--help"]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("--mask"));
+}
+
+#[test]
+fn bundled_example_encodes() {
+    let out = stprim(&[
+        "encode",
+        "--dict",
+        "data/example/dict.json",
+        "--input",
+        "data/example/frames.csv",
+        "--mask",
+        "data/example/mask.csv",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(v["outcome"], "Converged");
+    assert_eq!(v["frames"], 600);
+    assert_eq!(v["masked_frames"], 30);
+}
+
+#[test]
+fn usage_errors_exit_2_and_input_errors_exit_1() {
+    let out = stprim(&["encode", "--dict"]);
+    assert_eq!(out.status.code(), Some(2));
+    let out = stprim(&[
+        "encode",
+        "--dict",
+        "nope.json",
+        "--input",
+        "data/example/frames.csv",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.starts_with("error: nope.json: cannot read"), "{err}");
+    let out = stprim(&["inspect", "data/example/frames.csv"]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("data/example/frames.csv:1:1"), "{err}");
+}

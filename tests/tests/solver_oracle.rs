@@ -123,10 +123,14 @@ fn f32_matches_clarabel_to_1e4() {
                 <= cert.gap as f64 * 1.01 + 1e-6 * orc.objective.max(1e-7 * inst.energy()),
             "seed {seed}: the certificate bounds the error"
         );
+        // Within 1e-4 relative, or, near an exact fit (objective ≪ data
+        // energy), within the f32 rounding level of the residual: 2e-6 of the
+        // data energy ½ Σ ||y_t||².
         assert!(
-            rel < 1e-4,
-            "seed {seed}: ours {ours} oracle {}",
-            orc.objective
+            ours - orc.objective <= 1e-4 * orc.objective + 2e-6 * inst.energy(),
+            "seed {seed}: ours {ours} oracle {} energy {}",
+            orc.objective,
+            inst.energy()
         );
         // f32 rounding of a coverage sum of ~ΣQ terms.
         assert!(inst.dense_violation(&a) <= 1e-5, "seed {seed}");
@@ -271,7 +275,13 @@ fn certificate_bounds_the_true_gap() {
                 indices: &mut indices,
             },
         );
-        assert_eq!(cert.outcome, Outcome::IterationLimit);
+        // Two interior-point iterations, then the active-set polish: either
+        // it certifies the optimum or the cap is reported.
+        match cert.outcome {
+            Outcome::Converged => assert!(cert.gap <= 1e-8 * cert.objective + 1e-12),
+            Outcome::IterationLimit => assert!(cert.gap > 1e-8 * cert.objective),
+            other => panic!("seed {seed}: {other:?}"),
+        }
         assert!(inst.dense_violation(&a) <= 1e-12, "iterates stay feasible");
         let true_gap = inst.dense_objective(&a) - orc.objective;
         assert!(true_gap <= cert.gap * (1.0 + 1e-9) + 1e-12);

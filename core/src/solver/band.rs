@@ -1,0 +1,176 @@
+//! Banded factorisations in row-major lower band storage: entry `(i, j)`,
+//! `i − b ≤ j ≤ i`, of an `n × n` symmetric matrix with half-bandwidth `b`
+//! sits at `i·(b+1) + j + b − i`.
+
+use crate::model::dot;
+use crate::real::Real;
+
+/// In-place Cholesky factorisation `K = LLᵀ` of a symmetric band matrix in
+/// row-major lower band storage (half-bandwidth `b`); `false` on a
+/// nonpositive pivot.
+pub(super) fn cholesky_band<T: Real>(a: &mut [T], n: usize, b: usize) -> bool {
+    let w = b + 1;
+    for i in 0..n {
+        let j0 = i.saturating_sub(b);
+        for j in j0..=i {
+            let k0 = j0.max(j.saturating_sub(b));
+            // L[i][k] at i·w + k + b − i; L[j][k] at j·w + k + b − j.
+            let ri = i * w + b - i;
+            let rj = j * w + b - j;
+            let s = a[ri + j] - dot(&a[ri + k0..ri + j], &a[rj + k0..rj + j]);
+            if j == i {
+                if s <= T::ZERO || !s.is_finite() {
+                    return false;
+                }
+                a[i * w + b] = s.sqrt();
+            } else {
+                a[ri + j] = s / a[j * w + b];
+            }
+        }
+    }
+    true
+}
+
+/// Solves `LLᵀ x = r` in place with a factor from [`cholesky_band`].
+pub(super) fn band_solve<T: Real>(l: &[T], n: usize, b: usize, r: &mut [T]) {
+    let w = b + 1;
+    for i in 0..n {
+        let j0 = i.saturating_sub(b);
+        let ri = i * w + b - i;
+        let s = r[i] - dot(&l[ri + j0..ri + i], &r[j0..i]);
+        r[i] = s / l[i * w + b];
+    }
+    for i in (0..n).rev() {
+        let xi = r[i] / l[i * w + b];
+        r[i] = xi;
+        let j0 = i.saturating_sub(b);
+        let ri = i * w + b - i;
+        for (rk, &lik) in r[j0..i].iter_mut().zip(&l[ri + j0..ri + i]) {
+            *rk -= lik * xi;
+        }
+    }
+}
+
+/// In-place `LDLᵀ` factorisation of a symmetric quasi-definite band matrix
+/// (row-major lower band storage, half-bandwidth `b`); `D` goes on the
+/// diagonal. `false` on a zero or non-finite pivot.
+pub(super) fn ldl_band<T: Real>(a: &mut [T], n: usize, b: usize) -> bool {
+    let w = b + 1;
+    for i in 0..n {
+        let j0 = i.saturating_sub(b);
+        for j in j0..=i {
+            let k0 = j0.max(j.saturating_sub(b));
+            let ri = i * w + b - i;
+            let rj = j * w + b - j;
+            let mut s = a[ri + j];
+            for k in k0..j {
+                s -= a[ri + k] * a[rj + k] * a[k * w + b];
+            }
+            if j == i {
+                if s == T::ZERO || !s.is_finite() {
+                    return false;
+                }
+                a[i * w + b] = s;
+            } else {
+                a[ri + j] = s / a[j * w + b];
+            }
+        }
+    }
+    true
+}
+
+/// Solves `LDLᵀ x = r` in place with a factor from [`ldl_band`].
+pub(super) fn ldl_solve<T: Real>(l: &[T], n: usize, b: usize, r: &mut [T]) {
+    let w = b + 1;
+    for i in 0..n {
+        let j0 = i.saturating_sub(b);
+        let ri = i * w + b - i;
+        let s = r[i] - dot(&l[ri + j0..ri + i], &r[j0..i]);
+        r[i] = s;
+    }
+    for i in 0..n {
+        r[i] /= l[i * w + b];
+    }
+    for i in (0..n).rev() {
+        let xi = r[i];
+        let j0 = i.saturating_sub(b);
+        let ri = i * w + b - i;
+        for (rk, &lik) in r[j0..i].iter_mut().zip(&l[ri + j0..ri + i]) {
+            *rk -= lik * xi;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A random symmetric band matrix (dense) and its band storage.
+    fn random_band(n: usize, b: usize, seed: u64, definite: bool) -> (Vec<f64>, Vec<f64>) {
+        let mut state = seed;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        let mut dense = vec![0.0; n * n];
+        for i in 0..n {
+            for j in i.saturating_sub(b)..i {
+                let v = next();
+                dense[i * n + j] = v;
+                dense[j * n + i] = v;
+            }
+            // Diagonally dominant; alternating signs for the quasi-definite case.
+            let sign = if definite || i % 3 != 0 { 1.0 } else { -1.0 };
+            dense[i * n + i] = sign * (2.0 * b as f64 + 1.0 + next());
+        }
+        let w = b + 1;
+        let mut band = vec![0.0; n * w];
+        for i in 0..n {
+            for j in i.saturating_sub(b)..=i {
+                band[i * w + j + b - i] = dense[i * n + j];
+            }
+        }
+        (dense, band)
+    }
+
+    fn residual(dense: &[f64], n: usize, x: &[f64], r: &[f64]) -> f64 {
+        (0..n)
+            .map(|i| {
+                let ax: f64 = (0..n).map(|j| dense[i * n + j] * x[j]).sum();
+                (ax - r[i]).abs()
+            })
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn cholesky_solves_band_systems() {
+        for (n, b) in [(1, 0), (5, 1), (20, 4), (33, 32), (40, 7)] {
+            let (dense, mut band) = random_band(n, b, n as u64 * 31 + b as u64, true);
+            assert!(cholesky_band(&mut band, n, b));
+            let r: Vec<f64> = (0..n).map(|i| (i as f64).sin()).collect();
+            let mut x = r.clone();
+            band_solve(&band, n, b, &mut x);
+            assert!(residual(&dense, n, &x, &r) < 1e-12, "n {n} b {b}");
+        }
+    }
+
+    #[test]
+    fn ldl_solves_quasi_definite_systems() {
+        for (n, b) in [(1, 0), (6, 2), (25, 5), (30, 29)] {
+            let (dense, mut band) = random_band(n, b, n as u64 * 7 + b as u64, false);
+            assert!(ldl_band(&mut band, n, b));
+            let r: Vec<f64> = (0..n).map(|i| (i as f64 * 0.7).cos()).collect();
+            let mut x = r.clone();
+            ldl_solve(&band, n, b, &mut x);
+            assert!(residual(&dense, n, &x, &r) < 1e-10, "n {n} b {b}");
+        }
+    }
+
+    #[test]
+    fn cholesky_rejects_indefinite() {
+        let (_, mut band) = random_band(10, 2, 3, false);
+        assert!(!cholesky_band(&mut band, 10, 2));
+    }
+}

@@ -1,10 +1,10 @@
 //! A fixed-capacity dictionary for devices: shapes in const generics, loaded
 //! from a [`blob`](crate::blob), immutable once loaded.
 //!
-//! `Dictionary<D, P, Q, M>` holds exactly `D` channels, up to `P` primitives
-//! of up to `Q` frames each, and (optionally) a projection from exactly `M`
-//! raw channels. All storage is inline: `4·(P·Q·D + M + M·D)` bytes plus a
-//! few words.
+//! `Dictionary<D, P, Q, M>` holds up to `D` channels, `P` primitives of up
+//! to `Q` frames each, and (optionally) a projection from up to `M` raw
+//! channels. All storage is inline: `4·(P·Q·D + M + M·D)` bytes plus a few
+//! words. The actual dimensions are values, read from the blob.
 
 use crate::blob::{BlobError, BlobView, Dimension};
 use crate::model::Primitives;
@@ -46,12 +46,16 @@ pub enum ProjectError {
 /// ```
 #[derive(Debug, Clone)]
 pub struct Dictionary<const D: usize, const P: usize, const Q: usize, const M: usize> {
+    // Per primitive a region of Q·D scalars; its columns are packed at a
+    // stride of `channels` (the inner arrays only size the region).
     weights: [[[f32; D]; Q]; P],
     lengths: [usize; P],
     count: usize,
+    channels: usize,
     mean: [f32; M],
+    // Packed the same way: entry (m, d) at m · channels + d.
     basis: [[f32; D]; M],
-    preprocessing: bool,
+    raw: usize,
     delta: f32,
     scale: f32,
     crc: u32,
@@ -72,9 +76,10 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<
             weights: [[[0.0; D]; Q]; P],
             lengths: [1; P],
             count: 0,
+            channels: D,
             mean: [0.0; M],
             basis: [[0.0; D]; M],
-            preprocessing: false,
+            raw: 0,
             delta: 1.0,
             scale: 1.0,
             crc: 0,
@@ -84,7 +89,7 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<
     /// Replaces the contents with a blob's. On error nothing changes.
     pub fn load(&mut self, bytes: &[u8]) -> Result<(), BlobError> {
         let blob = BlobView::parse(bytes)?;
-        if blob.channels() != D {
+        if blob.channels() > D {
             return Err(BlobError::OverCapacity {
                 what: Dimension::Channels,
                 value: blob.channels(),
@@ -107,29 +112,33 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<
                 });
             }
         }
-        if blob.has_preprocessing() && blob.raw_channels() != M {
+        if blob.raw_channels() > M {
             return Err(BlobError::OverCapacity {
                 what: Dimension::RawChannels,
                 value: blob.raw_channels(),
                 capacity: M,
             });
         }
+        let d = blob.channels();
         self.weights = [[[0.0; D]; Q]; P];
         self.lengths = [1; P];
         for p in 0..blob.primitive_count() {
             self.lengths[p] = blob.length(p);
-            let frames = self.weights[p].iter_mut().flat_map(|f| f.iter_mut());
-            for (w, v) in frames.zip(blob.primitive_weights(p)) {
+            let region = self.weights[p].as_flattened_mut();
+            for (w, v) in region.iter_mut().zip(blob.primitive_weights(p)) {
                 *w = v;
             }
         }
         self.count = blob.primitive_count();
-        self.preprocessing = blob.has_preprocessing();
-        for m in 0..M {
-            let on = self.preprocessing;
-            self.mean[m] = if on { blob.mean(m) } else { 0.0 };
-            for d in 0..D {
-                self.basis[m][d] = if on { blob.basis(m, d) } else { 0.0 };
+        self.channels = d;
+        self.raw = blob.raw_channels();
+        self.mean = [0.0; M];
+        self.basis = [[0.0; D]; M];
+        let basis = self.basis.as_flattened_mut();
+        for m in 0..self.raw {
+            self.mean[m] = blob.mean(m);
+            for c in 0..d {
+                basis[m * d + c] = blob.basis(m, c);
             }
         }
         self.delta = blob.delta();
@@ -142,7 +151,7 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<
     pub fn primitives(&self) -> Primitives<'_, f32> {
         let flat = self.weights.as_flattened().as_flattened();
         Primitives::from_validated(
-            D,
+            self.channels,
             &self.lengths[..self.count],
             &flat[..self.count * Q * D],
             Q * D,
@@ -164,29 +173,41 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<
         self.crc
     }
 
-    /// Whether raw frames can be projected.
-    pub fn has_preprocessing(&self) -> bool {
-        self.preprocessing
+    /// Channels `D` of the frames the dictionary encodes.
+    pub fn channels(&self) -> usize {
+        self.channels
     }
 
-    /// Projects a raw frame: `out = Bᵀ(raw − mean)`.
+    /// Raw channels `M` of the stored projection (0 without one).
+    pub fn raw_channels(&self) -> usize {
+        self.raw
+    }
+
+    /// Whether raw frames can be projected.
+    pub fn has_preprocessing(&self) -> bool {
+        self.raw > 0
+    }
+
+    /// Projects a raw frame of `M` values: `out[..D] = Bᵀ(raw − mean)`.
     pub fn project(&self, raw: &[f32], out: &mut [f32; D]) -> Result<(), ProjectError> {
-        if !self.preprocessing {
+        if self.raw == 0 {
             return Err(ProjectError::NoPreprocessing);
         }
-        if raw.len() != M {
+        if raw.len() != self.raw {
             return Err(ProjectError::WrongLength {
-                expected: M,
+                expected: self.raw,
                 actual: raw.len(),
             });
         }
         if let Some(channel) = raw.iter().position(|v| !v.is_finite()) {
             return Err(ProjectError::NonFinite { channel });
         }
+        let d = self.channels;
         *out = [0.0; D];
-        for ((&x, &mu), row) in raw.iter().zip(&self.mean).zip(&self.basis) {
+        let basis = self.basis.as_flattened();
+        for (m, (&x, &mu)) in raw.iter().zip(&self.mean).enumerate() {
             let c = x - mu;
-            for (o, &b) in out.iter_mut().zip(row) {
+            for (o, &b) in out[..d].iter_mut().zip(&basis[m * d..(m + 1) * d]) {
                 *o += b * c;
             }
         }

@@ -13,6 +13,8 @@
 //! - [`blob`]: the versioned little-endian binary dictionary format.
 //! - [`dictionary`]: a fixed-capacity dictionary (shapes in const generics)
 //!   loaded from a blob, with its stored preprocessing.
+//! - [`stream`]: the streaming encoder: sliding window, fixed latency,
+//!   bounded work per frame.
 //! - [`real`]: the scalar trait (`f32`, `f64`).
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![forbid(unsafe_code)]
@@ -29,5 +31,6 @@ pub mod dictionary;
 pub mod model;
 pub mod real;
 pub mod solver;
+pub mod stream;
 
 pub use real::Real;

@@ -4,6 +4,7 @@ use crate::csv::{format_activations, read_frames, read_mask};
 use crate::dictionary::{Dictionary, DEFAULT_DELTA};
 use crate::encode::encode;
 use crate::error::{read_file, write_file, Error, Result};
+use crate::stream::{dense_activations, stream_frames, StreamOptions};
 use crate::synth::{generate, SynthSpec};
 use clap::{Parser, Subcommand};
 use serde_json::json;
@@ -42,6 +43,45 @@ enum Command {
         #[arg(long, value_name = "A.csv")]
         out: Option<PathBuf>,
         /// Print one JSON object instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Stream a recording frame by frame through the streaming encoder (the
+    /// one a device runs) and compare with the batch optimum.
+    ///
+    /// Prints each event as a JSON line, then a summary. The streaming
+    /// encoder is experimental: its distance to the batch optimum is
+    /// reported, not yet guaranteed.
+    Stream {
+        /// Dictionary: JSON, or a blob from `stprim export`.
+        #[arg(long, value_name = "D.json")]
+        dict: PathBuf,
+        /// Frames, as for `encode`.
+        #[arg(long, value_name = "Y.csv")]
+        input: PathBuf,
+        /// Window N in frames (bounds the latency: latency + max Q ≤ N)
+        /// [default: 4 × the longest primitive, at most 512].
+        #[arg(long)]
+        window: Option<usize>,
+        /// Latency in frames before an activation is final [default: N − max Q].
+        #[arg(long)]
+        latency: Option<usize>,
+        /// Coordinate steps per frame [default: 32].
+        #[arg(long)]
+        budget: Option<usize>,
+        /// Final activations at least this strong are events [default: 0.5].
+        #[arg(long)]
+        threshold: Option<f32>,
+        /// Coverage bound δ [default: the dictionary's, else 1.3].
+        #[arg(long)]
+        delta: Option<f64>,
+        /// Write the final activations as CSV `primitive,onset,strength`.
+        #[arg(long, value_name = "A.csv")]
+        out: Option<PathBuf>,
+        /// Skip the batch solve (no `batch_objective` in the summary).
+        #[arg(long)]
+        no_batch: bool,
+        /// Print the summary as JSON too.
         #[arg(long)]
         json: bool,
     },
@@ -133,6 +173,35 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             out,
             err,
         ),
+        Command::Stream {
+            dict,
+            input,
+            window,
+            latency,
+            budget,
+            threshold,
+            delta,
+            out: out_path,
+            no_batch,
+            json,
+        } => {
+            let options = StreamOptions {
+                window,
+                latency,
+                budget,
+                threshold,
+                delta,
+            };
+            cmd_stream(
+                &dict,
+                &input,
+                &options,
+                out_path.as_deref(),
+                no_batch,
+                json,
+                out,
+            )
+        }
         Command::Export { dict, out: path } => {
             let d = Dictionary::load(&dict)?;
             let bytes = d.to_blob().map_err(|e| Error::file(&dict, e))?;
@@ -300,6 +369,110 @@ fn cmd_encode(
                 cert.active,
                 out_path.map_or(String::new(), |p| format!(", written to {}", p.display())),
                 seconds
+            ),
+        )
+    }
+}
+
+fn cmd_stream(
+    dict_path: &Path,
+    input: &Path,
+    options: &StreamOptions,
+    out_path: Option<&Path>,
+    no_batch: bool,
+    json: bool,
+    out: &mut dyn Write,
+) -> Result<()> {
+    let dict = Dictionary::load(dict_path)?;
+    let mut accepted = vec![dict.channels];
+    if let Some(pre) = &dict.preprocessing {
+        accepted.push(pre.raw_channels());
+    }
+    let frames = read_frames(input, &accepted)?;
+    let mut lines = Vec::new();
+    let run = stream_frames(
+        &dict,
+        &frames.values,
+        frames.channels,
+        None,
+        options,
+        |a, event| {
+            if event {
+                lines.push(
+                json!({"event": {"primitive": a.primitive, "onset": a.onset, "strength": a.strength}})
+                    .to_string(),
+            );
+            }
+        },
+    )?;
+    for l in &lines {
+        say(out, l.clone())?;
+    }
+    let values = match &dict.preprocessing {
+        Some(pre) if frames.channels == pre.raw_channels() && frames.channels != dict.channels => {
+            pre.project(&frames.values, dict.channels)
+        }
+        _ => frames.values.clone(),
+    };
+    let l = values.len() / dict.channels;
+    let a = dense_activations(&dict, l, &run.finals);
+    let prims = dict.primitives();
+    let mut yhat = vec![0.0; values.len()];
+    prims.reconstruct(&a, &mut yhat);
+    let objective = stprim_core::model::masked_half_sq_error(&values, &yhat, None, dict.channels);
+    let mut coverage = vec![0.0; l];
+    let violation =
+        stprim_core::solver::max_violation(&prims, &a, f64::from(run.config.delta), &mut coverage);
+    let batch = if no_batch {
+        None
+    } else {
+        Some(
+            encode(&dict, &values, None, f64::from(run.config.delta))?
+                .certificate
+                .objective,
+        )
+    };
+    if let Some(p) = out_path {
+        write_file(p, format_activations(&run.finals).as_bytes())?;
+    }
+    let fps = run.reports.len() as f64 / run.seconds.max(1e-9);
+    let summary = json!({
+        "summary": {
+            "frames": run.reports.len(),
+            "rejected": run.rejected,
+            "missing": run.missing,
+            "window": run.window,
+            "latency": run.config.latency,
+            "budget": run.config.budget,
+            "threshold": run.config.threshold,
+            "delta": run.config.delta,
+            "finals": run.finals.len(),
+            "events": run.events.len(),
+            "objective": objective,
+            "batch_objective": batch,
+            "ratio": batch.map(|b| objective / b),
+            "max_violation": violation,
+            "frames_per_second": fps,
+            "seconds": run.seconds,
+        }
+    });
+    if json {
+        say(out, summary.to_string())
+    } else {
+        say(
+            out,
+            format!(
+                "streamed {} frames ({} rejected, {} missing; window {}, latency {}, budget {}) at {fps:.0} frames/s\n\
+                 {} final activations, {} events; objective {objective:.6e}{}",
+                run.reports.len(),
+                run.rejected,
+                run.missing,
+                run.window,
+                run.config.latency,
+                run.config.budget,
+                run.finals.len(),
+                run.events.len(),
+                batch.map_or(String::new(), |b| format!(", batch optimum {b:.6e}, ratio {:.4}", objective / b))
             ),
         )
     }

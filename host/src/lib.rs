@@ -1,12 +1,13 @@
 //! `stprim`, the host side: dictionary formats, CSV input and output, batch
-//! encoding with the exact solver of `stprim-core`, synthetic ground truth,
-//! and the `stprim` command line.
+//! encoding with the exact solver of `stprim-core`, streaming through its
+//! streaming encoder, synthetic ground truth, and the `stprim` command line.
 
 pub mod cli;
 pub mod csv;
 pub mod dictionary;
 pub mod encode;
 pub mod error;
+pub mod stream;
 pub mod synth;
 
 pub use dictionary::Dictionary;

@@ -236,15 +236,32 @@ fn every_corruption_has_its_own_error() {
             capacity: 2
         }
     );
-    let mut f = Fixed::<3, 4, 16, 5>::new();
+    let mut f = Fixed::<3, 4, 16, 3>::new();
     assert_eq!(
         f.load(&good).unwrap_err(),
         BlobError::OverCapacity {
             what: Dimension::RawChannels,
             value: 4,
-            capacity: 5
+            capacity: 3
         }
     );
+    // Capacities larger than the blob's dimensions are fine.
+    let mut f = Fixed::<8, 6, 32, 10>::new();
+    f.load(&good).unwrap();
+    assert_eq!(f.channels(), 3);
+    assert_eq!(f.raw_channels(), 4);
+    let host = sample(7, true);
+    for p in 0..3 {
+        for q in 0..host.lengths[p] {
+            let expect: Vec<f32> = host
+                .primitives()
+                .column(p, q)
+                .iter()
+                .map(|&v| v as f32)
+                .collect();
+            assert_eq!(f.primitives().column(p, q), &expect[..]);
+        }
+    }
     // A failed load leaves the dictionary as it was.
     let mut f = Fixed::<3, 4, 16, 4>::new();
     f.load(&good).unwrap();

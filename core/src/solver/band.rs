@@ -8,7 +8,7 @@ use crate::real::Real;
 /// In-place Cholesky factorisation `K = LLᵀ` of a symmetric band matrix in
 /// row-major lower band storage (half-bandwidth `b`); `false` on a
 /// nonpositive pivot.
-pub(super) fn cholesky_band<T: Real>(a: &mut [T], n: usize, b: usize) -> bool {
+pub(crate) fn cholesky_band<T: Real>(a: &mut [T], n: usize, b: usize) -> bool {
     let w = b + 1;
     for i in 0..n {
         let j0 = i.saturating_sub(b);
@@ -32,7 +32,7 @@ pub(super) fn cholesky_band<T: Real>(a: &mut [T], n: usize, b: usize) -> bool {
 }
 
 /// Solves `LLᵀ x = r` in place with a factor from [`cholesky_band`].
-pub(super) fn band_solve<T: Real>(l: &[T], n: usize, b: usize, r: &mut [T]) {
+pub(crate) fn band_solve<T: Real>(l: &[T], n: usize, b: usize, r: &mut [T]) {
     let w = b + 1;
     for i in 0..n {
         let j0 = i.saturating_sub(b);
@@ -54,7 +54,7 @@ pub(super) fn band_solve<T: Real>(l: &[T], n: usize, b: usize, r: &mut [T]) {
 /// In-place `LDLᵀ` factorisation of a symmetric quasi-definite band matrix
 /// (row-major lower band storage, half-bandwidth `b`); `D` goes on the
 /// diagonal. `false` on a zero or non-finite pivot.
-pub(super) fn ldl_band<T: Real>(a: &mut [T], n: usize, b: usize) -> bool {
+pub(crate) fn ldl_band<T: Real>(a: &mut [T], n: usize, b: usize) -> bool {
     let w = b + 1;
     for i in 0..n {
         let j0 = i.saturating_sub(b);
@@ -80,7 +80,7 @@ pub(super) fn ldl_band<T: Real>(a: &mut [T], n: usize, b: usize) -> bool {
 }
 
 /// Solves `LDLᵀ x = r` in place with a factor from [`ldl_band`].
-pub(super) fn ldl_solve<T: Real>(l: &[T], n: usize, b: usize, r: &mut [T]) {
+pub(crate) fn ldl_solve<T: Real>(l: &[T], n: usize, b: usize, r: &mut [T]) {
     let w = b + 1;
     for i in 0..n {
         let j0 = i.saturating_sub(b);

@@ -751,11 +751,12 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             // coordinate descent, which only lowers the objective and puts
             // activations exactly on their bounds, then the active-set
             // polish from there.
-            let mut state = DescentState {
-                residual: &mut *self.frames_buf,
-                coverage: &mut *self.slack,
-            };
-            state.reset(self.problem, self.x);
+            let mut state = DescentState::new(
+                self.problem,
+                self.x,
+                &mut *self.frames_buf,
+                &mut *self.slack,
+            );
             for _ in 0..POLISH_SWEEPS {
                 let decrease = descent::sweep(self.problem, self.x, &mut state);
                 if decrease <= tol * objective * T::of(1e-3) || decrease.is_nan() {

@@ -22,7 +22,7 @@
 
 use crate::model::{masked_half_sq_error, Primitives};
 
-mod band;
+pub(crate) mod band;
 mod ipm;
 
 use crate::real::Real;

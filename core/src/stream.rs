@@ -1,0 +1,987 @@
+//! The streaming encoder (SPEC §8): frames arrive one at a time, activations
+//! come out at a fixed latency, with fixed memory and bounded work per frame.
+//!
+//! # What it keeps
+//!
+//! For the current frame `t` and latency `Λ`, the *live* activations are
+//! `a_p(s)` for onsets `t − Λ ≤ s ≤ t`; older ones are final. The encoder
+//! keeps, in ring buffers of `N` slots:
+//!
+//! - the residual `ŷ_τ − y_τ` of the frames the live activations cover,
+//! - the coverage `c_τ` of those frames, including the future frames up to
+//!   `t + Q − 1` that live activations already cover (so that what is
+//!   emitted stays feasible: the constraint holds at every frame),
+//! - the activations, and an estimate `g̃` of the gradient of each live one.
+//!
+//! The rings need `N ≥ Λ + max Q_p`. The dictionary is borrowed on every
+//! call (it is immutable and may serve several encoders); the encoder keeps
+//! only what it derives from it once, the cross-Gram table
+//! `G_{pp'}(d) = Σ_q <w_{p,q}, w_{p',q−d}>`, and the dictionary's CRC to
+//! refuse a different one.
+//!
+//! # Per frame
+//!
+//! 1. The activations with onset `t − Λ − 1` become final and are emitted
+//!    (the nonzero ones; an *event* when the strength reaches the threshold).
+//! 2. New activations `a_p(t) = 0` enter, with `g̃` from the Gram table.
+//! 3. The frame's residual `ŷ_t − y_t` is formed and its data term is taken
+//!    out of `g̃` of every live activation covering it.
+//! 4. Up to `budget` coordinate steps: the live activation whose projected
+//!    `g̃` is largest (Gauss–Southwell) gets an exact, feasible step
+//!    ([`descent::coordinate_step`](crate::descent::coordinate_step), the
+//!    same step the batch solver polishes with), then `g̃` of every
+//!    activation overlapping it moves by `change · G`.
+//!
+//! `g̃` counts the future frames of a support as if their data were zero;
+//! it only chooses *which* activation to move. Every step itself uses the
+//! exact gradient of the objective over the frames seen so far, and never
+//! leaves the feasible set, so the objective of the frames seen so far
+//! never increases during the optimisation of a frame.
+//!
+//! # Work per frame
+//!
+//! With `Q = max Q_p`, `D` channels, `P` primitives, latency `Λ` and budget
+//! `K`, at most
+//!
+//! ```text
+//! 2·P·Q·D                (reconstruct the new frame; its data term in g̃)
+//! + P·ΣQ_p               (g̃ of the new activations)
+//! + K · (P·(Λ+1) + 2·Q·D + 2·Q + P·(2Q−1))   (select, step, update g̃)
+//! ```
+//!
+//! multiply-adds and comparisons, independent of the stream's length. The
+//! floor of any exact encoder is `P·Q·D`: a new frame touches that many
+//! shifted-primitive entries.
+//!
+//! # Bad input
+//!
+//! A frame of the wrong length, with a NaN or infinity, or with an index not
+//! after the previous one is rejected and counted, and leaves the state
+//! untouched. A gap in the indices marks the skipped frames missing (they
+//! leave the data term, as a mask does in the batch problem). Nothing here
+//! allocates or panics.
+
+use crate::descent::{coordinate_step, FrameState};
+use crate::dictionary::{Dictionary, ProjectError};
+use crate::model::{dot, Primitives};
+use crate::solver::band::{band_solve, cholesky_band};
+
+/// Run-time settings of a [`StreamEncoder`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct StreamConfig {
+    /// Latency `Λ` in frames: an activation is final once its onset is more
+    /// than `Λ` frames old. Needs `Λ + max Q_p ≤ N`.
+    pub latency: usize,
+    /// Coordinate steps per frame.
+    pub budget: usize,
+    /// Active-set Newton iterations per frame (before the coordinate steps).
+    pub newton: usize,
+    /// Final activations at least this strong are events.
+    pub threshold: f32,
+    /// Coverage bound δ.
+    pub delta: f32,
+}
+
+impl StreamConfig {
+    /// Defaults for a dictionary and a window of `window` frames: the
+    /// longest latency the window allows, `Λ = window − max Q_p` (an
+    /// activation is optimised once its support has been seen whole, until
+    /// it is final), the default budgets, threshold 0.5, the dictionary's δ.
+    pub fn for_dictionary<const D: usize, const P: usize, const Q: usize, const M: usize>(
+        dict: &Dictionary<D, P, Q, M>,
+        window: usize,
+    ) -> Self {
+        StreamConfig {
+            latency: window.saturating_sub(dict.primitives().max_length()),
+            budget: DEFAULT_BUDGET,
+            newton: DEFAULT_NEWTON,
+            threshold: 0.5,
+            delta: dict.delta(),
+        }
+    }
+}
+
+/// Coordinate steps per frame by default (the Newton iterations count in).
+pub const DEFAULT_BUDGET: usize = 32;
+
+/// Active-set Newton iterations per frame by default.
+pub const DEFAULT_NEWTON: usize = 2;
+
+/// Most free activations one Newton iteration works on.
+pub const FREE_MAX: usize = 24;
+
+/// Ridge added to the Gram matrix of the free set, relative to its largest
+/// diagonal entry: shifts a frame apart are nearly collinear.
+const NEWTON_RIDGE: f32 = 1e-5;
+
+/// Exact coordinate sweeps over the live activations when a stream ends.
+pub const FLUSH_SWEEPS: usize = 50;
+
+/// Why the encoder refused a configuration or a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum StreamError {
+    /// `Λ + max Q_p` exceeds the window capacity `N`.
+    LatencyTooLong {
+        /// Largest latency the window allows.
+        max: usize,
+    },
+    /// δ or the threshold is not a finite number (or δ < 0).
+    BadConfig,
+    /// The dictionary has no primitives.
+    EmptyDictionary,
+    /// A frame does not have one value per channel.
+    WrongLength {
+        /// Values expected.
+        expected: usize,
+        /// Values given.
+        actual: usize,
+    },
+    /// A frame value is NaN or infinite.
+    NonFinite {
+        /// Channel of the first such value.
+        channel: usize,
+    },
+    /// A frame index not after the previous one.
+    OutOfOrder {
+        /// Index of the previous frame.
+        previous: i64,
+        /// Index given.
+        index: i64,
+    },
+    /// The dictionary passed is not the one the encoder was built for.
+    DictionaryMismatch,
+    /// A raw frame could not be projected.
+    Project(ProjectError),
+}
+
+/// A final activation: `ŷ_t += strength · w_{primitive, t − onset}`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct FinalActivation {
+    /// Primitive index.
+    pub primitive: usize,
+    /// Onset frame index `s`.
+    pub onset: i64,
+    /// Strength `a_p(s)` (nonzero).
+    pub strength: f32,
+    /// `strength ≥ threshold`.
+    pub event: bool,
+}
+
+/// What one frame did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct FrameReport {
+    /// Index of the frame.
+    pub index: i64,
+    /// `||ŷ_t − y_t||` after this frame's steps (novelty).
+    pub residual_norm: f32,
+    /// Coordinate steps taken.
+    pub steps: usize,
+    /// Nonzero activations that became final.
+    pub finals: usize,
+    /// Of those, events.
+    pub events: usize,
+}
+
+/// Counters over the encoder's life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Counters {
+    /// Frames accepted.
+    pub frames: u64,
+    /// Frames rejected (wrong length, not finite, out of order).
+    pub rejected: u64,
+    /// Frames marked missing because their indices were skipped.
+    pub missing: u64,
+}
+
+/// The encoder state: capacity `D` channels, `P` primitives of up to `Q`
+/// frames, a window of `N` frames.
+///
+/// # Examples
+/// ```
+/// use stprim_core::blob::write;
+/// use stprim_core::dictionary::Dictionary;
+/// use stprim_core::model::Primitives;
+/// use stprim_core::stream::{StreamConfig, StreamEncoder};
+/// // One primitive of 3 frames over 1 channel; the stream contains it twice.
+/// let w = [1.0f32, 2.0, 1.0];
+/// let prims = Primitives::new(1, &[3], &w, 3).unwrap();
+/// let mut blob = [0u8; 64];
+/// let n = write(&prims, None, 1.0, 1.0, &mut blob).unwrap();
+/// let mut dict = Dictionary::<1, 1, 4, 0>::new();
+/// dict.load(&blob[..n]).unwrap();
+/// let mut enc = StreamEncoder::<1, 1, 4, 8>::new(&dict, StreamConfig::for_dictionary(&dict, 8)).unwrap();
+/// let mut finals = Vec::new();
+/// for (t, y) in [0.0f32, 1.0, 2.0, 1.0, 0.0, 1.0, 2.0, 1.0, 0.0].iter().enumerate() {
+///     enc.push(&dict, t as i64, &[*y], |a| finals.push(a)).unwrap();
+/// }
+/// enc.flush(&dict, |a| finals.push(a));
+/// let onsets: Vec<i64> = finals.iter().filter(|a| a.event).map(|a| a.onset).collect();
+/// assert_eq!(onsets, [1, 5]);
+/// ```
+#[derive(Debug, Clone)]
+pub struct StreamEncoder<const D: usize, const P: usize, const Q: usize, const N: usize> {
+    config: StreamConfig,
+    crc: u32,
+    // gram[p][p'][0][d] = G_{pp'}(d), gram[p][p'][1][d] = G_{pp'}(−d).
+    gram: [[[[f32; Q]; 2]; P]; P],
+    residual: [[f32; D]; N],
+    coverage: [f32; N],
+    observed: [bool; N],
+    activations: [[f32; N]; P],
+    estimate: [[f32; N]; P],
+    bias: [[f32; N]; P],
+    blocked: [[bool; N]; P],
+    started: bool,
+    first: i64,
+    now: i64,
+    counters: Counters,
+}
+
+/// The ring buffers seen as frames, for the shared coordinate step.
+struct Ring<'e, const D: usize, const N: usize> {
+    residual: &'e mut [[f32; D]; N],
+    coverage: &'e mut [f32; N],
+    observed: &'e [bool; N],
+    channels: usize,
+    first: i64,
+    now: i64,
+    // The stream has ended: no frame after `now` exists.
+    ended: bool,
+}
+
+#[inline]
+fn slot<const N: usize>(index: i64) -> usize {
+    index.rem_euclid(N as i64) as usize
+}
+
+impl<const D: usize, const N: usize> FrameState<f32> for Ring<'_, D, N> {
+    fn observed(&self, t: isize) -> bool {
+        let t = t as i64;
+        t >= self.first && t <= self.now && self.observed[slot::<N>(t)]
+    }
+
+    fn constrained(&self, t: isize) -> bool {
+        t as i64 >= self.first && (!self.ended || t as i64 <= self.now)
+    }
+
+    fn predicted(&self, t: isize) -> bool {
+        !self.ended && t as i64 > self.now
+    }
+
+    fn residual_mut(&mut self, t: isize) -> &mut [f32] {
+        &mut self.residual[slot::<N>(t as i64)][..self.channels]
+    }
+
+    fn coverage_mut(&mut self, t: isize) -> &mut f32 {
+        &mut self.coverage[slot::<N>(t as i64)]
+    }
+}
+
+impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncoder<D, P, Q, N> {
+    /// A fresh encoder for `dict`; fails if the configuration does not fit
+    /// the window.
+    pub fn new<const M: usize>(
+        dict: &Dictionary<D, P, Q, M>,
+        config: StreamConfig,
+    ) -> Result<Self, StreamError> {
+        let prims = dict.primitives();
+        if prims.count() == 0 {
+            return Err(StreamError::EmptyDictionary);
+        }
+        let qmax = prims.max_length();
+        if config.latency + qmax > N {
+            return Err(StreamError::LatencyTooLong {
+                max: N.saturating_sub(qmax),
+            });
+        }
+        if !(config.delta.is_finite() && config.delta >= 0.0 && config.threshold.is_finite()) {
+            return Err(StreamError::BadConfig);
+        }
+        let mut enc = StreamEncoder {
+            config,
+            crc: dict.crc(),
+            gram: [[[[0.0; Q]; 2]; P]; P],
+            residual: [[0.0; D]; N],
+            coverage: [0.0; N],
+            observed: [false; N],
+            activations: [[0.0; N]; P],
+            estimate: [[0.0; N]; P],
+            bias: [[0.0; N]; P],
+            blocked: [[false; N]; P],
+            started: false,
+            first: 0,
+            now: 0,
+            counters: Counters::default(),
+        };
+        for p in 0..prims.count() {
+            for pp in 0..prims.count() {
+                for d in -(prims.length(pp) as isize - 1)..prims.length(p) as isize {
+                    let q0 = d.max(0) as usize;
+                    let q1 = prims
+                        .length(p)
+                        .min((prims.length(pp) as isize + d) as usize);
+                    let mut g = 0.0;
+                    for q in q0..q1 {
+                        g += dot(
+                            prims.column(p, q),
+                            prims.column(pp, (q as isize - d) as usize),
+                        );
+                    }
+                    *enc.gram_mut(p, pp, d) = g;
+                }
+            }
+        }
+        Ok(enc)
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &StreamConfig {
+        &self.config
+    }
+
+    /// Counters of accepted, rejected and missing frames.
+    pub fn counters(&self) -> Counters {
+        self.counters
+    }
+
+    /// Index of the last frame accepted, if any.
+    pub fn last_index(&self) -> Option<i64> {
+        self.started.then_some(self.now)
+    }
+
+    fn gram(&self, p: usize, pp: usize, d: isize) -> f32 {
+        let half = usize::from(d < 0);
+        self.gram[p][pp][half][d.unsigned_abs()]
+    }
+
+    fn gram_mut(&mut self, p: usize, pp: usize, d: isize) -> &mut f32 {
+        let half = usize::from(d < 0);
+        &mut self.gram[p][pp][half][d.unsigned_abs()]
+    }
+
+    /// Encodes a raw frame (`M` values) through the dictionary's stored
+    /// projection, then as [`push`](Self::push).
+    pub fn push_raw<const M: usize>(
+        &mut self,
+        dict: &Dictionary<D, P, Q, M>,
+        index: i64,
+        raw: &[f32],
+        emit: impl FnMut(FinalActivation),
+    ) -> Result<FrameReport, StreamError> {
+        let mut frame = [0.0f32; D];
+        if let Err(e) = dict.project(raw, &mut frame) {
+            self.counters.rejected += 1;
+            return Err(StreamError::Project(e));
+        }
+        self.push(dict, index, &frame[..dict.channels()], emit)
+    }
+
+    /// Encodes frame `index` (`D` values); `emit` receives the activations
+    /// that became final.
+    pub fn push<const M: usize>(
+        &mut self,
+        dict: &Dictionary<D, P, Q, M>,
+        index: i64,
+        frame: &[f32],
+        mut emit: impl FnMut(FinalActivation),
+    ) -> Result<FrameReport, StreamError> {
+        if dict.crc() != self.crc {
+            self.counters.rejected += 1;
+            return Err(StreamError::DictionaryMismatch);
+        }
+        let prims = dict.primitives();
+        let d = prims.channels();
+        if frame.len() != d {
+            self.counters.rejected += 1;
+            return Err(StreamError::WrongLength {
+                expected: d,
+                actual: frame.len(),
+            });
+        }
+        if let Some(channel) = frame.iter().position(|v| !v.is_finite()) {
+            self.counters.rejected += 1;
+            return Err(StreamError::NonFinite { channel });
+        }
+        if self.started && index <= self.now {
+            self.counters.rejected += 1;
+            return Err(StreamError::OutOfOrder {
+                previous: self.now,
+                index,
+            });
+        }
+        let mut report = FrameReport {
+            index,
+            residual_norm: 0.0,
+            steps: 0,
+            finals: 0,
+            events: 0,
+        };
+        let mut counted = |a: FinalActivation, r: &mut FrameReport| {
+            r.finals += 1;
+            r.events += usize::from(a.event);
+            emit(a);
+        };
+        if !self.started {
+            self.start(index);
+        } else {
+            let gap = index - self.now - 1;
+            // After N + Q missing frames nothing live remains: skip ahead.
+            let span = (N + Q) as i64;
+            let replay = gap.min(span);
+            for _ in 0..replay {
+                let t = self.now + 1;
+                self.advance(&prims, t, None, &mut |a| counted(a, &mut report));
+            }
+            self.counters.missing += gap.max(0) as u64;
+            if gap > span {
+                self.now = index - 1;
+                self.clear_rings();
+            }
+        }
+        self.advance(&prims, index, Some(frame), &mut |a| counted(a, &mut report));
+        report.steps = self.optimize(&prims);
+        let r = &self.residual[slot::<N>(index)][..d];
+        report.residual_norm = libm::sqrtf(dot(r, r));
+        self.counters.frames += 1;
+        Ok(report)
+    }
+
+    /// Emits every live activation as final and resets the encoder for a new
+    /// stream (the counters are kept).
+    pub fn flush<const M: usize>(
+        &mut self,
+        dict: &Dictionary<D, P, Q, M>,
+        mut emit: impl FnMut(FinalActivation),
+    ) {
+        if !self.started || dict.crc() != self.crc {
+            return;
+        }
+        let prims = dict.primitives();
+        let oldest = self.now - self.config.latency as i64;
+        // The sequence is complete: the activations still live (their
+        // supports partly seen, some never optimised) get exact coordinate
+        // sweeps against the frames that exist, with no future to wait for.
+        for _ in 0..FLUSH_SWEEPS {
+            let mut decrease = 0.0f32;
+            let mut total = 0.0f32;
+            for p in 0..prims.count() {
+                for s in oldest.max(self.first - prims.length(p) as i64 + 1)..=self.now {
+                    let k = slot::<N>(s);
+                    let mut ring = Ring {
+                        residual: &mut self.residual,
+                        coverage: &mut self.coverage,
+                        observed: &self.observed,
+                        channels: prims.channels(),
+                        first: self.first,
+                        now: self.now,
+                        ended: true,
+                    };
+                    let mut a = self.activations[p][k];
+                    let step = coordinate_step(
+                        &prims,
+                        self.config.delta,
+                        &mut ring,
+                        p,
+                        s as isize,
+                        &mut a,
+                    );
+                    self.activations[p][k] = a;
+                    decrease += step.decrease;
+                }
+            }
+            for t in oldest.max(self.first)..=self.now {
+                let r = &self.residual[slot::<N>(t)][..prims.channels()];
+                total += 0.5 * dot(r, r);
+            }
+            if decrease <= 1e-6 * total {
+                break;
+            }
+        }
+        for s in oldest..=self.now {
+            self.finalize(&prims, s, &mut emit);
+        }
+        self.started = false;
+    }
+
+    fn start(&mut self, index: i64) {
+        self.started = true;
+        self.first = index;
+        self.now = index - 1;
+        self.clear_rings();
+    }
+
+    fn clear_rings(&mut self) {
+        self.residual = [[0.0; D]; N];
+        self.coverage = [0.0; N];
+        self.observed = [false; N];
+        self.activations = [[0.0; N]; P];
+        self.estimate = [[0.0; N]; P];
+        self.bias = [[0.0; N]; P];
+        self.blocked = [[false; N]; P];
+    }
+
+    fn is_onset(&self, prims: &Primitives<'_, f32>, p: usize, s: i64) -> bool {
+        s > self.first - prims.length(p) as i64 && s <= self.now
+    }
+
+    fn finalize(
+        &mut self,
+        prims: &Primitives<'_, f32>,
+        s: i64,
+        emit: &mut impl FnMut(FinalActivation),
+    ) {
+        for p in 0..prims.count() {
+            if !self.is_onset(prims, p, s) {
+                continue;
+            }
+            let a = self.activations[p][slot::<N>(s)];
+            if a != 0.0 {
+                emit(FinalActivation {
+                    primitive: p,
+                    onset: s,
+                    strength: a,
+                    event: a >= self.config.threshold,
+                });
+            }
+        }
+    }
+
+    /// Moves the window to frame `t` (observed if `frame` is given).
+    fn advance(
+        &mut self,
+        prims: &Primitives<'_, f32>,
+        t: i64,
+        frame: Option<&[f32]>,
+        emit: &mut impl FnMut(FinalActivation),
+    ) {
+        self.now = t;
+        let latency = self.config.latency as i64;
+        let qmax = prims.max_length() as i64;
+        // Final: onset t − Λ − 1.
+        self.finalize(prims, t - latency - 1, emit);
+        // A new future frame enters the coverage horizon; no activation but
+        // the new ones covers it yet.
+        self.coverage[slot::<N>(t + qmax - 1)] = 0.0;
+        // New activations at onset t, with g̃ from the overlapping ones.
+        for p in 0..prims.count() {
+            let k = slot::<N>(t);
+            self.activations[p][k] = 0.0;
+            self.blocked[p].iter_mut().for_each(|b| *b = false);
+            let mut g = 0.0;
+            for pp in 0..prims.count() {
+                let lo =
+                    (t - prims.length(pp) as i64 + 1).max(self.first - prims.length(pp) as i64 + 1);
+                for s in lo..t {
+                    let a = self.activations[pp][slot::<N>(s)];
+                    if a != 0.0 {
+                        g += a * self.gram(p, pp, (s - t) as isize);
+                    }
+                }
+            }
+            self.estimate[p][k] = g;
+            // Nothing of its support is seen yet: its gradient is 0, and
+            // all of g̃ is the (future) bias.
+            self.bias[p][k] = g;
+        }
+        // The frame itself.
+        let d = prims.channels();
+        let k = slot::<N>(t);
+        let mut yhat = [0.0f32; D];
+        for p in 0..prims.count() {
+            for q in 0..prims.length(p) {
+                let a = self.activations[p][slot::<N>(t - q as i64)];
+                if a != 0.0 && self.is_onset(prims, p, t - q as i64) {
+                    for (y, &w) in yhat[..d].iter_mut().zip(prims.column(p, q)) {
+                        *y += a * w;
+                    }
+                }
+            }
+        }
+        let observed = frame.is_some();
+        self.observed[k] = observed;
+        match frame {
+            Some(y) => {
+                for ((r, &yh), &yv) in self.residual[k][..d].iter_mut().zip(&yhat[..d]).zip(y) {
+                    *r = yh - yv;
+                }
+            }
+            None => self.residual[k][..d].iter_mut().for_each(|r| *r = 0.0),
+        }
+        // Its data term leaves g̃ of the live activations covering it: −y for
+        // an observed frame, −ŷ for a missing one (it leaves the objective).
+        let data: &[f32] = match frame {
+            Some(y) => y,
+            None => &yhat[..d],
+        };
+        for p in 0..prims.count() {
+            for q in 0..prims.length(p) {
+                let s = t - q as i64;
+                if s < t - latency || !self.is_onset(prims, p, s) {
+                    continue;
+                }
+                let k = slot::<N>(s);
+                let w = prims.column(p, q);
+                self.estimate[p][k] -= dot(w, data);
+                self.bias[p][k] -= dot(w, &yhat[..d]);
+            }
+        }
+    }
+
+    /// Up to `budget` Gauss–Southwell–Lipschitz coordinate steps on the
+    /// settled live activations (those whose support has been seen whole);
+    /// returns how many were taken.
+    fn optimize(&mut self, prims: &Primitives<'_, f32>) -> usize {
+        let latency = self.config.latency as i64;
+        let oldest = self.now - latency;
+        let mut steps = self.newton(prims);
+        while steps < self.config.budget {
+            let mut best = 0.0f32;
+            let mut pick = None;
+            for p in 0..prims.count() {
+                let settled = self.now - prims.length(p) as i64 + 1;
+                for s in oldest.max(self.first - prims.length(p) as i64 + 1)..=settled {
+                    let k = slot::<N>(s);
+                    if self.blocked[p][k] {
+                        continue;
+                    }
+                    let a = self.activations[p][k];
+                    let g = self.estimate[p][k];
+                    let projected = if a <= 0.0 {
+                        (-g).max(0.0)
+                    } else if a >= 1.0 {
+                        g.max(0.0)
+                    } else {
+                        libm::fabsf(g)
+                    };
+                    let score = projected * projected / self.gram(p, p, 0);
+                    if score > best {
+                        best = score;
+                        pick = Some((p, s));
+                    }
+                }
+            }
+            let Some((p, s)) = pick else {
+                break;
+            };
+            steps += 1;
+            let k = slot::<N>(s);
+            let mut ring = Ring {
+                residual: &mut self.residual,
+                coverage: &mut self.coverage,
+                observed: &self.observed,
+                channels: prims.channels(),
+                first: self.first,
+                now: self.now,
+                ended: false,
+            };
+            let mut a = self.activations[p][k];
+            let step = coordinate_step(prims, self.config.delta, &mut ring, p, s as isize, &mut a);
+            self.activations[p][k] = a;
+            if step.change == 0.0 {
+                self.blocked[p][k] = true;
+                continue;
+            }
+            self.update_estimates(prims, p, s, step.change, oldest);
+        }
+        steps
+    }
+
+    /// Active-set Newton iterations on the settled live activations: the
+    /// free ones (strictly inside the box) plus the best entering one
+    /// (Gauss–Southwell–Lipschitz), solved jointly with their Gram matrix,
+    /// which for settled supports is the exact Hessian. The step goes as far
+    /// as the box and coverage constraints allow. Returns the iterations.
+    fn newton(&mut self, prims: &Primitives<'_, f32>) -> usize {
+        let oldest = self.now - self.config.latency as i64;
+        let mut iterations = 0;
+        while iterations < self.config.newton {
+            // The entering activation first, then the free ones, those near
+            // it first (they are the ones it trades off against) while room
+            // lasts.
+            let mut best = 0.0f32;
+            let mut enter = None;
+            for p in 0..prims.count() {
+                let settled = self.now - prims.length(p) as i64 + 1;
+                for s in oldest.max(self.first - prims.length(p) as i64 + 1)..=settled {
+                    let k = slot::<N>(s);
+                    let a = self.activations[p][k];
+                    if a > 0.0 && a < 1.0 {
+                        continue;
+                    }
+                    let g = self.estimate[p][k];
+                    let projected = if a <= 0.0 { -g } else { g };
+                    if projected > 0.0 {
+                        let score = projected * projected / self.gram(p, p, 0);
+                        if score > best {
+                            best = score;
+                            enter = Some((p, s));
+                        }
+                    }
+                }
+            }
+            let mut free = [(0usize, 0i64); FREE_MAX];
+            let mut count = 0;
+            if let Some(e) = enter {
+                free[0] = e;
+                count = 1;
+            }
+            let qmax = prims.max_length() as i64;
+            for pass in 0..2 {
+                for p in 0..prims.count() {
+                    let settled = self.now - prims.length(p) as i64 + 1;
+                    for s in oldest.max(self.first - prims.length(p) as i64 + 1)..=settled {
+                        let a = self.activations[p][slot::<N>(s)];
+                        if !(a > 0.0 && a < 1.0) || count == FREE_MAX {
+                            continue;
+                        }
+                        let near = enter.is_none_or(|(_, se)| (s - se).abs() < qmax);
+                        if near == (pass == 0) {
+                            free[count] = (p, s);
+                            count += 1;
+                        }
+                    }
+                }
+            }
+            if count == 0 {
+                break;
+            }
+            iterations += 1;
+            let mut h = [[0.0f32; FREE_MAX]; FREE_MAX];
+            let mut step = [0.0f32; FREE_MAX];
+            let mut scale = 0.0f32;
+            for i in 0..count {
+                let (pi, si) = free[i];
+                for j in 0..=i {
+                    let (pj, sj) = free[j];
+                    let lag = sj - si;
+                    let overlap = lag > -(prims.length(pj) as i64) && lag < prims.length(pi) as i64;
+                    let v = if overlap {
+                        self.gram(pi, pj, lag as isize)
+                    } else {
+                        0.0
+                    };
+                    h[i][j] = v;
+                    h[j][i] = v;
+                }
+                scale = scale.max(h[i][i]);
+                step[i] = -self.estimate[pi][slot::<N>(si)];
+            }
+            for (i, row) in h[..count].iter_mut().enumerate() {
+                row[i] += NEWTON_RIDGE * scale;
+            }
+            let horizon = self.now + prims.max_length() as i64 - 1;
+            // Solve; an activation on a bound whose direction points out of
+            // the box is held there and the rest solved again.
+            let mut held = [false; FREE_MAX];
+            let mut solved = false;
+            for _ in 0..count {
+                // Dense is band storage with full bandwidth: the batch
+                // solver's factorisation serves.
+                let mut m = [0.0f32; FREE_MAX * FREE_MAX];
+                let b = count - 1;
+                for i in 0..count {
+                    for j in 0..=i {
+                        m[i * count + j + b - i] = if held[i] || held[j] {
+                            f32::from(u8::from(i == j))
+                        } else {
+                            h[i][j]
+                        };
+                    }
+                    let (p, s) = free[i];
+                    step[i] = if held[i] {
+                        0.0
+                    } else {
+                        -self.estimate[p][slot::<N>(s)]
+                    };
+                }
+                let m = &mut m[..count * count];
+                if !cholesky_band(m, count, b) {
+                    break;
+                }
+                band_solve(m, count, b, &mut step[..count]);
+                let mut again = false;
+                for (i, &(p, s)) in free[..count].iter().enumerate() {
+                    let a = self.activations[p][slot::<N>(s)];
+                    if !held[i] && ((a <= 0.0 && step[i] < 0.0) || (a >= 1.0 && step[i] > 0.0)) {
+                        held[i] = true;
+                        again = true;
+                    }
+                }
+                if !again {
+                    solved = true;
+                    break;
+                }
+            }
+            if !solved {
+                break;
+            }
+            let mut alpha = 1.0f32;
+            for (j, &(p, s)) in free[..count].iter().enumerate() {
+                let a = self.activations[p][slot::<N>(s)];
+                let dj = step[j];
+                if dj < 0.0 {
+                    alpha = alpha.min(a / -dj);
+                } else if dj > 0.0 {
+                    alpha = alpha.min((1.0 - a) / dj);
+                }
+            }
+            let mut change = [0.0f32; N];
+            for (j, &(p, s)) in free[..count].iter().enumerate() {
+                for q in 0..prims.length(p) {
+                    let t = s + q as i64;
+                    if t >= self.first && t <= horizon {
+                        change[slot::<N>(t)] += step[j];
+                    }
+                }
+            }
+            for t in oldest.max(self.first)..=horizon {
+                let k = slot::<N>(t);
+                if change[k] > 0.0 {
+                    let room = (self.config.delta - self.coverage[k]).max(0.0);
+                    alpha = alpha.min(room / change[k]);
+                }
+            }
+            if alpha <= 0.0 || alpha.is_nan() {
+                break;
+            }
+            for (j, &(p, s)) in free[..count].iter().enumerate() {
+                let k = slot::<N>(s);
+                let target = (self.activations[p][k] + alpha * step[j]).clamp(0.0, 1.0);
+                let delta_a = target - self.activations[p][k];
+                if delta_a != 0.0 {
+                    self.move_activation(prims, p, s, delta_a, oldest);
+                }
+            }
+        }
+        iterations
+    }
+
+    /// `a_p(s) += change`, keeping the residual, coverage and estimates of
+    /// the window consistent.
+    fn move_activation(
+        &mut self,
+        prims: &Primitives<'_, f32>,
+        p: usize,
+        s: i64,
+        change: f32,
+        oldest: i64,
+    ) {
+        let k = slot::<N>(s);
+        self.activations[p][k] += change;
+        let d = prims.channels();
+        for q in 0..prims.length(p) {
+            let t = s + q as i64;
+            if t < self.first {
+                continue;
+            }
+            let kt = slot::<N>(t);
+            if t <= self.now && self.observed[kt] {
+                for (r, &w) in self.residual[kt][..d].iter_mut().zip(prims.column(p, q)) {
+                    *r += change * w;
+                }
+            }
+            self.coverage[kt] += change;
+        }
+        self.update_estimates(prims, p, s, change, oldest);
+    }
+
+    /// After `a_p(s)` moved by `change`: `g̃ += change · G` for every live
+    /// activation overlapping it.
+    fn update_estimates(
+        &mut self,
+        prims: &Primitives<'_, f32>,
+        p: usize,
+        s: i64,
+        change: f32,
+        oldest: i64,
+    ) {
+        for pp in 0..prims.count() {
+            let lo = (s - prims.length(pp) as i64 + 1)
+                .max(oldest)
+                .max(self.first - prims.length(pp) as i64 + 1);
+            let hi = (s + prims.length(p) as i64 - 1).min(self.now);
+            for ss in lo..=hi {
+                let kk = slot::<N>(ss);
+                self.estimate[pp][kk] += change * self.gram(p, pp, (ss - s) as isize);
+                self.blocked[pp][kk] = false;
+            }
+        }
+        // The Gram table counts every frame of an overlap; take back the
+        // frames that are not in the objective: before the stream began, or
+        // missing. (Only near the start of a stream or a gap.)
+        for q in 0..prims.length(p) {
+            let t = s + q as i64;
+            if t > self.now {
+                break;
+            }
+            if t >= self.first && self.observed[slot::<N>(t)] {
+                continue;
+            }
+            let w = prims.column(p, q);
+            for pp in 0..prims.count() {
+                let lo = (t - prims.length(pp) as i64 + 1)
+                    .max(oldest)
+                    .max(self.first - prims.length(pp) as i64 + 1);
+                for ss in lo..=t.min(self.now) {
+                    let ww = prims.column(pp, (t - ss) as usize);
+                    self.estimate[pp][slot::<N>(ss)] -= change * dot(w, ww);
+                }
+            }
+        }
+    }
+
+    /// Largest difference between the selection estimates `g̃` and their
+    /// definition recomputed from scratch (for tests).
+    #[doc(hidden)]
+    pub fn estimate_error<const M: usize>(&self, dict: &Dictionary<D, P, Q, M>) -> f32 {
+        let prims = dict.primitives();
+        let d = prims.channels();
+        let qmax = prims.max_length() as i64;
+        let mut worst = 0.0f32;
+        for p in 0..prims.count() {
+            for s in (self.now - self.config.latency as i64)
+                .max(self.first - prims.length(p) as i64 + 1)..=self.now
+            {
+                let mut g = 0.0f32;
+                for q in 0..prims.length(p) {
+                    let t = s + q as i64;
+                    if t < self.first {
+                        continue;
+                    }
+                    let mut r = [0.0f32; D];
+                    if t <= self.now {
+                        if !self.observed[slot::<N>(t)] {
+                            continue;
+                        }
+                        r[..d].copy_from_slice(&self.residual[slot::<N>(t)][..d]);
+                    } else {
+                        // ŷ of a future frame from the activations covering it.
+                        for pp in 0..prims.count() {
+                            for qq in 0..prims.length(pp) {
+                                let ss = t - qq as i64;
+                                if ss > self.now
+                                    || ss < t - qmax + 1
+                                    || !self.is_onset(&prims, pp, ss)
+                                {
+                                    continue;
+                                }
+                                let a = self.activations[pp][slot::<N>(ss)];
+                                for (rv, &w) in r[..d].iter_mut().zip(prims.column(pp, qq)) {
+                                    *rv += a * w;
+                                }
+                            }
+                        }
+                    }
+                    g += dot(&r[..d], prims.column(p, q));
+                }
+                worst = worst.max(libm::fabsf(g - self.estimate[p][slot::<N>(s)]));
+            }
+        }
+        worst
+    }
+}

@@ -1,0 +1,203 @@
+//! Streaming a recorded sequence through the `stprim-core` streaming
+//! encoder, frame by frame, exactly as a device would.
+//!
+//! The host instantiates the core types once with generous capacities
+//! ([`HostDictionary`], [`HostEncoder`]); a device instantiates them with
+//! its own.
+
+use crate::csv::Activation;
+use crate::dictionary::Dictionary;
+use crate::error::{Error, Result};
+use stprim_core::dictionary::Dictionary as Fixed;
+use stprim_core::stream::{FinalActivation, FrameReport, StreamConfig, StreamEncoder};
+
+/// Channel capacity of the host's streaming encoder.
+pub const MAX_CHANNELS: usize = 16;
+/// Primitive capacity.
+pub const MAX_PRIMITIVES: usize = 8;
+/// Primitive length capacity.
+pub const MAX_LENGTH: usize = 256;
+/// Raw channel capacity (for stored projections).
+pub const MAX_RAW: usize = 64;
+/// Window capacity `N`.
+pub const MAX_WINDOW: usize = 512;
+
+/// The fixed-capacity dictionary the host streams with.
+pub type HostDictionary = Fixed<MAX_CHANNELS, MAX_PRIMITIVES, MAX_LENGTH, MAX_RAW>;
+/// The host's streaming encoder.
+pub type HostEncoder = StreamEncoder<MAX_CHANNELS, MAX_PRIMITIVES, MAX_LENGTH, MAX_WINDOW>;
+
+/// Streaming settings; `None` takes the default.
+#[derive(Debug, Clone, Default)]
+pub struct StreamOptions {
+    /// Window `N` (bounds the latency: `Λ + max Q ≤ N`) [default: 4 max Q].
+    pub window: Option<usize>,
+    /// Latency `Λ` [default: window − max Q].
+    pub latency: Option<usize>,
+    /// Coordinate steps per frame.
+    pub budget: Option<usize>,
+    /// Event threshold.
+    pub threshold: Option<f32>,
+    /// Coverage bound δ [default: the dictionary's, else 1.3].
+    pub delta: Option<f64>,
+}
+
+/// What streaming a sequence produced.
+#[derive(Debug, Clone)]
+pub struct StreamRun {
+    /// Every nonzero final activation, in the order emitted.
+    pub finals: Vec<Activation>,
+    /// Which of them are events.
+    pub events: Vec<Activation>,
+    /// One report per accepted frame.
+    pub reports: Vec<FrameReport>,
+    /// Frames rejected by the encoder.
+    pub rejected: u64,
+    /// Frames marked missing.
+    pub missing: u64,
+    /// The configuration used.
+    pub config: StreamConfig,
+    /// Window used.
+    pub window: usize,
+    /// Seconds spent in the encoder.
+    pub seconds: f64,
+}
+
+/// Loads `dict` into the host's fixed-capacity dictionary (through the
+/// device blob, so the weights are the device's `f32` ones).
+pub fn fixed_dictionary(dict: &Dictionary) -> Result<Box<HostDictionary>> {
+    let blob = dict.to_blob()?;
+    let mut fixed = Box::new(HostDictionary::new());
+    fixed.load(&blob).map_err(|e| {
+        Error::new(format!(
+            "the dictionary does not fit the host's streaming capacity \
+             (D ≤ {MAX_CHANNELS}, P ≤ {MAX_PRIMITIVES}, Q ≤ {MAX_LENGTH}, M ≤ {MAX_RAW}): {e}"
+        ))
+    })?;
+    Ok(fixed)
+}
+
+/// The configuration `options` ask for, checked against the window.
+pub fn config_for(
+    dict: &Dictionary,
+    fixed: &HostDictionary,
+    options: &StreamOptions,
+) -> Result<(StreamConfig, usize)> {
+    let qmax = dict.lengths.iter().copied().max().unwrap_or(1);
+    let window = options.window.unwrap_or((4 * qmax).min(MAX_WINDOW));
+    if window > MAX_WINDOW {
+        return Err(Error::new(format!(
+            "--window {window}: at most {MAX_WINDOW}"
+        )));
+    }
+    if window < qmax {
+        return Err(Error::new(format!(
+            "--window {window}: at least the longest primitive ({qmax} frames)"
+        )));
+    }
+    let mut config = StreamConfig::for_dictionary(fixed, window);
+    config.latency = options.latency.unwrap_or(window - qmax);
+    if config.latency + qmax > window {
+        return Err(Error::new(format!(
+            "--latency {}: with primitives of {qmax} frames a window of {window} allows at most {}",
+            config.latency,
+            window - qmax
+        )));
+    }
+    if let Some(b) = options.budget {
+        config.budget = b;
+    }
+    if let Some(t) = options.threshold {
+        config.threshold = t;
+    }
+    config.delta = options
+        .delta
+        .or(dict.delta)
+        .unwrap_or(crate::dictionary::DEFAULT_DELTA) as f32;
+    Ok((config, window))
+}
+
+/// Streams `frames` (`L · C` values, `C` = D, or M raw channels when the
+/// dictionary stores a projection); a `false` in `mask` skips that frame
+/// (the encoder then marks it missing). `on_final` sees each final
+/// activation as it is emitted.
+pub fn stream_frames(
+    dict: &Dictionary,
+    frames: &[f64],
+    channels: usize,
+    mask: Option<&[bool]>,
+    options: &StreamOptions,
+    mut on_final: impl FnMut(&Activation, bool),
+) -> Result<StreamRun> {
+    let fixed = fixed_dictionary(dict)?;
+    let (config, window) = config_for(dict, &fixed, options)?;
+    let mut encoder = Box::new(
+        HostEncoder::new(&fixed, config)
+            .map_err(|e| Error::new(format!("cannot stream: {e:?}")))?,
+    );
+    let raw = channels != dict.channels;
+    let mut finals = Vec::new();
+    let mut events = Vec::new();
+    let mut reports = Vec::new();
+    let mut emit = |a: FinalActivation| {
+        let act = Activation {
+            primitive: a.primitive,
+            onset: a.onset as isize,
+            strength: f64::from(a.strength),
+        };
+        on_final(&act, a.event);
+        if a.event {
+            events.push(act);
+        }
+        finals.push(act);
+    };
+    let start = std::time::Instant::now();
+    let mut buf = vec![0.0f32; channels];
+    for (t, row) in frames.chunks_exact(channels).enumerate() {
+        if mask.is_some_and(|m| !m[t]) {
+            continue;
+        }
+        for (b, &v) in buf.iter_mut().zip(row) {
+            *b = v as f32;
+        }
+        let result = if raw {
+            encoder.push_raw(&fixed, t as i64, &buf, &mut emit)
+        } else {
+            encoder.push(&fixed, t as i64, &buf, &mut emit)
+        };
+        // A rejected frame is counted by the encoder and skipped, as a
+        // device would.
+        if let Ok(report) = result {
+            reports.push(report);
+        }
+    }
+    encoder.flush(&fixed, &mut emit);
+    let seconds = start.elapsed().as_secs_f64();
+    let counters = encoder.counters();
+    Ok(StreamRun {
+        finals,
+        events,
+        reports,
+        rejected: counters.rejected,
+        missing: counters.missing,
+        config,
+        window,
+        seconds,
+    })
+}
+
+/// Activations in the layout of `Primitives::activation_index` for a
+/// sequence of `frames` frames, from a list of nonzero ones.
+pub fn dense_activations(dict: &Dictionary, frames: usize, acts: &[Activation]) -> Vec<f64> {
+    let prims = dict.primitives();
+    let mut a = vec![0.0; prims.activation_len(frames)];
+    for x in acts {
+        if x.primitive < prims.count()
+            && x.onset >= prims.first_onset(x.primitive)
+            && x.onset < frames as isize
+        {
+            a[prims.activation_index(x.primitive, x.onset, frames)] = x.strength;
+        }
+    }
+    a
+}

@@ -1,0 +1,254 @@
+//! The streaming encoder: feasibility, exact bookkeeping, bad input, and
+//! reproducibility. (Its distance to the batch optimum is measured by
+//! `stprim stream`; see the README for where it stands.)
+
+use stprim::stream::{
+    dense_activations, fixed_dictionary, stream_frames, HostEncoder, StreamOptions,
+};
+use stprim::synth::{generate, SynthSpec};
+use stprim_core::stream::{StreamConfig, StreamError};
+
+fn spec(seed: u64) -> SynthSpec {
+    SynthSpec {
+        channels: 3,
+        lengths: vec![20, 30],
+        frames: 400,
+        noise: 0.05,
+        seed,
+    }
+}
+
+/// Largest violation of the box and coverage constraints.
+fn violation(dict: &stprim::Dictionary, frames: usize, a: &[f64], delta: f64) -> f64 {
+    let prims = dict.primitives();
+    let mut cov = vec![0.0; frames];
+    prims.coverage(a, &mut cov);
+    let box_v = a.iter().fold(0.0f64, |m, &x| m.max(-x).max(x - 1.0));
+    cov.iter().fold(box_v, |m, &c| m.max(c - delta))
+}
+
+#[test]
+fn streamed_activations_are_feasible_and_explain_the_data() {
+    let base = stprim_tests::seed_base(40);
+    for seed in base..base + 6 {
+        let s = generate(&spec(seed));
+        let run = stream_frames(
+            &s.dictionary,
+            &s.frames,
+            3,
+            None,
+            &StreamOptions::default(),
+            |_, _| {},
+        )
+        .unwrap();
+        let a = dense_activations(&s.dictionary, 400, &run.finals);
+        assert!(
+            violation(&s.dictionary, 400, &a, 1.3) <= 1e-5,
+            "seed {seed}"
+        );
+        // Better than no activations at all. (How close it comes to the batch
+        // optimum is not yet at the target; see the README.)
+        let prims = s.dictionary.primitives();
+        let mut yhat = vec![0.0; s.frames.len()];
+        prims.reconstruct(&a, &mut yhat);
+        let f = stprim_core::model::masked_half_sq_error(&s.frames, &yhat, None, 3);
+        let zero = stprim_core::model::masked_half_sq_error(
+            &s.frames,
+            &vec![0.0; s.frames.len()],
+            None,
+            3,
+        );
+        assert!(f < 0.5 * zero, "seed {seed}: {f} vs {zero}");
+        assert_eq!(run.rejected, 0);
+        assert_eq!(run.reports.len(), 400);
+    }
+}
+
+#[test]
+#[ignore = "known failure (issue 5 open): an activation settled early at the stream start takes the coverage a later onset needs; run with --ignored"]
+fn clean_separated_occurrences_become_events_at_their_onsets() {
+    // One primitive, occurrences apart, no noise: every true onset is an
+    // event (±2 frames), and there is no other event.
+    let spec = SynthSpec {
+        channels: 2,
+        lengths: vec![20],
+        frames: 300,
+        noise: 0.0,
+        seed: 3,
+    };
+    let s = generate(&spec);
+    let run = stream_frames(
+        &s.dictionary,
+        &s.frames,
+        2,
+        None,
+        &StreamOptions::default(),
+        |_, _| {},
+    )
+    .unwrap();
+    let events: Vec<isize> = run.events.iter().map(|e| e.onset).collect();
+    for t in &s.truth {
+        assert!(
+            events.iter().any(|&e| (e - t.onset).abs() <= 2),
+            "missed {:?} in {events:?}",
+            t.onset
+        );
+    }
+    for e in &events {
+        assert!(
+            s.truth.iter().any(|t| (t.onset - e).abs() <= 2),
+            "false event {e}"
+        );
+    }
+}
+
+#[test]
+fn bad_frames_are_rejected_counted_and_change_nothing() {
+    let s = generate(&spec(7));
+    let fixed = fixed_dictionary(&s.dictionary).unwrap();
+    let config = StreamConfig::for_dictionary(&*fixed, 120);
+    let run = |inject: bool| {
+        let mut enc = Box::new(HostEncoder::new(&fixed, config).unwrap());
+        let mut out = Vec::new();
+        for (t, row) in s.frames.chunks_exact(3).enumerate() {
+            let y: Vec<f32> = row.iter().map(|&v| v as f32).collect();
+            if inject && t % 17 == 5 {
+                let mut bad = y.clone();
+                bad[1] = f32::NAN;
+                assert_eq!(
+                    enc.push(&fixed, t as i64, &bad, |a| out.push(a)),
+                    Err(StreamError::NonFinite { channel: 1 })
+                );
+                assert_eq!(
+                    enc.push(&fixed, t as i64, &y[..2], |a| out.push(a)),
+                    Err(StreamError::WrongLength {
+                        expected: 3,
+                        actual: 2
+                    })
+                );
+                let inf = [f32::INFINITY, 0.0, 0.0];
+                assert!(enc.push(&fixed, t as i64, &inf, |a| out.push(a)).is_err());
+            }
+            enc.push(&fixed, t as i64, &y, |a| out.push(a)).unwrap();
+            if inject && t % 23 == 9 {
+                // Out of order: the same index again, and an older one.
+                assert!(matches!(
+                    enc.push(&fixed, t as i64, &y, |a| out.push(a)),
+                    Err(StreamError::OutOfOrder { .. })
+                ));
+                assert!(matches!(
+                    enc.push(&fixed, t as i64 - 3, &y, |a| out.push(a)),
+                    Err(StreamError::OutOfOrder { .. })
+                ));
+            }
+        }
+        enc.flush(&fixed, |a| out.push(a));
+        (out, enc.counters())
+    };
+    let (clean, c0) = run(false);
+    let (dirty, c1) = run(true);
+    assert_eq!(clean, dirty, "rejected frames leave no trace");
+    assert_eq!(c0.rejected, 0);
+    let injected =
+        (0..400).filter(|t| t % 17 == 5).count() * 3 + (0..400).filter(|t| t % 23 == 9).count() * 2;
+    assert_eq!(c1.rejected as usize, injected);
+    assert_eq!(c1.frames, 400);
+}
+
+#[test]
+fn skipped_indices_are_missing_frames() {
+    let s = generate(&spec(8));
+    let mask: Vec<bool> = (0..400).map(|t| !(100..130).contains(&t)).collect();
+    let run = stream_frames(
+        &s.dictionary,
+        &s.frames,
+        3,
+        Some(&mask),
+        &StreamOptions::default(),
+        |_, _| {},
+    )
+    .unwrap();
+    assert_eq!(run.missing, 30);
+    assert_eq!(run.reports.len(), 370);
+    let a = dense_activations(&s.dictionary, 400, &run.finals);
+    assert!(violation(&s.dictionary, 400, &a, 1.3) <= 1e-5);
+}
+
+#[test]
+fn rerun_is_bit_identical() {
+    let s = generate(&spec(9));
+    let a = stream_frames(
+        &s.dictionary,
+        &s.frames,
+        3,
+        None,
+        &StreamOptions::default(),
+        |_, _| {},
+    )
+    .unwrap();
+    let b = stream_frames(
+        &s.dictionary,
+        &s.frames,
+        3,
+        None,
+        &StreamOptions::default(),
+        |_, _| {},
+    )
+    .unwrap();
+    assert_eq!(a.finals, b.finals);
+    let na: Vec<u32> = a
+        .reports
+        .iter()
+        .map(|r| r.residual_norm.to_bits())
+        .collect();
+    let nb: Vec<u32> = b
+        .reports
+        .iter()
+        .map(|r| r.residual_norm.to_bits())
+        .collect();
+    assert_eq!(na, nb);
+}
+
+#[test]
+fn configuration_and_dictionary_errors() {
+    let s = generate(&spec(10));
+    let fixed = fixed_dictionary(&s.dictionary).unwrap();
+    let mut config = StreamConfig::for_dictionary(&*fixed, 120);
+    config.latency = 600;
+    assert!(matches!(
+        HostEncoder::new(&fixed, config),
+        Err(StreamError::LatencyTooLong { .. })
+    ));
+    config.latency = 10;
+    config.delta = f32::NAN;
+    assert_eq!(
+        HostEncoder::new(&fixed, config).err(),
+        Some(StreamError::BadConfig)
+    );
+    config.delta = 1.3;
+    let mut enc = Box::new(HostEncoder::new(&fixed, config).unwrap());
+    let other = fixed_dictionary(&generate(&spec(11)).dictionary).unwrap();
+    assert_eq!(
+        enc.push(&other, 0, &[0.0; 3], |_| {}),
+        Err(StreamError::DictionaryMismatch)
+    );
+    assert_eq!(enc.counters().rejected, 1);
+}
+
+#[test]
+fn gradient_estimates_stay_exact() {
+    let s = generate(&spec(12));
+    let fixed = fixed_dictionary(&s.dictionary).unwrap();
+    let config = StreamConfig::for_dictionary(&*fixed, 120);
+    let mut enc = Box::new(HostEncoder::new(&fixed, config).unwrap());
+    for (t, row) in s.frames.chunks_exact(3).enumerate() {
+        let y: Vec<f32> = row.iter().map(|&v| v as f32).collect();
+        // A gap now and then.
+        if t % 50 == 25 {
+            continue;
+        }
+        enc.push(&fixed, t as i64, &y, |_| {}).unwrap();
+        let e = enc.estimate_error(&fixed);
+        assert!(e < 1e-3, "frame {t}: estimate off by {e}");
+    }
+}

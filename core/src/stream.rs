@@ -115,6 +115,9 @@ pub const FREE_MAX: usize = 24;
 /// diagonal entry: shifts a frame apart are nearly collinear.
 const NEWTON_RIDGE: f32 = 1e-5;
 
+/// Coverage within this fraction of δ counts as full for a swap.
+const SWAP_SLACK: f32 = 1e-4;
+
 /// Exact coordinate sweeps over the live activations when a stream ends.
 pub const FLUSH_SWEEPS: usize = 50;
 
@@ -683,12 +686,77 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             let step = coordinate_step(prims, self.config.delta, &mut ring, p, s as isize, &mut a);
             self.activations[p][k] = a;
             if step.change == 0.0 {
-                self.blocked[p][k] = true;
+                // Wants to grow but the coverage is full: trade it against
+                // an activation holding that coverage.
+                if !(step.gradient < 0.0 && a < 1.0 && self.swap(prims, p, s, oldest)) {
+                    self.blocked[p][k] = true;
+                }
                 continue;
             }
             self.update_estimates(prims, p, s, step.change, oldest);
         }
         steps
+    }
+
+    /// Exact minimization along `e_i − e_j` for `i = a_p(s)`, blocked by a
+    /// full coverage, and the settled activation `j` that covers one of the
+    /// full frames of `i`'s support and gives the largest decrease. Moving
+    /// along that direction leaves the coverage of the frames both cover
+    /// unchanged. `false` if no such move lowers the objective.
+    fn swap(&mut self, prims: &Primitives<'_, f32>, p: usize, s: i64, oldest: i64) -> bool {
+        let delta = self.config.delta;
+        let gi = self.estimate[p][slot::<N>(s)];
+        let qi = prims.length(p) as i64;
+        let mut best = (0.0f32, 0usize, 0i64, 0.0f32);
+        for pp in 0..prims.count() {
+            let qj = prims.length(pp) as i64;
+            let settled = self.now - qj + 1;
+            let lo = (s - qj + 1).max(oldest).max(self.first - qj + 1);
+            for ss in lo..=(s + qi - 1).min(settled) {
+                if pp == p && ss == s {
+                    continue;
+                }
+                let aj = self.activations[pp][slot::<N>(ss)];
+                if aj <= 0.0 {
+                    continue;
+                }
+                // Does j cover a full frame of i's support?
+                let (from, to) = (s.max(ss).max(self.first), (s + qi).min(ss + qj) - 1);
+                let holds =
+                    (from..=to).any(|t| delta - self.coverage[slot::<N>(t)] <= SWAP_SLACK * delta);
+                if !holds {
+                    continue;
+                }
+                let gj = self.estimate[pp][slot::<N>(ss)];
+                let curvature = self.gram(p, p, 0) + self.gram(pp, pp, 0)
+                    - 2.0 * self.gram(p, pp, (ss - s) as isize);
+                let slope = gi - gj;
+                if slope >= 0.0 || curvature <= 0.0 {
+                    continue;
+                }
+                // Room: i's frames outside j's support gain coverage.
+                let mut room = 1.0 - self.activations[p][slot::<N>(s)];
+                room = room.min(aj);
+                for t in s.max(self.first)..s + qi {
+                    if t < ss || t >= ss + qj {
+                        room = room.min((delta - self.coverage[slot::<N>(t)]).max(0.0));
+                    }
+                }
+                let step = (-slope / curvature).min(room);
+                let gain = -(slope * step + 0.5 * curvature * step * step);
+                if step > 0.0 && gain > best.0 {
+                    best = (gain, pp, ss, step);
+                }
+            }
+        }
+        let (gain, pp, ss, step) = best;
+        if gain <= 0.0 {
+            return false;
+        }
+        // Take j down first so that i's frames have the room.
+        self.move_activation(prims, pp, ss, -step, oldest);
+        self.move_activation(prims, p, s, step, oldest);
+        true
     }
 
     /// Active-set Newton iterations on the settled live activations: the

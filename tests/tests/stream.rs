@@ -65,7 +65,6 @@ fn streamed_activations_are_feasible_and_explain_the_data() {
 }
 
 #[test]
-#[ignore = "known failure (issue 5 open): an activation settled early at the stream start takes the coverage a later onset needs; run with --ignored"]
 fn clean_separated_occurrences_become_events_at_their_onsets() {
     // One primitive, occurrences apart, no noise: every true onset is an
     // event (±2 frames), and there is no other event.

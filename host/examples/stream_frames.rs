@@ -1,0 +1,50 @@
+//! Streams the reference instance (synthetic, D = 8, P = 4, Q = 64, 2000
+//! frames) through a core `StreamEncoder<8, 4, 64, N>` with `N = 128` or
+//! `256`, for instruction counts under callgrind:
+//!
+//! ```sh
+//! cargo build --release -p stprim --example stream_frames
+//! valgrind --tool=callgrind --toggle-collect='*StreamEncoder*push*' \
+//!     target/release/examples/stream_frames 256
+//! ```
+//!
+//! The instructions collected divided by the frames printed is the cost of
+//! one `push`.
+
+use stprim::synth::{generate, SynthSpec};
+use stprim_core::dictionary::Dictionary;
+use stprim_core::stream::{StreamConfig, StreamEncoder};
+
+fn run<const N: usize>(frames: &[f32], blob: &[u8]) -> (usize, usize) {
+    let mut dict = Box::new(Dictionary::<8, 4, 64, 0>::new());
+    dict.load(blob).expect("blob");
+    let config = StreamConfig::for_dictionary(&*dict, N);
+    let mut enc = Box::new(StreamEncoder::<8, 4, 64, N>::new(&*dict, config).expect("config"));
+    let mut finals = 0;
+    for (t, y) in frames.chunks_exact(8).enumerate() {
+        let _ = enc.push(&*dict, t as i64, y, |_| finals += 1);
+    }
+    enc.flush(&*dict, |_| finals += 1);
+    (frames.len() / 8, finals)
+}
+
+fn main() {
+    let window: usize = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(128);
+    let s = generate(&SynthSpec {
+        channels: 8,
+        lengths: vec![64; 4],
+        frames: 2000,
+        noise: 0.05,
+        seed: 1,
+    });
+    let blob = s.dictionary.to_blob().expect("blob");
+    let frames: Vec<f32> = s.frames.iter().map(|&v| v as f32).collect();
+    let (n, finals) = match window {
+        256 => run::<256>(&frames, &blob),
+        _ => run::<128>(&frames, &blob),
+    };
+    println!("window {window}: {n} frames, {finals} final activations");
+}

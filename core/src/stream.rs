@@ -132,6 +132,8 @@ pub enum StreamError {
     },
     /// δ or the threshold is not a finite number (or δ < 0).
     BadConfig,
+    /// The window capacity `N` is not a power of two.
+    WindowNotPowerOfTwo,
     /// The dictionary has no primitives.
     EmptyDictionary,
     /// A frame does not have one value per channel.
@@ -230,7 +232,8 @@ pub struct Counters {
 pub struct StreamEncoder<const D: usize, const P: usize, const Q: usize, const N: usize> {
     config: StreamConfig,
     crc: u32,
-    // gram[p][p'][0][d] = G_{pp'}(d), gram[p][p'][1][d] = G_{pp'}(−d).
+    // G_{pp'}(d) for d = −(Q−1) ..= Q−1, flattened at d + Q − 1 (2Q values
+    // as two arrays of Q: array lengths cannot be 2·Q on stable Rust).
     gram: [[[[f32; Q]; 2]; P]; P],
     residual: [[f32; D]; N],
     coverage: [f32; N],
@@ -242,6 +245,9 @@ pub struct StreamEncoder<const D: usize, const P: usize, const Q: usize, const N
     started: bool,
     first: i64,
     now: i64,
+    // The last frame not in the objective (before the stream began, or
+    // missing): estimates need a correction only for supports reaching it.
+    last_gap: i64,
     counters: Counters,
 }
 
@@ -259,7 +265,9 @@ struct Ring<'e, const D: usize, const N: usize> {
 
 #[inline]
 fn slot<const N: usize>(index: i64) -> usize {
-    index.rem_euclid(N as i64) as usize
+    // N is a power of two (checked in `new`): two's complement makes the
+    // mask a true modulo for negative indices too.
+    (index as usize) & (N - 1)
 }
 
 impl<const D: usize, const N: usize> FrameState<f32> for Ring<'_, D, N> {
@@ -305,6 +313,9 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         if !(config.delta.is_finite() && config.delta >= 0.0 && config.threshold.is_finite()) {
             return Err(StreamError::BadConfig);
         }
+        if !N.is_power_of_two() {
+            return Err(StreamError::WindowNotPowerOfTwo);
+        }
         let mut enc = StreamEncoder {
             config,
             crc: dict.crc(),
@@ -319,6 +330,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             started: false,
             first: 0,
             now: 0,
+            last_gap: 0,
             counters: Counters::default(),
         };
         for p in 0..prims.count() {
@@ -357,14 +369,14 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         self.started.then_some(self.now)
     }
 
+    /// `G_{pp'}(d)` for `d` in `−(Q−1) ..= Q−1`: the table's two halves
+    /// read as one run of `2Q` values, `d` at `d + Q − 1`.
     fn gram(&self, p: usize, pp: usize, d: isize) -> f32 {
-        let half = usize::from(d < 0);
-        self.gram[p][pp][half][d.unsigned_abs()]
+        self.gram[p][pp].as_flattened()[(d + Q as isize - 1) as usize]
     }
 
     fn gram_mut(&mut self, p: usize, pp: usize, d: isize) -> &mut f32 {
-        let half = usize::from(d < 0);
-        &mut self.gram[p][pp][half][d.unsigned_abs()]
+        &mut self.gram[p][pp].as_flattened_mut()[(d + Q as isize - 1) as usize]
     }
 
     /// Encodes a raw frame (`M` values) through the dictionary's stored
@@ -443,6 +455,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             self.counters.missing += gap.max(0) as u64;
             if gap > span {
                 self.now = index - 1;
+                self.last_gap = index - 1;
                 self.clear_rings();
             }
         }
@@ -515,6 +528,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         self.started = true;
         self.first = index;
         self.now = index - 1;
+        self.last_gap = index - 1;
         self.clear_rings();
     }
 
@@ -607,6 +621,9 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         }
         let observed = frame.is_some();
         self.observed[k] = observed;
+        if !observed {
+            self.last_gap = t;
+        }
         match frame {
             Some(y) => {
                 for ((r, &yh), &yv) in self.residual[k][..d].iter_mut().zip(&yhat[..d]).zip(y) {
@@ -973,11 +990,21 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                 .max(oldest)
                 .max(self.first - prims.length(pp) as i64 + 1);
             let hi = (s + prims.length(p) as i64 - 1).min(self.now);
-            for ss in lo..=hi {
-                let kk = slot::<N>(ss);
-                self.estimate[pp][kk] += change * self.gram(p, pp, (ss - s) as isize);
-                self.blocked[pp][kk] = false;
+            if hi < lo {
+                continue;
             }
+            let g = &self.gram[p][pp].as_flattened()[(lo - s + Q as i64 - 1) as usize..];
+            let estimate = &mut self.estimate[pp];
+            let blocked = &mut self.blocked[pp];
+            let mut k = slot::<N>(lo);
+            for &gv in &g[..(hi - lo + 1) as usize] {
+                estimate[k] += change * gv;
+                blocked[k] = false;
+                k = (k + 1) & (N - 1);
+            }
+        }
+        if s > self.last_gap {
+            return;
         }
         // The Gram table counts every frame of an overlap; take back the
         // frames that are not in the objective: before the stream began, or

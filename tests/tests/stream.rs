@@ -387,3 +387,48 @@ fn events_agree_with_batch_onsets() {
     println!("events: {tp} matched, {fp} extra, {fneg} missed, F1 {f1:.3}");
     assert!(f1 >= 0.9, "F1 {f1}");
 }
+
+/// 10⁶ frames (a 2000-frame recording looped, its indices continuing):
+/// memory is the encoder's fixed size by construction; the output must be
+/// bit-identical on a rerun and the counters exact. Slow in a debug build:
+/// `cargo test --release -p stprim-tests --test stream -- --ignored soak`.
+#[test]
+#[ignore = "soak: about a minute in release"]
+fn soak_million_frames() {
+    use std::hash::{Hash, Hasher};
+    let s = generate(&SynthSpec {
+        channels: 3,
+        lengths: vec![20, 30],
+        frames: 2000,
+        noise: 0.05,
+        seed: 5,
+    });
+    let fixed = fixed_dictionary(&s.dictionary).unwrap();
+    let config = StreamConfig::for_dictionary(&*fixed, 128);
+    let run = || {
+        let mut enc = Box::new(
+            stprim_core::stream::StreamEncoder::<16, 8, 256, 128>::new(&fixed, config).unwrap(),
+        );
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        let mut count = 0u64;
+        let frames: Vec<f32> = s.frames.iter().map(|&v| v as f32).collect();
+        for t in 0..1_000_000i64 {
+            let y = &frames[(t as usize % 2000) * 3..][..3];
+            let r = enc.push(&fixed, t, y, |a| {
+                a.primitive.hash(&mut h);
+                a.onset.hash(&mut h);
+                a.strength.to_bits().hash(&mut h);
+                count += 1;
+            });
+            r.unwrap().residual_norm.to_bits().hash(&mut h);
+        }
+        (h.finish(), count, enc.counters())
+    };
+    let a = run();
+    let b = run();
+    println!("soak: {} final activations, hash {:016x}", a.1, a.0);
+    assert_eq!(a.0, b.0, "bit-identical rerun");
+    assert_eq!(a.2.frames, 1_000_000);
+    assert_eq!(a.2.rejected, 0);
+    assert!(a.1 > 1000);
+}

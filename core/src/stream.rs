@@ -103,7 +103,7 @@ impl StreamConfig {
 }
 
 /// Coordinate steps per frame by default (the Newton iterations count in).
-pub const DEFAULT_BUDGET: usize = 32;
+pub const DEFAULT_BUDGET: usize = 8;
 
 /// Active-set Newton iterations per frame by default.
 pub const DEFAULT_NEWTON: usize = 2;

@@ -66,9 +66,12 @@ enum Command {
         /// Latency in frames before an activation is final [default: N − max Q].
         #[arg(long)]
         latency: Option<usize>,
-        /// Coordinate steps per frame [default: 32].
+        /// Coordinate steps per frame, Newton iterations included [default: 8].
         #[arg(long)]
         budget: Option<usize>,
+        /// Active-set Newton iterations per frame [default: 2].
+        #[arg(long)]
+        newton: Option<usize>,
         /// Final activations at least this strong are events [default: 0.5].
         #[arg(long)]
         threshold: Option<f32>,
@@ -179,6 +182,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             window,
             latency,
             budget,
+            newton,
             threshold,
             delta,
             out: out_path,
@@ -189,6 +193,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                 window,
                 latency,
                 budget,
+                newton,
                 threshold,
                 delta,
             };

@@ -36,6 +36,8 @@ pub struct StreamOptions {
     pub latency: Option<usize>,
     /// Coordinate steps per frame.
     pub budget: Option<usize>,
+    /// Active-set Newton iterations per frame.
+    pub newton: Option<usize>,
     /// Event threshold.
     pub threshold: Option<f32>,
     /// Coverage bound δ [default: the dictionary's, else 1.3].
@@ -106,6 +108,9 @@ pub fn config_for(
     }
     if let Some(b) = options.budget {
         config.budget = b;
+    }
+    if let Some(n) = options.newton {
+        config.newton = n;
     }
     if let Some(t) = options.threshold {
         config.threshold = t;

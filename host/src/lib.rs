@@ -7,6 +7,8 @@ pub mod csv;
 pub mod dictionary;
 pub mod encode;
 pub mod error;
+pub mod mocap;
+pub mod pca;
 pub mod stream;
 pub mod synth;
 

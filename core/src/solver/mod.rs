@@ -240,7 +240,7 @@ impl<'a, T: Real> Problem<'a, T> {
     /// Checks everything [`solve`] relies on.
     pub fn validate(&self) -> Result<(), InputError> {
         let d = self.primitives.channels();
-        if self.frames.len() % d != 0 {
+        if !self.frames.len().is_multiple_of(d) {
             return Err(InputError::FramesLength {
                 len: self.frames.len(),
                 channels: d,

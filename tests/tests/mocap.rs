@@ -1,0 +1,115 @@
+//! CMU ASF/AMC loading: every trial loads with 62 channels; malformed files
+//! give errors naming the file and line.
+
+use std::path::{Path, PathBuf};
+use stprim::mocap::{parse_amc, parse_asf, read_amc, read_asf};
+
+fn repo(p: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(p)
+}
+
+#[test]
+fn bundled_and_shared_trials_load() {
+    let mut dirs = vec![repo("data/cmu")];
+    // The shared data set, when this checkout sits beside it.
+    let shared = repo("../shared/data/cmu");
+    if shared.is_dir() {
+        dirs.push(shared);
+    }
+    let mut loaded = 0;
+    for dir in dirs {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "amc") {
+                let name = path.file_name().unwrap().to_string_lossy().to_string();
+                let subject = &name[..2];
+                let skeleton = read_asf(&dir.join(format!("{subject}.asf"))).unwrap();
+                assert_eq!(skeleton.channels.len(), 62);
+                let motion = read_amc(&path, &skeleton).unwrap();
+                assert!(motion.len() > 100, "{name}");
+                let m59 = motion.without_root_translation();
+                assert_eq!(m59.channels.len(), 59);
+                assert_eq!(m59.len(), motion.len());
+                loaded += 1;
+            }
+        }
+    }
+    assert!(loaded >= 3);
+    // Frame counts as SOURCES.md lists them.
+    let sk = read_asf(&repo("data/cmu/35.asf")).unwrap();
+    assert_eq!(
+        read_amc(&repo("data/cmu/35_01.amc"), &sk).unwrap().len(),
+        358
+    );
+    assert_eq!(
+        read_amc(&repo("data/cmu/35_02.amc"), &sk).unwrap().len(),
+        406
+    );
+}
+
+#[test]
+fn malformed_files_name_file_and_line() {
+    let asf_text = std::fs::read_to_string(repo("data/cmu/35.asf")).unwrap();
+    let amc_text = std::fs::read_to_string(repo("data/cmu/35_01.amc"))
+        .unwrap()
+        .replace("\r\n", "\n");
+    let p = Path::new("x.amc");
+    let sk = parse_asf(&asf_text, Path::new("35.asf")).unwrap();
+    // LF works as well as CRLF.
+    assert_eq!(parse_amc(&amc_text, p, &sk).unwrap().len(), 358);
+    let lines: Vec<&str> = amc_text.lines().collect();
+    // Unknown bone.
+    let bad = amc_text.replacen("lowerback", "lowerbak", 1);
+    let e = parse_amc(&bad, p, &sk).unwrap_err().to_string();
+    assert!(
+        e.starts_with("x.amc:6:") && e.contains("unknown bone \"lowerbak\""),
+        "{e}"
+    );
+    // Short bone line.
+    let bad = amc_text.replacen("rtibia 25.6934", "rtibia", 1);
+    let e = parse_amc(&bad, p, &sk).unwrap_err().to_string();
+    assert!(
+        e.contains("x.amc:") && e.contains("expected 1 values, found 0"),
+        "{e}"
+    );
+    // Non-number.
+    let bad = amc_text.replacen("25.6934", "25.69x4", 1);
+    let e = parse_amc(&bad, p, &sk).unwrap_err().to_string();
+    assert!(e.contains("\"25.69x4\" is not a number"), "{e}");
+    // Truncated: the last frame misses bones.
+    let cut = lines[..lines.len() - 3].join("\n");
+    let e = parse_amc(&cut, p, &sk).unwrap_err().to_string();
+    assert!(e.contains("frame 358 has no line for bone"), "{e}");
+    // Reordered frames.
+    let bad = amc_text.replacen("\n2\n", "\n3\n", 1);
+    let e = parse_amc(&bad, p, &sk).unwrap_err().to_string();
+    assert!(e.contains("expected 2"), "{e}");
+    // A repeated bone.
+    let bad = amc_text.replacen("lowerback", "upperback", 1);
+    let e = parse_amc(&bad, p, &sk).unwrap_err().to_string();
+    assert!(e.contains("twice in frame 1"), "{e}");
+    // Garbage.
+    let e = parse_amc("hello world\n", p, &sk).unwrap_err().to_string();
+    assert!(
+        e.contains("x.amc:1:") && e.contains("before the first frame number"),
+        "{e}"
+    );
+    let e = parse_asf("garbage\n", Path::new("g.asf"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("g.asf") && e.contains("not an ASF"), "{e}");
+    let e = parse_asf(&asf_text[..asf_text.len() / 2], Path::new("h.asf"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("h.asf") && e.contains("truncated"), "{e}");
+    // Random byte damage never panics.
+    let mut rng = stprim::synth::SplitMix::new(1);
+    for _ in 0..300 {
+        let mut b = amc_text.clone().into_bytes();
+        for _ in 0..5 {
+            let at = (rng.next_u64() % b.len() as u64) as usize;
+            b[at] = b"0123456789 .-\nxe"[(rng.next_u64() % 16) as usize];
+        }
+        let _ = parse_amc(&String::from_utf8_lossy(&b), p, &sk);
+    }
+}

@@ -1,0 +1,229 @@
+//! The W-step (dictionary update) against Clarabel solving the same problem
+//! as a second-order cone program, written independently: explicit forward
+//! map, explicit second differences, one cone per group.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, SecondOrderConeT, SupportedConeT, ZeroConeT,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use stprim::wstep::{solve, GroupNorm, Sequence, WProblem};
+
+struct Data {
+    d: usize,
+    lengths: Vec<usize>,
+    seqs: Vec<(Vec<f64>, Vec<f64>)>, // frames, activations
+}
+
+fn instance(seed: u64) -> Data {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let d = 2 + (seed % 2) as usize;
+    let lengths = vec![4 + (seed % 3) as usize, 6];
+    let mut seqs = Vec::new();
+    for _ in 0..2 {
+        let l = 25 + (rng.random::<u32>() % 10) as usize;
+        let n: usize = lengths.iter().map(|q| l + q - 1).sum();
+        let acts: Vec<f64> = (0..n)
+            .map(|_| {
+                if rng.random::<f64>() < 0.15 {
+                    rng.random::<f64>()
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let frames: Vec<f64> = (0..l * d)
+            .map(|_| rng.random::<f64>() * 2.0 - 1.0)
+            .collect();
+        seqs.push((frames, acts));
+    }
+    Data { d, lengths, seqs }
+}
+
+/// Clarabel's optimum of the W-step (variables: W packed, residuals, second
+/// differences, group epigraphs).
+fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm) -> f64 {
+    let d = data.d;
+    let offs: Vec<usize> = data
+        .lengths
+        .iter()
+        .scan(0, |acc, &q| {
+            let o = *acc;
+            *acc += q * d;
+            Some(o)
+        })
+        .collect();
+    let nw: usize = data.lengths.iter().map(|q| q * d).sum();
+    let widx = |p: usize, q: usize, c: usize| offs[p] + q * d + c;
+    let nr: usize = data.seqs.iter().map(|(f, _)| f.len()).sum();
+    let ns: usize = data.lengths.iter().map(|&q| q.saturating_sub(2) * d).sum();
+    let groups: Vec<Vec<usize>> = match norm {
+        GroupNorm::L211 => (0..data.lengths.len())
+            .flat_map(|p| (0..data.lengths[p]).map(move |q| (p, q)))
+            .map(|(p, q)| (0..d).map(|c| widx(p, q, c)).collect())
+            .collect(),
+        GroupNorm::L221 => (0..data.lengths.len())
+            .map(|p| (0..data.lengths[p] * d).map(|k| offs[p] + k).collect())
+            .collect(),
+    };
+    let ng = groups.len();
+    let nvar = nw + nr + ns + ng;
+    // Rows: residual equalities (nr), smoothness equalities (ns), cones.
+    let mut trip: Vec<(usize, usize, f64)> = Vec::new();
+    let mut b = Vec::new();
+    let mut row = 0;
+    let mut rbase = 0;
+    for (frames, acts) in &data.seqs {
+        let l = frames.len() / d;
+        for t in 0..l {
+            for c in 0..d {
+                // r_{t,c} − Σ a_p(t−q) w_{p,q,c} = −y_{t,c}
+                trip.push((row, nw + rbase + t * d + c, 1.0));
+                let mut k = 0;
+                for (p, &q_len) in data.lengths.iter().enumerate() {
+                    for j in 0..(l + q_len - 1) {
+                        let s = j as isize - (q_len as isize - 1);
+                        let q = t as isize - s;
+                        if q >= 0 && (q as usize) < q_len && acts[k + j] != 0.0 {
+                            trip.push((row, widx(p, q as usize, c), -acts[k + j]));
+                        }
+                    }
+                    k += l + q_len - 1;
+                }
+                b.push(-frames[t * d + c]);
+                row += 1;
+            }
+        }
+        rbase += frames.len();
+    }
+    let mut sk = 0;
+    for (p, &q_len) in data.lengths.iter().enumerate() {
+        for q in 1..q_len.saturating_sub(1) {
+            for c in 0..d {
+                trip.push((row, nw + nr + sk, 1.0));
+                trip.push((row, widx(p, q + 1, c), -1.0));
+                trip.push((row, widx(p, q, c), 2.0));
+                trip.push((row, widx(p, q - 1, c), -1.0));
+                b.push(0.0);
+                row += 1;
+                sk += 1;
+            }
+        }
+    }
+    let zero_rows = row;
+    let mut cones: Vec<SupportedConeT<f64>> = vec![ZeroConeT(zero_rows)];
+    for (gi, g) in groups.iter().enumerate() {
+        trip.push((row, nw + nr + ns + gi, -1.0));
+        b.push(0.0);
+        row += 1;
+        for &v in g {
+            trip.push((row, v, -1.0));
+            b.push(0.0);
+            row += 1;
+        }
+        cones.push(SecondOrderConeT(1 + g.len()));
+    }
+    let a = csc(row, nvar, &trip);
+    let mut ptrip = Vec::new();
+    for k in 0..nr {
+        ptrip.push((nw + k, nw + k, 1.0));
+    }
+    for k in 0..ns {
+        ptrip.push((nw + nr + k, nw + nr + k, lambda));
+    }
+    let pm = csc(nvar, nvar, &ptrip);
+    let mut q = vec![0.0; nvar];
+    for gi in 0..ng {
+        q[nw + nr + ns + gi] = eta;
+    }
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .tol_gap_abs(1e-12)
+        .tol_gap_rel(1e-12)
+        .tol_feas(1e-12)
+        .max_iter(300)
+        .build()
+        .unwrap();
+    let mut solver = DefaultSolver::new(&pm, &q, &a, &b, &cones, settings).unwrap();
+    solver.solve();
+    solver.solution.obj_val
+}
+
+fn csc(m: usize, n: usize, trip: &[(usize, usize, f64)]) -> CscMatrix<f64> {
+    let mut cols: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
+    for &(r, c, v) in trip {
+        cols[c].push((r, v));
+    }
+    let mut colptr = vec![0];
+    let (mut rowval, mut nzval) = (Vec::new(), Vec::new());
+    for col in cols.iter_mut() {
+        col.sort_by_key(|e| e.0);
+        // Merge duplicates.
+        let mut merged: Vec<(usize, f64)> = Vec::new();
+        for &(r, v) in col.iter() {
+            match merged.last_mut() {
+                Some(last) if last.0 == r => last.1 += v,
+                _ => merged.push((r, v)),
+            }
+        }
+        for (r, v) in merged {
+            rowval.push(r);
+            nzval.push(v);
+        }
+        colptr.push(rowval.len());
+    }
+    CscMatrix::new(m, n, colptr, rowval, nzval)
+}
+
+#[test]
+fn w_step_matches_clarabel() {
+    let base = stprim_tests::seed_base(500);
+    for k in 0..12u64 {
+        let data = instance(base + k);
+        let (lambda, eta, norm) = match k % 4 {
+            0 => (1.0, 0.05, GroupNorm::L211),
+            1 => (0.0, 0.5, GroupNorm::L211),
+            2 => (1.0, 0.3, GroupNorm::L221),
+            _ => (5.0, 0.05, GroupNorm::L221),
+        };
+        let seqs: Vec<Sequence> = data
+            .seqs
+            .iter()
+            .map(|(f, a)| Sequence {
+                frames: f,
+                mask: None,
+                activations: a,
+            })
+            .collect();
+        let problem = WProblem {
+            channels: data.d,
+            lengths: &data.lengths,
+            sequences: &seqs,
+            lambda,
+            eta,
+            norm,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(base + k + 1000);
+        let mut w: Vec<f64> = (0..problem.stride() * data.lengths.len())
+            .map(|_| rng.random::<f64>() - 0.5)
+            .collect();
+        // Zero the stride padding (it is not part of any primitive).
+        let stride = problem.stride();
+        for (p, &q) in data.lengths.iter().enumerate() {
+            for v in &mut w[p * stride + q * data.d..(p + 1) * stride] {
+                *v = 0.0;
+            }
+        }
+        let report = solve(&problem, &mut w, 1e-7, 20_000);
+        let orc = oracle(&data, lambda, eta, norm);
+        let rel = (report.objective - orc) / orc.abs().max(1e-12);
+        println!(
+            "k {k}: ours {:.10e} oracle {orc:.10e} rel {rel:.2e} iters {} step {:.1e}",
+            report.objective, report.iterations, report.step
+        );
+        assert!(report.objective <= report.initial);
+        assert!(report.converged, "k {k}: step {}", report.step);
+        assert!(rel.abs() < 1e-6, "k {k}: {} vs {orc}", report.objective);
+    }
+}

@@ -11,6 +11,7 @@ pub mod mocap;
 pub mod pca;
 pub mod stream;
 pub mod synth;
+pub mod train;
 pub mod wstep;
 
 pub use dictionary::Dictionary;

@@ -30,7 +30,8 @@ enum Command {
         dict: PathBuf,
         /// Frames, one per row, D comma-separated values (a header row of
         /// names is allowed); M raw values when the dictionary stores a
-        /// projection.
+        /// projection; or an AMC motion (its ASF beside it) for a dictionary
+        /// trained on mocap.
         #[arg(long, value_name = "Y.csv")]
         input: PathBuf,
         /// One 0/1 per row (0 = missing frame).
@@ -87,6 +88,61 @@ enum Command {
         /// Print the summary as JSON too.
         #[arg(long)]
         json: bool,
+    },
+    /// Learn a dictionary of primitives from sequences (SPEC §4).
+    Train {
+        /// Training sequences: AMC motions (with their ASF) or CSV frames.
+        #[arg(long, required = true, num_args = 1.., value_name = "FILE")]
+        input: Vec<PathBuf>,
+        /// ASF skeleton of AMC inputs [default: NN.asf beside NN_xx.amc].
+        #[arg(long, value_name = "S.asf")]
+        asf: Option<PathBuf>,
+        /// PCA dimensions fitted on the training data [default: 2 for AMC,
+        /// none for CSV].
+        #[arg(long)]
+        pca_dim: Option<usize>,
+        /// Number of primitives to start with.
+        #[arg(long, default_value_t = 2)]
+        primitives: usize,
+        /// Primitive length in frames, a comma-separated list, or `auto`
+        /// (the principal period T of the data: T, 1.5 T, 2 T, …).
+        #[arg(long, default_value = "auto")]
+        length: String,
+        /// Smoothness weight λ.
+        #[arg(long, default_value_t = 1.0)]
+        lambda: f64,
+        /// Group-norm weight η.
+        #[arg(long, default_value_t = 0.05)]
+        eta: f64,
+        /// Coverage bound during training (δ_train).
+        #[arg(long, default_value_t = 1.0)]
+        delta: f64,
+        /// Group norm: l211 (per frame) or l221 (per primitive).
+        #[arg(long, default_value = "l211")]
+        norm: String,
+        /// Initialization: sines or random.
+        #[arg(long, default_value = "sines")]
+        init: String,
+        /// Seed of the initialization.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Cap on alternating iterations.
+        #[arg(long, default_value_t = 50)]
+        max_iters: usize,
+        /// Output dictionary (JSON).
+        #[arg(long, value_name = "D.json")]
+        out: PathBuf,
+        /// Print the training summary as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Train on bundled CMU walking (subject 35, trial 01) in 2-D PCA with
+    /// two primitives (a cycle long, and 50% longer), encode the held-out
+    /// trial 02, and show what was learned.
+    Demo {
+        /// Where to write the dictionary and the activations.
+        #[arg(long, value_name = "DIR", default_value = "demo-out")]
+        out_dir: PathBuf,
     },
     /// Write the device blob of a dictionary.
     Export {
@@ -207,6 +263,85 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                 out,
             )
         }
+        Command::Train {
+            input,
+            asf,
+            pca_dim,
+            primitives,
+            length,
+            lambda,
+            eta,
+            delta,
+            norm,
+            init,
+            seed,
+            max_iters,
+            out: path,
+            json,
+        } => {
+            let norm = match norm.as_str() {
+                "l211" => crate::wstep::GroupNorm::L211,
+                "l221" => crate::wstep::GroupNorm::L221,
+                other => {
+                    return Err(Error::new(format!(
+                        "--norm {other:?}: expected l211 or l221"
+                    )))
+                }
+            };
+            let init = match init.as_str() {
+                "sines" => crate::train::Init::Sines,
+                "random" => crate::train::Init::Random,
+                other => {
+                    return Err(Error::new(format!(
+                        "--init {other:?}: expected sines or random"
+                    )))
+                }
+            };
+            let (seqs, channels, pre) = load_training(&input, asf.as_deref(), pca_dim)?;
+            let lengths = parse_lengths(&length, primitives, &seqs[0], channels)?;
+            let options = crate::train::TrainOptions {
+                lengths,
+                lambda,
+                eta,
+                delta,
+                norm,
+                init,
+                seed,
+                max_iterations: max_iters,
+                ..Default::default()
+            };
+            let (mut dict, report) =
+                crate::train::train(&seqs, channels, &options, |k, f, alive| {
+                    let _ = write!(
+                        err,
+                        "\riteration {k}: objective {f:.6e}, {alive} primitives alive   "
+                    );
+                })?;
+            let _ = writeln!(err);
+            dict.preprocessing = pre;
+            write_file(&path, dict.to_json().as_bytes())?;
+            if json {
+                say(out, report.to_json().to_string())
+            } else {
+                say(
+                    out,
+                    format!(
+                        "trained on {} sequence(s) of {channels} channels: {} primitive(s) kept of {}, lengths {:?} frames; \
+                         {} iterations, objective {:.6e} → {:.6e}, {:.2} s; wrote {}",
+                        seqs.len(),
+                        report.kept,
+                        options.lengths.len(),
+                        report.lengths,
+                        report.objective.len(),
+                        report.objective.first().copied().unwrap_or(0.0),
+                        report.objective.last().copied().unwrap_or(0.0),
+                        report.seconds,
+                        path.display()
+                    ),
+                )
+            }
+        }
+        Command::Demo { out_dir } => cmd_demo(&out_dir, out, err),
         Command::Export { dict, out: path } => {
             let d = Dictionary::load(&dict)?;
             let bytes = d.to_blob().map_err(|e| Error::file(&dict, e))?;
@@ -297,7 +432,7 @@ fn cmd_encode(
     if let Some(pre) = &dict.preprocessing {
         accepted.push(pre.raw_channels());
     }
-    let frames = read_frames(input, &accepted)?;
+    let frames = read_input(input, &accepted)?;
     let values = match &dict.preprocessing {
         Some(pre) if frames.channels == pre.raw_channels() && frames.channels != d => {
             pre.project(&frames.values, d)
@@ -379,6 +514,240 @@ fn cmd_encode(
     }
 }
 
+fn cmd_demo(out_dir: &Path, out: &mut dyn Write, err: &mut dyn Write) -> Result<()> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("data/cmu");
+    let root = if root.is_dir() {
+        root
+    } else {
+        PathBuf::from("data/cmu")
+    };
+    let train_path = root.join("35_01.amc");
+    let test_path = root.join("35_02.amc");
+    std::fs::create_dir_all(out_dir)
+        .map_err(|e| Error::file(out_dir, format!("cannot create: {e}")))?;
+    say(
+        out,
+        format!(
+            "training on {} (2-D PCA, 2 primitives: a cycle long and 50% longer) …",
+            train_path.display()
+        ),
+    )?;
+    let (seqs, channels, pre) = load_training(std::slice::from_ref(&train_path), None, Some(2))?;
+    let lengths = parse_lengths("auto", 2, &seqs[0], channels)?;
+    let options = crate::train::TrainOptions {
+        lengths: lengths.clone(),
+        max_iterations: 40,
+        ..Default::default()
+    };
+    let (mut dict, report) = crate::train::train(&seqs, channels, &options, |k, f, alive| {
+        let _ = write!(
+            err,
+            "\r  iteration {k}: objective {f:.4e}, {alive} primitive(s) alive   "
+        );
+    })?;
+    let _ = writeln!(err);
+    dict.preprocessing = pre;
+    let dict_path = out_dir.join("walk.json");
+    write_file(&dict_path, dict.to_json().as_bytes())?;
+    let rate = crate::mocap::CMU_RATE;
+    let mut s = format!(
+        "started with lengths {:?} frames; kept {} primitive(s): {}\n",
+        lengths,
+        report.kept,
+        report
+            .lengths
+            .iter()
+            .map(|&q| format!("{q} frames ({:.2} s)", q as f64 / rate))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    // Held-out trial: raw 59-channel frames through the stored PCA.
+    let test = read_input(&test_path, &[59])?;
+    let v = dict
+        .preprocessing
+        .as_ref()
+        .map(|p| p.project(&test.values, dict.channels))
+        .unwrap_or_default();
+    let enc = encode(&dict, &v, None, 1.3)?;
+    let acts = enc.nonzero(&dict);
+    let acts_path = out_dir.join("35_02-activations.csv");
+    write_file(&acts_path, format_activations(&acts).as_bytes())?;
+    let frames = v.len() / dict.channels;
+    for p in 0..dict.lengths.len() {
+        let strong: Vec<isize> = acts
+            .iter()
+            .filter(|a| a.primitive == p && a.strength >= 0.5)
+            .map(|a| a.onset)
+            .collect();
+        let total: f64 = acts
+            .iter()
+            .filter(|a| a.primitive == p)
+            .map(|a| a.strength)
+            .sum();
+        let cycles = frames as f64 / dict.lengths[p] as f64;
+        s += &format!(
+            "held-out 35_02 ({frames} frames, {cycles:.1} cycles of primitive {p}): total activation {total:.2} \
+             ({:.2} per cycle), onsets with strength ≥ 0.5: {strong:?}\n",
+            total / cycles
+        );
+    }
+    s += &format!(
+        "objective on 35_02: {:.4e} ({:?}); dictionary {}, activations {}",
+        enc.certificate.objective,
+        enc.certificate.outcome,
+        dict_path.display(),
+        acts_path.display()
+    );
+    say(out, s)
+}
+
+/// Reads an input of frames: an AMC motion (59 channels, its ASF beside it
+/// as NN.asf) or CSV accepting the given channel counts.
+fn read_input(path: &Path, accepted: &[usize]) -> Result<crate::csv::Frames> {
+    if path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("amc"))
+    {
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
+        let subject = name.split('_').next().unwrap_or("");
+        let sk = crate::mocap::read_asf(&path.with_file_name(format!("{subject}.asf")))?;
+        let m = crate::mocap::read_amc(path, &sk)?.without_root_translation();
+        if !accepted.is_empty() && !accepted.contains(&m.channels.len()) {
+            return Err(Error::file(
+                path,
+                format!(
+                    "{} channels, but the dictionary takes {}",
+                    m.channels.len(),
+                    accepted
+                        .iter()
+                        .map(|a| a.to_string())
+                        .collect::<Vec<_>>()
+                        .join(" or ")
+                ),
+            ));
+        }
+        return Ok(crate::csv::Frames {
+            channels: m.channels.len(),
+            values: m.values,
+            names: Some(m.channels),
+        });
+    }
+    read_frames(path, accepted)
+}
+
+/// Loads training sequences: AMC (59 channels, PCA to `pca_dim`, default 2)
+/// or CSV (PCA only if asked). Returns the sequences in the dictionary's
+/// frame space, their channel count, and the fitted projection.
+#[allow(clippy::type_complexity)]
+fn load_training(
+    inputs: &[PathBuf],
+    asf: Option<&Path>,
+    pca_dim: Option<usize>,
+) -> Result<(
+    Vec<Vec<f64>>,
+    usize,
+    Option<crate::dictionary::Preprocessing>,
+)> {
+    let mut raw = Vec::new();
+    let mut width = None;
+    for path in inputs {
+        let is_amc = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("amc"));
+        let (values, channels) = if is_amc {
+            let asf_path = match asf {
+                Some(a) => a.to_path_buf(),
+                None => {
+                    let name = path
+                        .file_name()
+                        .map(|n| n.to_string_lossy().to_string())
+                        .unwrap_or_default();
+                    let subject = name.split('_').next().unwrap_or("");
+                    path.with_file_name(format!("{subject}.asf"))
+                }
+            };
+            let sk = crate::mocap::read_asf(&asf_path)?;
+            let m = crate::mocap::read_amc(path, &sk)?.without_root_translation();
+            let c = m.channels.len();
+            (m.values, c)
+        } else {
+            let f = read_frames(path, &[])?;
+            (f.values, f.channels)
+        };
+        if let Some(w) = width {
+            if w != channels {
+                return Err(Error::file(
+                    path,
+                    format!("{channels} channels, but the first input has {w}"),
+                ));
+            }
+        }
+        width = Some(channels);
+        raw.push((values, is_amc));
+    }
+    let channels = width.unwrap_or(0);
+    let dims = pca_dim.or(if raw.iter().any(|r| r.1) {
+        Some(2)
+    } else {
+        None
+    });
+    match dims {
+        Some(d) if d > 0 && d <= channels => {
+            let all: Vec<f64> = raw.iter().flat_map(|r| r.0.iter().copied()).collect();
+            let pre = crate::pca::fit(&all, channels, d);
+            let seqs = raw.iter().map(|r| pre.project(&r.0, d)).collect();
+            Ok((seqs, d, Some(pre)))
+        }
+        Some(d) => Err(Error::new(format!(
+            "--pca-dim {d}: between 1 and the {channels} channels"
+        ))),
+        None => Ok((raw.into_iter().map(|r| r.0).collect(), channels, None)),
+    }
+}
+
+/// `auto`, one length, or a comma-separated list.
+fn parse_lengths(
+    spec: &str,
+    primitives: usize,
+    first: &[f64],
+    channels: usize,
+) -> Result<Vec<usize>> {
+    if primitives == 0 {
+        return Err(Error::new("--primitives: at least 1"));
+    }
+    if spec == "auto" {
+        let x: Vec<f64> = first.chunks_exact(channels).map(|f| f[0]).collect();
+        let t = crate::train::principal_period(&x, 8, x.len() / 2);
+        return Ok((0..primitives).map(|p| t + t * p / 2).collect());
+    }
+    let parts: Vec<usize> = spec
+        .split(',')
+        .map(|s| s.trim().parse::<usize>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| {
+            Error::new(format!(
+                "--length {spec:?}: expected auto, a number, or numbers separated by commas"
+            ))
+        })?;
+    if parts.contains(&0) {
+        return Err(Error::new("--length: lengths must be ≥ 1"));
+    }
+    Ok(match parts.len() {
+        1 => vec![parts[0]; primitives],
+        n if n == primitives => parts,
+        n => {
+            return Err(Error::new(format!(
+                "--length lists {n} lengths for {primitives} primitives"
+            )))
+        }
+    })
+}
+
 fn cmd_stream(
     dict_path: &Path,
     input: &Path,
@@ -393,7 +762,7 @@ fn cmd_stream(
     if let Some(pre) = &dict.preprocessing {
         accepted.push(pre.raw_channels());
     }
-    let frames = read_frames(input, &accepted)?;
+    let frames = read_input(input, &accepted)?;
     let mut lines = Vec::new();
     let run = stream_frames(
         &dict,

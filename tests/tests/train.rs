@@ -22,7 +22,8 @@ fn objective_never_increases() {
             seed: base + k,
             ..Default::default()
         };
-        let (_, report) = train(std::slice::from_ref(&s.frames), 2, &options, |_, _, _| {}).unwrap();
+        let (_, report) =
+            train(std::slice::from_ref(&s.frames), 2, &options, |_, _, _| {}).unwrap();
         println!("k {k}: {:?}", report.objective);
         for w in report.objective.windows(2) {
             assert!(w[1] <= w[0] * (1.0 + 1e-12), "increase: {w:?}");

@@ -1,6 +1,6 @@
 //! Training (SPEC §4): alternating minimization of the paper's objective
 //! over the activations of every sequence (the exact solver of
-//! `stprim-core`, δ_train) and the shared dictionary (the [`wstep`](crate::wstep)),
+//! `stprim-core`, δ_train) and the shared dictionary ([`crate::wstep`]),
 //! then trimming of low-energy leading and trailing frames and removal of
 //! vanished primitives, so that the number and the lengths of the
 //! primitives are outputs.

@@ -132,6 +132,9 @@ enum Command {
         /// Output dictionary (JSON).
         #[arg(long, value_name = "D.json")]
         out: PathBuf,
+        /// Write SVG plots and an index.html here.
+        #[arg(long, value_name = "DIR")]
+        report: Option<PathBuf>,
         /// Print the training summary as JSON.
         #[arg(long)]
         json: bool,
@@ -277,6 +280,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             seed,
             max_iters,
             out: path,
+            report: report_dir,
             json,
         } => {
             let norm = match norm.as_str() {
@@ -318,6 +322,9 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                     );
                 })?;
             let _ = writeln!(err);
+            if let Some(dir) = &report_dir {
+                write_training_report(dir, &dict, &report, &seqs[0], delta, is_mocap(&input))?;
+            }
             dict.preprocessing = pre;
             write_file(&path, dict.to_json().as_bytes())?;
             if json {
@@ -514,6 +521,33 @@ fn cmd_encode(
     }
 }
 
+fn is_mocap(inputs: &[PathBuf]) -> bool {
+    inputs
+        .iter()
+        .all(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("amc")))
+}
+
+/// The report of a training run, on its first sequence (re-encoded with the
+/// final dictionary at δ_train).
+fn write_training_report(
+    dir: &Path,
+    dict: &Dictionary,
+    report: &crate::train::TrainReport,
+    frames: &[f64],
+    delta: f64,
+    mocap: bool,
+) -> Result<()> {
+    let enc = encode(dict, frames, None, delta)?;
+    crate::report::write_report(
+        dir,
+        dict,
+        report,
+        frames,
+        &enc.activations,
+        mocap.then_some(crate::mocap::CMU_RATE),
+    )
+}
+
 fn cmd_demo(out_dir: &Path, out: &mut dyn Write, err: &mut dyn Write) -> Result<()> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("..")
@@ -548,6 +582,8 @@ fn cmd_demo(out_dir: &Path, out: &mut dyn Write, err: &mut dyn Write) -> Result<
         );
     })?;
     let _ = writeln!(err);
+    let report_dir = out_dir.join("report");
+    write_training_report(&report_dir, &dict, &report, &seqs[0], options.delta, true)?;
     dict.preprocessing = pre;
     let dict_path = out_dir.join("walk.json");
     write_file(&dict_path, dict.to_json().as_bytes())?;
@@ -594,11 +630,12 @@ fn cmd_demo(out_dir: &Path, out: &mut dyn Write, err: &mut dyn Write) -> Result<
         );
     }
     s += &format!(
-        "objective on 35_02: {:.4e} ({:?}); dictionary {}, activations {}",
+        "objective on 35_02: {:.4e} ({:?}); dictionary {}, activations {}\nreport: open {} in a browser",
         enc.certificate.objective,
         enc.certificate.outcome,
         dict_path.display(),
-        acts_path.display()
+        acts_path.display(),
+        report_dir.join("index.html").display()
     );
     say(out, s)
 }

@@ -9,6 +9,7 @@ pub mod encode;
 pub mod error;
 pub mod mocap;
 pub mod pca;
+pub mod report;
 pub mod stream;
 pub mod synth;
 pub mod train;

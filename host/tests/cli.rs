@@ -64,3 +64,62 @@ fn usage_errors_exit_2_and_input_errors_exit_1() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("data/example/frames.csv:1:1"), "{err}");
 }
+
+#[test]
+fn train_writes_dictionary_and_report() {
+    let dir = std::env::temp_dir().join(format!("stprim-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let dict = dir.join("walk.json");
+    let report = dir.join("report");
+    let out = stprim(&[
+        "train",
+        "--input",
+        "data/cmu/35_01.amc",
+        "--max-iters",
+        "3",
+        "--out",
+        dict.to_str().unwrap(),
+        "--report",
+        report.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON summary");
+    assert_eq!(v["iterations"], 3);
+    let objective = v["objective"].as_array().unwrap();
+    assert!(objective.windows(2).all(|w| w[1].as_f64() <= w[0].as_f64()));
+    for f in [
+        "index.html",
+        "primitives.svg",
+        "activations.svg",
+        "reconstruction.svg",
+        "objective.svg",
+    ] {
+        let text = std::fs::read_to_string(report.join(f)).unwrap();
+        assert!(
+            text.contains(if f.ends_with("html") { "<img" } else { "<svg" }),
+            "{f}"
+        );
+    }
+    // The dictionary stores the PCA: encode takes the raw AMC.
+    let enc = stprim(&[
+        "encode",
+        "--dict",
+        dict.to_str().unwrap(),
+        "--input",
+        "data/cmu/35_02.amc",
+        "--json",
+    ]);
+    assert!(
+        enc.status.success(),
+        "{}",
+        String::from_utf8_lossy(&enc.stderr)
+    );
+    let e: serde_json::Value = serde_json::from_slice(&enc.stdout).unwrap();
+    assert_eq!(e["frames"], 406);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -91,7 +91,8 @@ enum Command {
     },
     /// Learn a dictionary of primitives from sequences (SPEC §4).
     Train {
-        /// Training sequences: AMC motions (with their ASF) or CSV frames.
+        /// Training sequences: AMC motions (with their ASF), BVH files or CSV
+        /// frames.
         #[arg(long, required = true, num_args = 1.., value_name = "FILE")]
         input: Vec<PathBuf>,
         /// ASF skeleton of AMC inputs [default: NN.asf beside NN_xx.amc].
@@ -674,6 +675,26 @@ fn read_input(path: &Path, accepted: &[usize]) -> Result<crate::csv::Frames> {
             names: Some(m.channels),
         });
     }
+    if path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("bvh"))
+    {
+        let m = crate::bvh::read_bvh(path)?;
+        if !accepted.is_empty() && !accepted.contains(&m.channels.len()) {
+            return Err(Error::file(
+                path,
+                format!(
+                    "{} channels, but the dictionary takes {accepted:?}",
+                    m.channels.len()
+                ),
+            ));
+        }
+        return Ok(crate::csv::Frames {
+            channels: m.channels.len(),
+            values: m.values,
+            names: Some(m.channels),
+        });
+    }
     read_frames(path, accepted)
 }
 
@@ -713,7 +734,8 @@ fn load_training(
             let c = m.channels.len();
             (m.values, c)
         } else {
-            let f = read_frames(path, &[])?;
+            // BVH or CSV.
+            let f = read_input(path, &[])?;
             (f.values, f.channels)
         };
         if let Some(w) = width {

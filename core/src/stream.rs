@@ -61,7 +61,7 @@
 //! leave the data term, as a mask does in the batch problem). Nothing here
 //! allocates or panics.
 
-use crate::descent::{coordinate_step, FrameState};
+use crate::descent::{coordinate_step, FrameState, Step};
 use crate::dictionary::{Dictionary, ProjectError};
 use crate::model::{dot, Primitives};
 use crate::solver::band::{band_solve, cholesky_band};
@@ -487,26 +487,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             let mut total = 0.0f32;
             for p in 0..prims.count() {
                 for s in oldest.max(self.first - prims.length(p) as i64 + 1)..=self.now {
-                    let k = slot::<N>(s);
-                    let mut ring = Ring {
-                        residual: &mut self.residual,
-                        coverage: &mut self.coverage,
-                        observed: &self.observed,
-                        channels: prims.channels(),
-                        first: self.first,
-                        now: self.now,
-                        ended: true,
-                    };
-                    let mut a = self.activations[p][k];
-                    let step = coordinate_step(
-                        &prims,
-                        self.config.delta,
-                        &mut ring,
-                        p,
-                        s as isize,
-                        &mut a,
-                    );
-                    self.activations[p][k] = a;
+                    let step = self.exact_step(&prims, p, s, true);
                     decrease += step.decrease;
                 }
             }
@@ -690,18 +671,8 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             };
             steps += 1;
             let k = slot::<N>(s);
-            let mut ring = Ring {
-                residual: &mut self.residual,
-                coverage: &mut self.coverage,
-                observed: &self.observed,
-                channels: prims.channels(),
-                first: self.first,
-                now: self.now,
-                ended: false,
-            };
-            let mut a = self.activations[p][k];
-            let step = coordinate_step(prims, self.config.delta, &mut ring, p, s as isize, &mut a);
-            self.activations[p][k] = a;
+            let step = self.exact_step(prims, p, s, false);
+            let a = self.activations[p][k];
             if step.change == 0.0 {
                 // Wants to grow but the coverage is full: trade it against
                 // an activation holding that coverage.
@@ -973,6 +944,31 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             self.coverage[kt] += change;
         }
         self.update_estimates(prims, p, s, change, oldest);
+    }
+
+    /// The shared exact, feasible coordinate step on `a_p(s)` over the ring
+    /// (`ended`: the stream is over, no future frames exist).
+    fn exact_step(
+        &mut self,
+        prims: &Primitives<'_, f32>,
+        p: usize,
+        s: i64,
+        ended: bool,
+    ) -> Step<f32> {
+        let k = slot::<N>(s);
+        let mut ring = Ring {
+            residual: &mut self.residual,
+            coverage: &mut self.coverage,
+            observed: &self.observed,
+            channels: prims.channels(),
+            first: self.first,
+            now: self.now,
+            ended,
+        };
+        let mut a = self.activations[p][k];
+        let step = coordinate_step(prims, self.config.delta, &mut ring, p, s as isize, &mut a);
+        self.activations[p][k] = a;
+        step
     }
 
     /// After `a_p(s)` moved by `change`: `g̃ += change · G` for every live

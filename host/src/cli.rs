@@ -441,12 +441,7 @@ fn cmd_encode(
         accepted.push(pre.raw_channels());
     }
     let frames = read_input(input, &accepted)?;
-    let values = match &dict.preprocessing {
-        Some(pre) if frames.channels == pre.raw_channels() && frames.channels != d => {
-            pre.project(&frames.values, d)
-        }
-        _ => frames.values.clone(),
-    };
+    let values = in_dictionary_space(&dict, &frames);
     let l = values.len() / d;
     let mask = match mask_path {
         Some(p) => {
@@ -644,58 +639,45 @@ fn cmd_demo(out_dir: &Path, out: &mut dyn Write, err: &mut dyn Write) -> Result<
 /// Reads an input of frames: an AMC motion (59 channels, its ASF beside it
 /// as NN.asf) or CSV accepting the given channel counts.
 fn read_input(path: &Path, accepted: &[usize]) -> Result<crate::csv::Frames> {
-    if path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("amc"))
-    {
+    let ext = |e: &str| path.extension().is_some_and(|x| x.eq_ignore_ascii_case(e));
+    let motion = if ext("amc") {
         let name = path
             .file_name()
             .map(|n| n.to_string_lossy().to_string())
             .unwrap_or_default();
         let subject = name.split('_').next().unwrap_or("");
         let sk = crate::mocap::read_asf(&path.with_file_name(format!("{subject}.asf")))?;
-        let m = crate::mocap::read_amc(path, &sk)?.without_root_translation();
-        if !accepted.is_empty() && !accepted.contains(&m.channels.len()) {
-            return Err(Error::file(
-                path,
-                format!(
-                    "{} channels, but the dictionary takes {}",
-                    m.channels.len(),
-                    accepted
-                        .iter()
-                        .map(|a| a.to_string())
-                        .collect::<Vec<_>>()
-                        .join(" or ")
-                ),
-            ));
-        }
-        return Ok(crate::csv::Frames {
-            channels: m.channels.len(),
-            values: m.values,
-            names: Some(m.channels),
-        });
+        crate::mocap::read_amc(path, &sk)?.without_root_translation()
+    } else if ext("bvh") {
+        crate::bvh::read_bvh(path)?
+    } else {
+        return read_frames(path, accepted);
+    };
+    if !accepted.is_empty() && !accepted.contains(&motion.channels.len()) {
+        return Err(Error::file(
+            path,
+            format!(
+                "{} channels, but the dictionary takes {accepted:?}",
+                motion.channels.len()
+            ),
+        ));
     }
-    if path
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("bvh"))
-    {
-        let m = crate::bvh::read_bvh(path)?;
-        if !accepted.is_empty() && !accepted.contains(&m.channels.len()) {
-            return Err(Error::file(
-                path,
-                format!(
-                    "{} channels, but the dictionary takes {accepted:?}",
-                    m.channels.len()
-                ),
-            ));
+    Ok(crate::csv::Frames {
+        channels: motion.channels.len(),
+        values: motion.values,
+        names: Some(motion.channels),
+    })
+}
+
+/// Frames in the dictionary's space: raw frames (as many channels as the
+/// stored projection takes) are projected, others are taken as they are.
+fn in_dictionary_space(dict: &Dictionary, frames: &crate::csv::Frames) -> Vec<f64> {
+    match &dict.preprocessing {
+        Some(pre) if frames.channels == pre.raw_channels() && frames.channels != dict.channels => {
+            pre.project(&frames.values, dict.channels)
         }
-        return Ok(crate::csv::Frames {
-            channels: m.channels.len(),
-            values: m.values,
-            names: Some(m.channels),
-        });
+        _ => frames.values.clone(),
     }
-    read_frames(path, accepted)
 }
 
 /// Loads training sequences: AMC (59 channels, PCA to `pca_dim`, default 2)
@@ -841,12 +823,7 @@ fn cmd_stream(
     for l in &lines {
         say(out, l.clone())?;
     }
-    let values = match &dict.preprocessing {
-        Some(pre) if frames.channels == pre.raw_channels() && frames.channels != dict.channels => {
-            pre.project(&frames.values, dict.channels)
-        }
-        _ => frames.values.clone(),
-    };
+    let values = in_dictionary_space(&dict, &frames);
     let l = values.len() / dict.channels;
     let a = dense_activations(&dict, l, &run.finals);
     let prims = dict.primitives();

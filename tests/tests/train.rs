@@ -46,9 +46,9 @@ fn explore_recovery_untapered() {
             for c in 0..d {
                 for _ in 0..2 {
                     let f = rng.range(0.5, 1.5);
-                    let ph = rng.range(0.0, 6.28);
+                    let ph = rng.range(0.0, std::f64::consts::TAU);
                     for (k, col) in w.iter_mut().enumerate() {
-                        col[c] += (6.283 * f * k as f64 / q as f64 + ph).sin();
+                        col[c] += (std::f64::consts::TAU * f * k as f64 / q as f64 + ph).sin();
                     }
                 }
             }

@@ -11,7 +11,9 @@
 //! - the coverage `c_τ` of those frames, including the future frames up to
 //!   `t + Q − 1` that live activations already cover (so that what is
 //!   emitted stays feasible: the constraint holds at every frame),
-//! - the activations, and an estimate `g̃` of the gradient of each live one.
+//! - the activations, and the gradient `g̃` of each live one, kept up to date
+//!   incrementally (for a support not yet seen whole it counts the future
+//!   frames as if their data were zero).
 //!
 //! The rings need `N ≥ Λ + max Q_p`. The dictionary is borrowed on every
 //! call (it is immutable and may serve several encoders); the encoder keeps
@@ -26,32 +28,42 @@
 //! 2. New activations `a_p(t) = 0` enter, with `g̃` from the Gram table.
 //! 3. The frame's residual `ŷ_t − y_t` is formed and its data term is taken
 //!    out of `g̃` of every live activation covering it.
-//! 4. Up to `budget` coordinate steps: the live activation whose projected
-//!    `g̃` is largest (Gauss–Southwell) gets an exact, feasible step
+//! 4. Only *settled* activations move: those whose support has been seen
+//!    whole (`s ≤ t − Q_p + 1`). For them `g̃` is the exact gradient and the
+//!    Gram matrix the exact Hessian. Up to `newton` active-set Newton
+//!    iterations run on the settled free activations (strictly inside the
+//!    box) plus the best entering one, as far as the box and the coverage
+//!    allow; then up to `budget` Gauss–Southwell–Lipschitz coordinate steps,
+//!    each the exact feasible step
 //!    ([`descent::coordinate_step`](crate::descent::coordinate_step), the
-//!    same step the batch solver polishes with), then `g̃` of every
-//!    activation overlapping it moves by `change · G`.
+//!    same step the batch solver polishes with). An activation that wants to
+//!    grow but finds the coverage full is traded against the one holding it
+//!    (a two-coordinate step along `e_i − e_j`). After every move, `g̃` of
+//!    every activation overlapping it changes by `change · G`.
 //!
-//! `g̃` counts the future frames of a support as if their data were zero;
-//! it only chooses *which* activation to move. Every step itself uses the
-//! exact gradient of the objective over the frames seen so far, and never
-//! leaves the feasible set, so the objective of the frames seen so far
-//! never increases during the optimisation of a frame.
+//! Every move is an exact or damped minimization that stays feasible, so
+//! the objective of the frames seen so far never increases during the
+//! optimization of a frame. When the stream ends, [`StreamEncoder::flush`]
+//! gives the activations still live exact coordinate sweeps against the
+//! frames that exist, then emits them.
 //!
 //! # Work per frame
 //!
-//! With `Q = max Q_p`, `D` channels, `P` primitives, latency `Λ` and budget
-//! `K`, at most
+//! With `Q = max Q_p`, `D` channels, `P` primitives, latency `Λ`, `K`
+//! coordinate steps, `I` Newton iterations over at most `F =`
+//! [`FREE_MAX`] free activations, at most about
 //!
 //! ```text
-//! 2·P·Q·D                (reconstruct the new frame; its data term in g̃)
-//! + P·ΣQ_p               (g̃ of the new activations)
-//! + K · (P·(Λ+1) + 2·Q·D + 2·Q + P·(2Q−1))   (select, step, update g̃)
+//! 2·P·Q·D                          (reconstruct the new frame; its data term in g̃)
+//! + P·ΣQ_p                         (g̃ of the new activations)
+//! + I·(F³/6 + F·(Q·D + P·(2Q−1)))  (Newton: factor, move, update g̃)
+//! + K·(P·(Λ+1) + 2·Q·D + P·(2Q−1)) (coordinate steps: select, step, update g̃)
 //! ```
 //!
-//! multiply-adds and comparisons, independent of the stream's length. The
-//! floor of any exact encoder is `P·Q·D`: a new frame touches that many
-//! shifted-primitive entries.
+//! multiply-adds and comparisons, independent of the stream's length (the
+//! first `Q` frames of a stream cost more: the Gram table must be corrected
+//! for frames before the first). The floor of any exact encoder is `P·Q·D`:
+//! a new frame touches that many shifted-primitive entries.
 //!
 //! # Bad input
 //!

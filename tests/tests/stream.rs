@@ -432,3 +432,46 @@ fn soak_million_frames() {
     assert_eq!(a.2.rejected, 0);
     assert!(a.1 > 1000);
 }
+
+#[test]
+fn dictionary_over_capacity_is_an_error() {
+    // Nine primitives: one more than the host encoder holds.
+    let s = generate(&SynthSpec {
+        channels: 2,
+        lengths: vec![5; 9],
+        frames: 50,
+        noise: 0.0,
+        seed: 1,
+    });
+    let err = stream_frames(
+        &s.dictionary,
+        &s.frames,
+        2,
+        None,
+        &StreamOptions::default(),
+        |_, _| {},
+    )
+    .unwrap_err();
+    assert!(
+        err.to_string().contains("capacity") && err.to_string().contains("P ≤ 8"),
+        "{err}"
+    );
+    // A primitive longer than the host's 256 frames.
+    let s = generate(&SynthSpec {
+        channels: 2,
+        lengths: vec![300],
+        frames: 400,
+        noise: 0.0,
+        seed: 1,
+    });
+    let err = stream_frames(
+        &s.dictionary,
+        &s.frames,
+        2,
+        None,
+        &StreamOptions::default(),
+        |_, _| {},
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("Length"), "{err}");
+}

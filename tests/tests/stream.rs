@@ -435,43 +435,29 @@ fn soak_million_frames() {
 
 #[test]
 fn dictionary_over_capacity_is_an_error() {
+    let refused = |lengths: Vec<usize>, frames: usize| {
+        let s = generate(&SynthSpec {
+            channels: 2,
+            lengths,
+            frames,
+            noise: 0.0,
+            seed: 1,
+        });
+        stream_frames(
+            &s.dictionary,
+            &s.frames,
+            2,
+            None,
+            &StreamOptions::default(),
+            |_, _| {},
+        )
+        .unwrap_err()
+        .to_string()
+    };
     // Nine primitives: one more than the host encoder holds.
-    let s = generate(&SynthSpec {
-        channels: 2,
-        lengths: vec![5; 9],
-        frames: 50,
-        noise: 0.0,
-        seed: 1,
-    });
-    let err = stream_frames(
-        &s.dictionary,
-        &s.frames,
-        2,
-        None,
-        &StreamOptions::default(),
-        |_, _| {},
-    )
-    .unwrap_err();
-    assert!(
-        err.to_string().contains("capacity") && err.to_string().contains("P ≤ 8"),
-        "{err}"
-    );
+    let err = refused(vec![5; 9], 50);
+    assert!(err.contains("capacity") && err.contains("P ≤ 8"), "{err}");
     // A primitive longer than the host's 256 frames.
-    let s = generate(&SynthSpec {
-        channels: 2,
-        lengths: vec![300],
-        frames: 400,
-        noise: 0.0,
-        seed: 1,
-    });
-    let err = stream_frames(
-        &s.dictionary,
-        &s.frames,
-        2,
-        None,
-        &StreamOptions::default(),
-        |_, _| {},
-    )
-    .unwrap_err();
-    assert!(err.to_string().contains("Length"), "{err}");
+    let err = refused(vec![300], 400);
+    assert!(err.contains("Length"), "{err}");
 }

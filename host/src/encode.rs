@@ -4,6 +4,29 @@ use crate::csv::Activation;
 use crate::dictionary::Dictionary;
 use crate::error::{Error, Result};
 use stprim_core::solver::{solve, Certificate, Outcome, Problem, Settings, Workspace};
+use stprim_core::Real;
+
+/// Calls the allocation-free solver with a workspace allocated for
+/// `problem`: the host's way to use it. `activations` needs
+/// `problem.activation_len()` entries.
+pub fn solve_allocated<T: Real>(
+    problem: &Problem<'_, T>,
+    settings: &Settings<T>,
+    activations: &mut [T],
+) -> Certificate<T> {
+    let len = problem.workspace_len();
+    let mut reals = vec![T::ZERO; len.reals];
+    let mut indices = vec![0; len.indices];
+    solve(
+        problem,
+        settings,
+        activations,
+        Workspace {
+            reals: &mut reals,
+            indices: &mut indices,
+        },
+    )
+}
 
 /// Activations of a sequence and what the solver certifies about them.
 #[derive(Debug, Clone)]
@@ -68,19 +91,8 @@ pub fn encode_with(
     problem
         .validate()
         .map_err(|e| Error::new(format!("cannot encode: {e}")))?;
-    let len = problem.workspace_len();
-    let mut reals = vec![0.0; len.reals];
-    let mut indices = vec![0; len.indices];
     let mut activations = vec![0.0; problem.activation_len()];
-    let certificate = solve(
-        &problem,
-        settings,
-        &mut activations,
-        Workspace {
-            reals: &mut reals,
-            indices: &mut indices,
-        },
-    );
+    let certificate = solve_allocated(&problem, settings, &mut activations);
     if let Outcome::BadInput(e) = certificate.outcome {
         return Err(Error::new(format!("cannot encode: {e}")));
     }

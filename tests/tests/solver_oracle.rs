@@ -1,23 +1,13 @@
 //! The exact activation solver against Clarabel on random instances.
 
+use stprim::encode::solve_allocated;
 use stprim_core::solver::{solve, Outcome, Settings, Workspace};
 use stprim_tests::{oracle, random_instance, Instance, Shape};
 
 fn ours_f64(inst: &Instance) -> (stprim_core::solver::Certificate<f64>, Vec<f64>) {
     let problem = inst.problem();
-    let len = problem.workspace_len();
-    let mut reals = vec![0.0; len.reals];
-    let mut indices = vec![0; len.indices];
     let mut a = vec![0.0; problem.activation_len()];
-    let cert = solve(
-        &problem,
-        &Settings::default(),
-        &mut a,
-        Workspace {
-            reals: &mut reals,
-            indices: &mut indices,
-        },
-    );
+    let cert = solve_allocated(&problem, &Settings::default(), &mut a);
     (cert, a)
 }
 
@@ -72,19 +62,8 @@ fn ours_f32(inst: &Instance) -> (stprim_core::solver::Certificate<f32>, Vec<f64>
         mask: inst.mask.as_deref(),
         delta: inst.delta as f32,
     };
-    let len = problem.workspace_len();
-    let mut reals = vec![0.0f32; len.reals];
-    let mut indices = vec![0; len.indices];
     let mut a = vec![0.0f32; problem.activation_len()];
-    let cert = solve(
-        &problem,
-        &Settings::default(),
-        &mut a,
-        Workspace {
-            reals: &mut reals,
-            indices: &mut indices,
-        },
-    );
+    let cert = solve_allocated(&problem, &Settings::default(), &mut a);
     (cert, a.iter().map(|&v| v as f64).collect())
 }
 
@@ -237,23 +216,12 @@ fn certificate_bounds_the_true_gap() {
     for seed in 200..210u64 {
         let inst = random_instance(seed, &shape(3, vec![5, 9], 40, 1.3));
         let problem = inst.problem();
-        let len = problem.workspace_len();
-        let mut reals = vec![0.0; len.reals];
-        let mut indices = vec![0; len.indices];
         let mut a = vec![0.0; problem.activation_len()];
         let settings = Settings {
             tolerance: 1e-2,
             ..Settings::default()
         };
-        let cert = solve(
-            &problem,
-            &settings,
-            &mut a,
-            Workspace {
-                reals: &mut reals,
-                indices: &mut indices,
-            },
-        );
+        let cert = solve_allocated(&problem, &settings, &mut a);
         let orc = oracle(&inst);
         let true_gap = inst.dense_objective(&a) - orc.objective;
         assert!(
@@ -266,15 +234,7 @@ fn certificate_bounds_the_true_gap() {
             max_iterations: 2,
             ..Settings::default()
         };
-        let cert = solve(
-            &problem,
-            &capped,
-            &mut a,
-            Workspace {
-                reals: &mut reals,
-                indices: &mut indices,
-            },
-        );
+        let cert = solve_allocated(&problem, &capped, &mut a);
         // Two interior-point iterations, then the active-set polish: either
         // it certifies the optimum or the cap is reported.
         match cert.outcome {
@@ -292,20 +252,7 @@ fn certificate_bounds_the_true_gap() {
 fn bad_input_is_an_outcome_not_a_panic() {
     use stprim_core::solver::{InputError, Problem};
     let mut inst = random_instance(1, &shape(2, vec![3], 10, 1.0));
-    let run = |p: &Problem<'_, f64>, a: &mut Vec<f64>| {
-        let len = p.workspace_len();
-        let mut reals = vec![0.0; len.reals];
-        let mut indices = vec![0; len.indices];
-        solve(
-            p,
-            &Settings::default(),
-            a,
-            Workspace {
-                reals: &mut reals,
-                indices: &mut indices,
-            },
-        )
-    };
+    let run = |p: &Problem<'_, f64>, a: &mut Vec<f64>| solve_allocated(p, &Settings::default(), a);
     let mut a = vec![7.0; inst.problem().activation_len()];
     inst.frames[5] = f64::NAN;
     let c = run(&inst.problem(), &mut a);

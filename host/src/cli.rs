@@ -4,7 +4,7 @@ use crate::csv::{format_activations, read_frames, read_mask};
 use crate::dictionary::{Dictionary, DEFAULT_DELTA};
 use crate::encode::encode;
 use crate::error::{read_file, write_file, Error, Result};
-use crate::stream::{dense_activations, stream_frames, StreamOptions};
+use crate::stream::{evaluate_activations, stream_frames, StreamOptions};
 use crate::synth::{generate, SynthSpec};
 use clap::{Parser, Subcommand};
 use serde_json::json;
@@ -824,15 +824,8 @@ fn cmd_stream(
         say(out, l.clone())?;
     }
     let values = in_dictionary_space(&dict, &frames);
-    let l = values.len() / dict.channels;
-    let a = dense_activations(&dict, l, &run.finals);
-    let prims = dict.primitives();
-    let mut yhat = vec![0.0; values.len()];
-    prims.reconstruct(&a, &mut yhat);
-    let objective = stprim_core::model::masked_half_sq_error(&values, &yhat, None, dict.channels);
-    let mut coverage = vec![0.0; l];
-    let violation =
-        stprim_core::solver::max_violation(&prims, &a, f64::from(run.config.delta), &mut coverage);
+    let (objective, violation) =
+        evaluate_activations(&dict, &values, &run.finals, f64::from(run.config.delta));
     let batch = if no_batch {
         None
     } else {

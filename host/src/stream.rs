@@ -206,3 +206,23 @@ pub fn dense_activations(dict: &Dictionary, frames: usize, acts: &[Activation]) 
     }
     a
 }
+
+/// The SPEC §2 objective `½ Σ_t ||y_t − ŷ_t||²` of activations given as a
+/// list (as streamed), over `frames` in the dictionary's space, and their
+/// largest constraint violation for coverage bound `delta`.
+pub fn evaluate_activations(
+    dict: &Dictionary,
+    frames: &[f64],
+    acts: &[Activation],
+    delta: f64,
+) -> (f64, f64) {
+    let l = frames.len() / dict.channels;
+    let a = dense_activations(dict, l, acts);
+    let prims = dict.primitives();
+    let mut yhat = vec![0.0; frames.len()];
+    prims.reconstruct(&a, &mut yhat);
+    let objective = stprim_core::model::masked_half_sq_error(frames, &yhat, None, dict.channels);
+    let mut coverage = vec![0.0; l];
+    let violation = stprim_core::solver::max_violation(&prims, &a, delta, &mut coverage);
+    (objective, violation)
+}

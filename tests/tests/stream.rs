@@ -3,7 +3,7 @@
 //! `stprim stream`; see the README for where it stands.)
 
 use stprim::stream::{
-    dense_activations, fixed_dictionary, stream_frames, HostEncoder, StreamOptions,
+    evaluate_activations, fixed_dictionary, stream_frames, HostEncoder, StreamOptions,
 };
 use stprim::synth::{generate, SynthSpec};
 use stprim_core::stream::{StreamConfig, StreamError};
@@ -18,13 +18,17 @@ fn spec(seed: u64) -> SynthSpec {
     }
 }
 
-/// Largest violation of the box and coverage constraints.
-fn violation(dict: &stprim::Dictionary, frames: usize, a: &[f64], delta: f64) -> f64 {
-    let prims = dict.primitives();
-    let mut cov = vec![0.0; frames];
-    prims.coverage(a, &mut cov);
-    let box_v = a.iter().fold(0.0f64, |m, &x| m.max(-x).max(x - 1.0));
-    cov.iter().fold(box_v, |m, &c| m.max(c - delta))
+/// Streams a synthetic sequence with the default options.
+fn run_default(s: &stprim::synth::Synthetic, channels: usize) -> stprim::stream::StreamRun {
+    stream_frames(
+        &s.dictionary,
+        &s.frames,
+        channels,
+        None,
+        &StreamOptions::default(),
+        |_, _| {},
+    )
+    .unwrap()
 }
 
 #[test]
@@ -32,32 +36,12 @@ fn streamed_activations_are_feasible_and_explain_the_data() {
     let base = stprim_tests::seed_base(40);
     for seed in base..base + 6 {
         let s = generate(&spec(seed));
-        let run = stream_frames(
-            &s.dictionary,
-            &s.frames,
-            3,
-            None,
-            &StreamOptions::default(),
-            |_, _| {},
-        )
-        .unwrap();
-        let a = dense_activations(&s.dictionary, 400, &run.finals);
-        assert!(
-            violation(&s.dictionary, 400, &a, 1.3) <= 1e-5,
-            "seed {seed}"
-        );
+        let run = run_default(&s, 3);
+        let (f, violation) = evaluate_activations(&s.dictionary, &s.frames, &run.finals, 1.3);
+        assert!(violation <= 1e-5, "seed {seed}");
         // Better than no activations at all. (How close it comes to the batch
         // optimum is not yet at the target; see the README.)
-        let prims = s.dictionary.primitives();
-        let mut yhat = vec![0.0; s.frames.len()];
-        prims.reconstruct(&a, &mut yhat);
-        let f = stprim_core::model::masked_half_sq_error(&s.frames, &yhat, None, 3);
-        let zero = stprim_core::model::masked_half_sq_error(
-            &s.frames,
-            &vec![0.0; s.frames.len()],
-            None,
-            3,
-        );
+        let (zero, _) = evaluate_activations(&s.dictionary, &s.frames, &[], 1.3);
         assert!(f < 0.5 * zero, "seed {seed}: {f} vs {zero}");
         assert_eq!(run.rejected, 0);
         assert_eq!(run.reports.len(), 400);
@@ -76,15 +60,7 @@ fn clean_separated_occurrences_become_events_at_their_onsets() {
         seed: 3,
     };
     let s = generate(&spec);
-    let run = stream_frames(
-        &s.dictionary,
-        &s.frames,
-        2,
-        None,
-        &StreamOptions::default(),
-        |_, _| {},
-    )
-    .unwrap();
+    let run = run_default(&s, 2);
     let events: Vec<isize> = run.events.iter().map(|e| e.onset).collect();
     for t in &s.truth {
         assert!(
@@ -169,8 +145,8 @@ fn skipped_indices_are_missing_frames() {
     .unwrap();
     assert_eq!(run.missing, 30);
     assert_eq!(run.reports.len(), 370);
-    let a = dense_activations(&s.dictionary, 400, &run.finals);
-    assert!(violation(&s.dictionary, 400, &a, 1.3) <= 1e-5);
+    let (_, violation) = evaluate_activations(&s.dictionary, &s.frames, &run.finals, 1.3);
+    assert!(violation <= 1e-5);
 }
 
 #[test]
@@ -263,7 +239,6 @@ fn streamed_and_batch(
     stprim::Dictionary,
 ) {
     let s = generate(spec);
-    let l = s.frames.len() / spec.channels;
     let run = stream_frames(
         &s.dictionary,
         &s.frames,
@@ -273,11 +248,11 @@ fn streamed_and_batch(
         |_, _| {},
     )
     .unwrap();
-    let a = dense_activations(&s.dictionary, l, &run.finals);
-    let prims = s.dictionary.primitives();
-    let mut yhat = vec![0.0; s.frames.len()];
-    prims.reconstruct(&a, &mut yhat);
-    let streamed = stprim_core::model::masked_half_sq_error(&s.frames, &yhat, None, spec.channels);
+    let (streamed, violation) = evaluate_activations(&s.dictionary, &s.frames, &run.finals, 1.3);
+    assert!(
+        violation <= 1e-5,
+        "streamed activations infeasible by {violation}"
+    );
     let enc = stprim::encode::encode(&s.dictionary, &s.frames, None, 1.3).unwrap();
     (streamed, enc.certificate.objective, run, enc, s.dictionary)
 }
@@ -303,9 +278,7 @@ fn default_streaming_is_within_one_percent_of_batch() {
             noise: 0.05,
             seed: base + k,
         };
-        let (streamed, batch, run, _, dict) = streamed_and_batch(&spec, &StreamOptions::default());
-        let a = dense_activations(&dict, frames, &run.finals);
-        assert!(violation(&dict, frames, &a, 1.3) <= 1e-5);
+        let (streamed, batch, ..) = streamed_and_batch(&spec, &StreamOptions::default());
         ratios.push(streamed / batch);
     }
     ratios.sort_by(f64::total_cmp);

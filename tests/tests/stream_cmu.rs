@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 use stprim::mocap::{read_amc, read_asf};
-use stprim::stream::{dense_activations, stream_frames, StreamOptions};
+use stprim::stream::{evaluate_activations, stream_frames, StreamOptions};
 use stprim::Dictionary;
 
 fn repo(p: &str) -> PathBuf {
@@ -58,11 +58,8 @@ fn held_out_walking_streams_close_to_batch() {
             .unwrap()
             .project(&test.values, 2);
         let l = v.len() / 2;
-        let a = dense_activations(&dict, l, &run.finals);
-        let prims = dict.primitives();
-        let mut yhat = vec![0.0; v.len()];
-        prims.reconstruct(&a, &mut yhat);
-        let streamed = stprim_core::model::masked_half_sq_error(&v, &yhat, None, 2);
+        let (streamed, violation) = evaluate_activations(&dict, &v, &run.finals, 1.3);
+        assert!(violation <= 1e-5);
         let batch = stprim::encode::encode(&dict, &v, None, 1.3)
             .unwrap()
             .certificate

@@ -252,7 +252,6 @@ pub struct StreamEncoder<const D: usize, const P: usize, const Q: usize, const N
     observed: [bool; N],
     activations: [[f32; N]; P],
     estimate: [[f32; N]; P],
-    bias: [[f32; N]; P],
     blocked: [[bool; N]; P],
     started: bool,
     first: i64,
@@ -337,7 +336,6 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             observed: [false; N],
             activations: [[0.0; N]; P],
             estimate: [[0.0; N]; P],
-            bias: [[0.0; N]; P],
             blocked: [[false; N]; P],
             started: false,
             first: 0,
@@ -531,7 +529,6 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         self.observed = [false; N];
         self.activations = [[0.0; N]; P];
         self.estimate = [[0.0; N]; P];
-        self.bias = [[0.0; N]; P];
         self.blocked = [[false; N]; P];
     }
 
@@ -594,9 +591,6 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                 }
             }
             self.estimate[p][k] = g;
-            // Nothing of its support is seen yet: its gradient is 0, and
-            // all of g̃ is the (future) bias.
-            self.bias[p][k] = g;
         }
         // The frame itself.
         let d = prims.channels();
@@ -640,7 +634,6 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                 let k = slot::<N>(s);
                 let w = prims.column(p, q);
                 self.estimate[p][k] -= dot(w, data);
-                self.bias[p][k] -= dot(w, &yhat[..d]);
             }
         }
     }
@@ -653,31 +646,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         let oldest = self.now - latency;
         let mut steps = self.newton(prims);
         while steps < self.config.budget {
-            let mut best = 0.0f32;
-            let mut pick = None;
-            for p in 0..prims.count() {
-                let settled = self.now - prims.length(p) as i64 + 1;
-                for s in oldest.max(self.first - prims.length(p) as i64 + 1)..=settled {
-                    let k = slot::<N>(s);
-                    if self.blocked[p][k] {
-                        continue;
-                    }
-                    let a = self.activations[p][k];
-                    let g = self.estimate[p][k];
-                    let projected = if a <= 0.0 {
-                        (-g).max(0.0)
-                    } else if a >= 1.0 {
-                        g.max(0.0)
-                    } else {
-                        libm::fabsf(g)
-                    };
-                    let score = projected * projected / self.gram(p, p, 0);
-                    if score > best {
-                        best = score;
-                        pick = Some((p, s));
-                    }
-                }
-            }
+            let pick = self.best_settled(prims, oldest, true);
             let Some((p, s)) = pick else {
                 break;
             };
@@ -771,27 +740,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             // The entering activation first, then the free ones, those near
             // it first (they are the ones it trades off against) while room
             // lasts.
-            let mut best = 0.0f32;
-            let mut enter = None;
-            for p in 0..prims.count() {
-                let settled = self.now - prims.length(p) as i64 + 1;
-                for s in oldest.max(self.first - prims.length(p) as i64 + 1)..=settled {
-                    let k = slot::<N>(s);
-                    let a = self.activations[p][k];
-                    if a > 0.0 && a < 1.0 {
-                        continue;
-                    }
-                    let g = self.estimate[p][k];
-                    let projected = if a <= 0.0 { -g } else { g };
-                    if projected > 0.0 {
-                        let score = projected * projected / self.gram(p, p, 0);
-                        if score > best {
-                            best = score;
-                            enter = Some((p, s));
-                        }
-                    }
-                }
-            }
+            let enter = self.best_settled(prims, oldest, false);
             let mut free = [(0usize, 0i64); FREE_MAX];
             let mut count = 0;
             if let Some(e) = enter {
@@ -981,6 +930,46 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         let step = coordinate_step(prims, self.config.delta, &mut ring, p, s as isize, &mut a);
         self.activations[p][k] = a;
         step
+    }
+
+    /// Gauss–Southwell–Lipschitz pricing: the settled live activation, not
+    /// blocked this frame, whose step along its projected gradient would
+    /// decrease the objective most (`free_too`: also those strictly inside
+    /// the box, else only those on a bound, which could enter).
+    fn best_settled(
+        &self,
+        prims: &Primitives<'_, f32>,
+        oldest: i64,
+        free_too: bool,
+    ) -> Option<(usize, i64)> {
+        let mut best = 0.0f32;
+        let mut pick = None;
+        for p in 0..prims.count() {
+            let settled = self.now - prims.length(p) as i64 + 1;
+            for s in oldest.max(self.first - prims.length(p) as i64 + 1)..=settled {
+                let k = slot::<N>(s);
+                if self.blocked[p][k] {
+                    continue;
+                }
+                let a = self.activations[p][k];
+                let g = self.estimate[p][k];
+                let projected = if a <= 0.0 {
+                    -g
+                } else if a >= 1.0 {
+                    g
+                } else if free_too {
+                    libm::fabsf(g)
+                } else {
+                    continue;
+                };
+                let score = projected.max(0.0) * projected.max(0.0) / self.gram(p, p, 0);
+                if score > best {
+                    best = score;
+                    pick = Some((p, s));
+                }
+            }
+        }
+        pick
     }
 
     /// After `a_p(s)` moved by `change`: `g̃ += change · G` for every live

@@ -50,7 +50,7 @@ pub const FLAG_PREPROCESSING: u16 = 1;
 /// Bytes before the lengths.
 pub const HEADER_LEN: usize = 28;
 
-const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+pub(crate) static CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 /// CRC-32 (ISO-HDLC) of `bytes`, as stored at the end of a blob.
 pub fn crc32(bytes: &[u8]) -> u32 {
@@ -223,6 +223,136 @@ pub struct BlobView<'a> {
     basis_at: usize,
 }
 
+/// Magic, version, flags and declared length: the first 12 bytes.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Preamble {
+    pub flags: u16,
+    pub declared: usize,
+}
+
+/// The dimensions in the header, checked against each other.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Shape {
+    pub channels: usize,
+    pub primitives: usize,
+    pub raw_channels: usize,
+    pub weights_at: usize,
+}
+
+/// Where each section starts, from the lengths.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Layout {
+    pub mean_at: usize,
+    pub basis_at: usize,
+    pub end: usize,
+}
+
+/// Checks magic, version and flags of a header (`header.len() ≥ HEADER_LEN`).
+pub(crate) fn preamble(header: &[u8]) -> Result<Preamble, BlobError> {
+    if header.len() < HEADER_LEN {
+        return Err(BlobError::Truncated {
+            expected: HEADER_LEN + 4,
+            actual: header.len(),
+        });
+    }
+    if header[..4] != MAGIC {
+        return Err(BlobError::BadMagic);
+    }
+    let version = u16_at(header, 4);
+    if version != VERSION {
+        return Err(BlobError::UnsupportedVersion(version));
+    }
+    let flags = u16_at(header, 6);
+    if flags & !FLAG_PREPROCESSING != 0 {
+        return Err(BlobError::UnknownFlags(flags));
+    }
+    Ok(Preamble {
+        flags,
+        declared: u32_at(header, 8) as usize,
+    })
+}
+
+/// Checks the dimensions of a header whose preamble passed.
+pub(crate) fn shape(header: &[u8], pre: Preamble) -> Result<Shape, BlobError> {
+    let channels = u16_at(header, 12) as usize;
+    let primitives = u16_at(header, 14) as usize;
+    let raw_channels = u16_at(header, 16) as usize;
+    if channels == 0 {
+        return Err(BlobError::BadDimension { offset: 12 });
+    }
+    if (pre.flags & FLAG_PREPROCESSING != 0) != (raw_channels > 0) {
+        return Err(BlobError::BadDimension { offset: 16 });
+    }
+    if u16_at(header, 18) != 0 {
+        return Err(BlobError::BadDimension { offset: 18 });
+    }
+    let weights_at = HEADER_LEN + 4 * primitives;
+    if weights_at + 4 > pre.declared {
+        return Err(BlobError::SizeMismatch {
+            implied: weights_at + 4,
+            declared: pre.declared,
+        });
+    }
+    Ok(Shape {
+        channels,
+        primitives,
+        raw_channels,
+        weights_at,
+    })
+}
+
+/// Checks a primitive length at byte `offset`.
+pub(crate) fn length(value: u32, offset: usize) -> Result<usize, BlobError> {
+    if value == 0 {
+        return Err(BlobError::BadDimension { offset });
+    }
+    Ok(value as usize)
+}
+
+/// The sections implied by the lengths, checked against the declared length.
+pub(crate) fn layout(shape: Shape, frames: usize, declared: usize) -> Result<Layout, BlobError> {
+    let mean_at = shape
+        .weights_at
+        .saturating_add(frames.saturating_mul(4 * shape.channels));
+    let basis_at = mean_at.saturating_add(4 * shape.raw_channels);
+    let end = basis_at
+        .saturating_add(shape.raw_channels.saturating_mul(4 * shape.channels))
+        .saturating_add(4);
+    if end != declared {
+        return Err(BlobError::SizeMismatch {
+            implied: end,
+            declared,
+        });
+    }
+    Ok(Layout {
+        mean_at,
+        basis_at,
+        end,
+    })
+}
+
+/// Checks and returns δ and the scale of a header.
+pub(crate) fn scalars(header: &[u8]) -> Result<(f32, f32), BlobError> {
+    let delta = f32_at(header, 20);
+    if !(delta.is_finite() && delta >= 0.0) {
+        return Err(BlobError::BadValue { offset: 20 });
+    }
+    let scale = f32_at(header, 24);
+    if !(scale.is_finite() && scale > 0.0) {
+        return Err(BlobError::BadValue { offset: 24 });
+    }
+    Ok((delta, scale))
+}
+
+/// Checks a weight, mean or basis value at byte `offset`.
+pub(crate) fn value(v: f32, offset: usize) -> Result<f32, BlobError> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(BlobError::BadValue { offset })
+    }
+}
+
 impl<'a> BlobView<'a> {
     /// Validates a blob (see the module docs for the checks).
     pub fn parse(bytes: &'a [u8]) -> Result<Self, BlobError> {
@@ -233,18 +363,8 @@ impl<'a> BlobView<'a> {
                 actual,
             });
         }
-        if bytes[..4] != MAGIC {
-            return Err(BlobError::BadMagic);
-        }
-        let version = u16_at(bytes, 4);
-        if version != VERSION {
-            return Err(BlobError::UnsupportedVersion(version));
-        }
-        let flags = u16_at(bytes, 6);
-        if flags & !FLAG_PREPROCESSING != 0 {
-            return Err(BlobError::UnknownFlags(flags));
-        }
-        let declared = u32_at(bytes, 8) as usize;
+        let pre = preamble(bytes)?;
+        let declared = pre.declared;
         if actual < declared {
             return Err(BlobError::Truncated {
                 expected: declared,
@@ -262,70 +382,27 @@ impl<'a> BlobView<'a> {
         if stored != computed {
             return Err(BlobError::CrcMismatch { stored, computed });
         }
-        let channels = u16_at(bytes, 12) as usize;
-        let primitives = u16_at(bytes, 14) as usize;
-        let raw_channels = u16_at(bytes, 16) as usize;
-        if channels == 0 {
-            return Err(BlobError::BadDimension { offset: 12 });
-        }
-        let pre = flags & FLAG_PREPROCESSING != 0;
-        if pre != (raw_channels > 0) {
-            return Err(BlobError::BadDimension { offset: 16 });
-        }
-        if u16_at(bytes, 18) != 0 {
-            return Err(BlobError::BadDimension { offset: 18 });
-        }
-        let weights_at = HEADER_LEN + 4 * primitives;
-        if weights_at + 4 > declared {
-            return Err(BlobError::SizeMismatch {
-                implied: weights_at + 4,
-                declared,
-            });
-        }
+        let shape = shape(bytes, pre)?;
         let mut frames = 0usize;
-        for p in 0..primitives {
-            let q = u32_at(bytes, HEADER_LEN + 4 * p) as usize;
-            if q == 0 {
-                return Err(BlobError::BadDimension {
-                    offset: HEADER_LEN + 4 * p,
-                });
-            }
-            frames = frames.saturating_add(q);
+        for p in 0..shape.primitives {
+            let at = HEADER_LEN + 4 * p;
+            frames = frames.saturating_add(length(u32_at(bytes, at), at)?);
         }
-        let mean_at = weights_at.saturating_add(frames.saturating_mul(4 * channels));
-        let basis_at = mean_at.saturating_add(4 * raw_channels);
-        let end = basis_at
-            .saturating_add(raw_channels.saturating_mul(4 * channels))
-            .saturating_add(4);
-        if end != declared {
-            return Err(BlobError::SizeMismatch {
-                implied: end,
-                declared,
-            });
-        }
-        let delta = f32_at(bytes, 20);
-        if !(delta.is_finite() && delta >= 0.0) {
-            return Err(BlobError::BadValue { offset: 20 });
-        }
-        let scale = f32_at(bytes, 24);
-        if !(scale.is_finite() && scale > 0.0) {
-            return Err(BlobError::BadValue { offset: 24 });
-        }
-        let mut at = weights_at;
-        while at < end - 4 {
-            if !f32_at(bytes, at).is_finite() {
-                return Err(BlobError::BadValue { offset: at });
-            }
+        let layout = layout(shape, frames, declared)?;
+        scalars(bytes)?;
+        let mut at = shape.weights_at;
+        while at < layout.end - 4 {
+            value(f32_at(bytes, at), at)?;
             at += 4;
         }
         Ok(BlobView {
             bytes,
-            channels,
-            primitives,
-            raw_channels,
-            weights_at,
-            mean_at,
-            basis_at,
+            channels: shape.channels,
+            primitives: shape.primitives,
+            raw_channels: shape.raw_channels,
+            weights_at: shape.weights_at,
+            mean_at: layout.mean_at,
+            basis_at: layout.basis_at,
         })
     }
 

@@ -6,7 +6,7 @@
 //! channels. All storage is inline: `4·(P·Q·D + M + M·D)` bytes plus a few
 //! words. The actual dimensions are values, read from the blob.
 
-use crate::blob::{BlobError, BlobView, Dimension};
+use crate::blob::{self, BlobError, BlobView, Dimension, Layout, Shape, CRC32, HEADER_LEN};
 use crate::model::Primitives;
 
 /// Why a raw frame could not be projected.
@@ -70,54 +70,67 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Default
 }
 
 impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<D, P, Q, M> {
-    /// An empty dictionary (no primitives), δ = 1.
+    /// An empty dictionary: no primitives, no channels, every field zero
+    /// (so that a `static` holding one lives in `.bss`, not in flash).
     pub const fn new() -> Self {
         Dictionary {
             weights: [[[0.0; D]; Q]; P],
-            lengths: [1; P],
+            lengths: [0; P],
             count: 0,
-            channels: D,
+            channels: 0,
             mean: [0.0; M],
             basis: [[0.0; D]; M],
             raw: 0,
-            delta: 1.0,
-            scale: 1.0,
+            delta: 0.0,
+            scale: 0.0,
             crc: 0,
         }
+    }
+
+    /// No primitives are loaded.
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+
+    fn check_shape(shape: &Shape) -> Result<(), BlobError> {
+        for (what, value, capacity) in [
+            (Dimension::Channels, shape.channels, D),
+            (Dimension::Primitives, shape.primitives, P),
+            (Dimension::RawChannels, shape.raw_channels, M),
+        ] {
+            if value > capacity {
+                return Err(BlobError::OverCapacity {
+                    what,
+                    value,
+                    capacity,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn check_length(q: usize) -> Result<(), BlobError> {
+        if q > Q {
+            return Err(BlobError::OverCapacity {
+                what: Dimension::Length,
+                value: q,
+                capacity: Q,
+            });
+        }
+        Ok(())
     }
 
     /// Replaces the contents with a blob's. On error nothing changes.
     pub fn load(&mut self, bytes: &[u8]) -> Result<(), BlobError> {
         let blob = BlobView::parse(bytes)?;
-        if blob.channels() > D {
-            return Err(BlobError::OverCapacity {
-                what: Dimension::Channels,
-                value: blob.channels(),
-                capacity: D,
-            });
-        }
-        if blob.primitive_count() > P {
-            return Err(BlobError::OverCapacity {
-                what: Dimension::Primitives,
-                value: blob.primitive_count(),
-                capacity: P,
-            });
-        }
+        Self::check_shape(&Shape {
+            channels: blob.channels(),
+            primitives: blob.primitive_count(),
+            raw_channels: blob.raw_channels(),
+            weights_at: 0,
+        })?;
         for p in 0..blob.primitive_count() {
-            if blob.length(p) > Q {
-                return Err(BlobError::OverCapacity {
-                    what: Dimension::Length,
-                    value: blob.length(p),
-                    capacity: Q,
-                });
-            }
-        }
-        if blob.raw_channels() > M {
-            return Err(BlobError::OverCapacity {
-                what: Dimension::RawChannels,
-                value: blob.raw_channels(),
-                capacity: M,
-            });
+            Self::check_length(blob.length(p))?;
         }
         let d = blob.channels();
         self.weights = [[[0.0; D]; Q]; P];
@@ -147,11 +160,171 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<
         Ok(())
     }
 
+    /// Starts replacing the contents, in place, with a blob of `len` bytes
+    /// that will arrive in pieces ([`upload_chunk`](Self::upload_chunk)).
+    /// The dictionary is empty from now until
+    /// [`finish_upload`](Self::finish_upload) succeeds; after an error its
+    /// contents are undefined (but valid to drop or to [`load`](Self::load)
+    /// over).
+    pub fn begin_upload(&mut self, len: usize) -> Upload {
+        self.count = 0;
+        self.crc = 0;
+        Upload {
+            len,
+            received: 0,
+            partial: [0; 4],
+            header: [0; HEADER_LEN],
+            shape: None,
+            layout: None,
+            frames: 0,
+            cursor: (0, 0),
+            scalars: (0.0, 0.0),
+            stored_crc: 0,
+            digest: CRC32.digest(),
+        }
+    }
+
+    /// Takes the next bytes of an upload; they must follow the bytes taken
+    /// before. Checks everything a blob's bytes can be checked for as soon
+    /// as they arrive (the CRC at [`finish_upload`](Self::finish_upload)).
+    pub fn upload_chunk(&mut self, upload: &mut Upload, data: &[u8]) -> Result<(), BlobError> {
+        if upload.received + data.len() > upload.len {
+            return Err(BlobError::TrailingBytes {
+                expected: upload.len,
+                actual: upload.received + data.len(),
+            });
+        }
+        let crc_at = upload.len.saturating_sub(4);
+        let before_crc = crc_at.saturating_sub(upload.received).min(data.len());
+        upload.digest.update(&data[..before_crc]);
+        for &b in data {
+            upload.partial[upload.received % 4] = b;
+            upload.received += 1;
+            if upload.received.is_multiple_of(4) {
+                self.upload_word(upload, upload.received - 4, upload.partial)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn upload_word(&mut self, up: &mut Upload, at: usize, word: [u8; 4]) -> Result<(), BlobError> {
+        let value = f32::from_le_bytes(word);
+        if at < HEADER_LEN {
+            up.header[at..at + 4].copy_from_slice(&word);
+            if at + 4 == HEADER_LEN {
+                let pre = blob::preamble(&up.header)?;
+                if pre.declared != up.len {
+                    return Err(BlobError::SizeMismatch {
+                        implied: up.len,
+                        declared: pre.declared,
+                    });
+                }
+                let shape = blob::shape(&up.header, pre)?;
+                Self::check_shape(&shape)?;
+                up.scalars = blob::scalars(&up.header)?;
+                self.channels = shape.channels;
+                self.raw = 0;
+                up.shape = Some(shape);
+            }
+        } else if let Some(shape) = up.shape {
+            if at < shape.weights_at {
+                let q = blob::length(u32::from_le_bytes(word), at)?;
+                Self::check_length(q)?;
+                let p = (at - HEADER_LEN) / 4;
+                *self
+                    .lengths
+                    .get_mut(p)
+                    .ok_or(BlobError::BadDimension { offset: at })? = q;
+                up.frames += q;
+            } else if let Some(layout) = up.layout {
+                if at < layout.mean_at {
+                    let v = blob::value(value, at)?;
+                    let (mut p, mut k) = up.cursor;
+                    while k >= self.lengths.get(p).copied().unwrap_or(0) * shape.channels {
+                        p += 1;
+                        k = 0;
+                        if p >= shape.primitives {
+                            return Err(BlobError::SizeMismatch {
+                                implied: at,
+                                declared: up.len,
+                            });
+                        }
+                    }
+                    let region = self
+                        .weights
+                        .get_mut(p)
+                        .ok_or(BlobError::BadValue { offset: at })?
+                        .as_flattened_mut();
+                    *region
+                        .get_mut(k)
+                        .ok_or(BlobError::BadValue { offset: at })? = v;
+                    up.cursor = (p, k + 1);
+                } else if at < layout.basis_at {
+                    let v = blob::value(value, at)?;
+                    let m = (at - layout.mean_at) / 4;
+                    *self
+                        .mean
+                        .get_mut(m)
+                        .ok_or(BlobError::BadValue { offset: at })? = v;
+                } else if at < layout.end - 4 {
+                    let v = blob::value(value, at)?;
+                    let k = (at - layout.basis_at) / 4;
+                    let basis = self.basis.as_flattened_mut();
+                    *basis.get_mut(k).ok_or(BlobError::BadValue { offset: at })? = v;
+                } else {
+                    up.stored_crc = u32::from_le_bytes(word);
+                }
+            }
+        }
+        // The lengths are complete once the word before the weights is in
+        // (at once for a blob of no primitives).
+        if let (Some(shape), None) = (up.shape, up.layout) {
+            if at + 4 == shape.weights_at {
+                up.layout = Some(blob::layout(shape, up.frames, up.len)?);
+                self.weights = [[[0.0; D]; Q]; P];
+                self.mean = [0.0; M];
+                self.basis = [[0.0; D]; M];
+            }
+        }
+        Ok(())
+    }
+
+    /// Completes an upload: checks that every byte arrived and the CRC,
+    /// then makes the dictionary usable.
+    pub fn finish_upload(&mut self, upload: &Upload) -> Result<(), BlobError> {
+        if upload.received < upload.len || upload.layout.is_none() {
+            return Err(BlobError::Truncated {
+                expected: upload.len.max(HEADER_LEN + 4),
+                actual: upload.received,
+            });
+        }
+        let Some(shape) = upload.shape else {
+            return Err(BlobError::Truncated {
+                expected: HEADER_LEN + 4,
+                actual: upload.received,
+            });
+        };
+        let computed = upload.digest.clone().finalize();
+        if computed != upload.stored_crc {
+            return Err(BlobError::CrcMismatch {
+                stored: upload.stored_crc,
+                computed,
+            });
+        }
+        self.count = shape.primitives;
+        self.channels = shape.channels;
+        self.raw = shape.raw_channels;
+        (self.delta, self.scale) = upload.scalars;
+        self.crc = computed;
+        Ok(())
+    }
+
     /// The primitives, as the view every solver takes.
     pub fn primitives(&self) -> Primitives<'_, f32> {
         let flat = self.weights.as_flattened().as_flattened();
+        // An empty dictionary has no channels; a view needs at least one.
         Primitives::from_validated(
-            self.channels,
+            self.channels.max(1),
             &self.lengths[..self.count],
             &flat[..self.count * Q * D],
             Q * D,
@@ -212,5 +385,48 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<
             }
         }
         Ok(())
+    }
+}
+
+/// An upload in progress (see [`Dictionary::begin_upload`]).
+#[derive(Clone)]
+pub struct Upload {
+    len: usize,
+    received: usize,
+    partial: [u8; 4],
+    header: [u8; HEADER_LEN],
+    shape: Option<Shape>,
+    layout: Option<Layout>,
+    frames: usize,
+    // (primitive, index in its packed region) of the next weight.
+    cursor: (usize, usize),
+    scalars: (f32, f32),
+    stored_crc: u32,
+    digest: crc::Digest<'static, u32>,
+}
+
+impl Upload {
+    /// Bytes taken so far.
+    pub fn received(&self) -> usize {
+        self.received
+    }
+
+    /// Bytes the upload declared.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// The upload declared no bytes.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
+impl core::fmt::Debug for Upload {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Upload")
+            .field("len", &self.len)
+            .field("received", &self.received)
+            .finish_non_exhaustive()
     }
 }

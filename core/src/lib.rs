@@ -15,6 +15,10 @@
 //!   loaded from a blob, with its stored preprocessing.
 //! - [`stream`]: the streaming encoder: sliding window, fixed latency,
 //!   bounded work per frame.
+//! - [`wire`]: the serial protocol (COBS-framed, CRC-checked packets) with
+//!   streaming encoder and decoder.
+//! - [`device`]: the device application (serial bytes in, events out),
+//!   board-independent.
 //! - [`real`]: the scalar trait (`f32`, `f64`).
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![forbid(unsafe_code)]
@@ -27,10 +31,12 @@
 
 pub mod blob;
 pub mod descent;
+pub mod device;
 pub mod dictionary;
 pub mod model;
 pub mod real;
 pub mod solver;
 pub mod stream;
+pub mod wire;
 
 pub use real::Real;

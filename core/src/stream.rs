@@ -244,6 +244,8 @@ pub struct Counters {
 pub struct StreamEncoder<const D: usize, const P: usize, const Q: usize, const N: usize> {
     config: StreamConfig,
     crc: u32,
+    // Bound to a dictionary by `rebuild`.
+    bound: bool,
     // G_{pp'}(d) for d = −(Q−1) ..= Q−1, flattened at d + Q − 1 (2Q values
     // as two arrays of Q: array lengths cannot be 2·Q on stable Rust).
     gram: [[[[f32; Q]; 2]; P]; P],
@@ -311,8 +313,58 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         dict: &Dictionary<D, P, Q, M>,
         config: StreamConfig,
     ) -> Result<Self, StreamError> {
+        let mut enc = Self::idle();
+        enc.rebuild(dict, config)?;
+        Ok(enc)
+    }
+
+    /// An encoder bound to no dictionary: every field zero, so that a
+    /// `static` holding one lives in `.bss`; [`rebuild`](Self::rebuild)
+    /// binds it in place. Until then every frame is refused with
+    /// [`StreamError::DictionaryMismatch`].
+    pub const fn idle() -> Self {
+        StreamEncoder {
+            config: StreamConfig {
+                latency: 0,
+                budget: 0,
+                newton: 0,
+                threshold: 0.0,
+                delta: 0.0,
+            },
+            crc: 0,
+            bound: false,
+            gram: [[[[0.0; Q]; 2]; P]; P],
+            residual: [[0.0; D]; N],
+            coverage: [0.0; N],
+            observed: [false; N],
+            activations: [[0.0; N]; P],
+            estimate: [[0.0; N]; P],
+            blocked: [[false; N]; P],
+            started: false,
+            first: 0,
+            now: 0,
+            last_gap: 0,
+            counters: Counters {
+                frames: 0,
+                rejected: 0,
+                missing: 0,
+            },
+        }
+    }
+
+    /// Binds the encoder to `dict` with `config`, in place (a device has no
+    /// room for a second encoder on its stack): the stream state and the
+    /// counters start afresh. On error the encoder is left unbound.
+    pub fn rebuild<const M: usize>(
+        &mut self,
+        dict: &Dictionary<D, P, Q, M>,
+        config: StreamConfig,
+    ) -> Result<(), StreamError> {
+        self.bound = false;
+        self.started = false;
+        self.counters = Counters::default();
         let prims = dict.primitives();
-        if prims.count() == 0 {
+        if dict.is_empty() {
             return Err(StreamError::EmptyDictionary);
         }
         let qmax = prims.max_length();
@@ -327,22 +379,9 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         if !N.is_power_of_two() {
             return Err(StreamError::WindowNotPowerOfTwo);
         }
-        let mut enc = StreamEncoder {
-            config,
-            crc: dict.crc(),
-            gram: [[[[0.0; Q]; 2]; P]; P],
-            residual: [[0.0; D]; N],
-            coverage: [0.0; N],
-            observed: [false; N],
-            activations: [[0.0; N]; P],
-            estimate: [[0.0; N]; P],
-            blocked: [[false; N]; P],
-            started: false,
-            first: 0,
-            now: 0,
-            last_gap: 0,
-            counters: Counters::default(),
-        };
+        self.config = config;
+        self.crc = dict.crc();
+        self.gram = [[[[0.0; Q]; 2]; P]; P];
         for p in 0..prims.count() {
             for pp in 0..prims.count() {
                 for d in -(prims.length(pp) as isize - 1)..prims.length(p) as isize {
@@ -357,11 +396,29 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                             prims.column(pp, (q as isize - d) as usize),
                         );
                     }
-                    *enc.gram_mut(p, pp, d) = g;
+                    *self.gram_mut(p, pp, d) = g;
                 }
             }
         }
-        Ok(enc)
+        self.bound = true;
+        Ok(())
+    }
+
+    /// Drops the stream (live activations are discarded, not emitted) and
+    /// the counters; the dictionary binding and configuration stay.
+    pub fn reset(&mut self) {
+        self.started = false;
+        self.counters = Counters::default();
+    }
+
+    /// Changes the event threshold (it applies to activations that become
+    /// final from now on).
+    pub fn set_threshold(&mut self, threshold: f32) -> Result<(), StreamError> {
+        if !threshold.is_finite() {
+            return Err(StreamError::BadConfig);
+        }
+        self.config.threshold = threshold;
+        Ok(())
     }
 
     /// The configuration.
@@ -415,7 +472,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         frame: &[f32],
         mut emit: impl FnMut(FinalActivation),
     ) -> Result<FrameReport, StreamError> {
-        if dict.crc() != self.crc {
+        if !self.bound || dict.crc() != self.crc {
             self.counters.rejected += 1;
             return Err(StreamError::DictionaryMismatch);
         }
@@ -484,7 +541,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         dict: &Dictionary<D, P, Q, M>,
         mut emit: impl FnMut(FinalActivation),
     ) {
-        if !self.started || dict.crc() != self.crc {
+        if !self.started || !self.bound || dict.crc() != self.crc {
             return;
         }
         let prims = dict.primitives();

@@ -299,3 +299,111 @@ fn random_bytes_never_panic() {
         }
     }
 }
+
+/// Uploads `bytes` in pieces of random sizes, as a device takes a blob over
+/// the serial protocol.
+fn upload(
+    f: &mut Fixed<3, 4, 16, 4>,
+    bytes: &[u8],
+    rng: &mut stprim::synth::SplitMix,
+) -> Result<(), BlobError> {
+    let mut up = f.begin_upload(bytes.len());
+    let mut at = 0;
+    while at < bytes.len() {
+        let n = (1 + rng.next_u64() % 40) as usize;
+        let end = (at + n).min(bytes.len());
+        f.upload_chunk(&mut up, &bytes[at..end])?;
+        at = end;
+    }
+    f.finish_upload(&up)
+}
+
+fn same_contents(a: &Fixed<3, 4, 16, 4>, b: &Fixed<3, 4, 16, 4>) {
+    assert_eq!(a.crc(), b.crc());
+    assert_eq!(a.primitives().lengths(), b.primitives().lengths());
+    assert_eq!(a.channels(), b.channels());
+    assert_eq!(a.raw_channels(), b.raw_channels());
+    assert_eq!(a.delta().to_bits(), b.delta().to_bits());
+    assert_eq!(a.scale().to_bits(), b.scale().to_bits());
+    for p in 0..a.primitives().count() {
+        for q in 0..a.primitives().length(p) {
+            assert_eq!(a.primitives().column(p, q), b.primitives().column(p, q));
+        }
+    }
+    if a.has_preprocessing() {
+        let raw = [0.3f32, -1.2, 2.5, 0.0];
+        let (mut ya, mut yb) = ([0.0f32; 3], [0.0f32; 3]);
+        a.project(&raw, &mut ya).unwrap();
+        b.project(&raw, &mut yb).unwrap();
+        assert_eq!(ya, yb);
+    }
+}
+
+#[test]
+fn an_upload_in_pieces_equals_a_load() {
+    let mut rng = stprim::synth::SplitMix::new(crate_seed(7));
+    for pre in [false, true] {
+        for seed in 0..5 {
+            let bytes = sample(seed, pre).to_blob().unwrap();
+            let mut loaded = Fixed::<3, 4, 16, 4>::new();
+            loaded.load(&bytes).unwrap();
+            let mut uploaded = Fixed::<3, 4, 16, 4>::new();
+            // Over an older dictionary: nothing of it may remain.
+            uploaded
+                .load(&sample(seed + 100, !pre).to_blob().unwrap())
+                .unwrap();
+            upload(&mut uploaded, &bytes, &mut rng).unwrap();
+            same_contents(&loaded, &uploaded);
+        }
+    }
+}
+
+fn crate_seed(k: u64) -> u64 {
+    stprim_tests::seed_base(1)
+        .wrapping_mul(0x9e37_79b9)
+        .wrapping_add(k)
+}
+
+#[test]
+fn an_upload_refuses_whatever_a_load_refuses() {
+    let good = sample(4, true).to_blob().unwrap();
+    let mut rng = stprim::synth::SplitMix::new(crate_seed(11));
+    let mut refused = 0;
+    for trial in 0..5_000 {
+        let mut b = good.clone();
+        let flips = 1 + rng.next_u64() % 3;
+        for _ in 0..flips {
+            let at = (rng.next_u64() % b.len() as u64) as usize;
+            b[at] = rng.next_u64() as u8;
+        }
+        let cut = (rng.next_u64() % (b.len() as u64 + 1)) as usize;
+        let mut b = b[..cut.max(b.len() * (trial % 2))].to_vec();
+        // Half of them resealed, so the checks after the CRC are reached.
+        if trial % 4 < 2 && b.len() >= 16 {
+            let n = b.len() as u32;
+            if trial % 8 < 4 {
+                b[8..12].copy_from_slice(&n.to_le_bytes());
+            }
+            reseal(&mut b);
+        }
+        let mut loaded = Fixed::<3, 4, 16, 4>::new();
+        let mut uploaded = Fixed::<3, 4, 16, 4>::new();
+        let l = loaded.load(&b);
+        let u = upload(&mut uploaded, &b, &mut rng);
+        assert_eq!(
+            l.is_ok(),
+            u.is_ok(),
+            "trial {trial}: load {l:?}, upload {u:?}"
+        );
+        match l {
+            Ok(()) => same_contents(&loaded, &uploaded),
+            Err(_) => {
+                refused += 1;
+                // A refused upload leaves no usable dictionary behind.
+                assert_eq!(uploaded.primitives().count(), 0);
+            }
+        }
+    }
+    // Both outcomes are exercised (resealed weight edits load fine).
+    assert!(refused > 2_500 && refused < 4_900, "{refused}");
+}

@@ -1,0 +1,1011 @@
+//! The serial protocol between a host and a device running the streaming
+//! encoder: packet layout, framing, and streaming encoder/decoder state
+//! machines that need no allocation.
+//!
+//! # Framing
+//!
+//! A packet on the wire is `0x00 · COBS(payload) · 0x00`. The leading
+//! delimiter ends whatever a corrupted predecessor left half-received, so a
+//! receiver resynchronizes at the next packet after any garbage. COBS
+//! (consistent overhead byte stuffing) removes every zero from the payload;
+//! a decoded payload longer than [`MAX_PAYLOAD`] is discarded.
+//!
+//! # Payload, version 1
+//!
+//! All fields little-endian.
+//!
+//! | offset | size | field |
+//! |---|---|---|
+//! | 0 | 1 | kind (below) |
+//! | 1 | n | body, fixed by the kind |
+//! | 1 + n | 4 | CRC-32 (ISO-HDLC, as in the [`blob`](crate::blob)) of kind and body |
+//!
+//! A payload whose CRC does not match, whose body length does not fit its
+//! kind, or whose kind is unknown is *corrupt*: it is counted
+//! ([`DecoderCounters::corrupt`]) and never acted upon.
+//!
+//! Host to device:
+//!
+//! | kind | message | body |
+//! |---|---|---|
+//! | `0x01` | [`Message::Hello`] | empty; the device answers [`Message::Info`] |
+//! | `0x02` | [`Message::Reset`] | empty; drops the stream state and counters |
+//! | `0x03` | [`Message::Flush`] | empty; the stream ended: final events, then `Ack` |
+//! | `0x04` | [`Message::Frame`] | `seq: u32`, `space: u8` (0 dictionary channels, 1 raw channels), `f32` values |
+//! | `0x05` | [`Message::SetThreshold`] | `threshold: f32` |
+//! | `0x06` | [`Message::DictBegin`] | `len: u32`, the blob's length |
+//! | `0x07` | [`Message::DictChunk`] | `offset: u32`, then up to [`MAX_CHUNK`] blob bytes |
+//! | `0x08` | [`Message::DictCommit`] | empty; validate and use the uploaded blob |
+//! | `0x09` | [`Message::DictBuiltin`] | empty; back to the built-in dictionary |
+//!
+//! Device to host:
+//!
+//! | kind | message | body |
+//! |---|---|---|
+//! | `0x81` | [`Message::Info`] | see [`Info`]: 2 + 9·2 + 3·4 bytes |
+//! | `0x82` | [`Message::Event`] | `seq: u32` (the frame that made it final), `primitive: u16`, `onset: i64`, `strength: f32` |
+//! | `0x83` | [`Message::Status`] | `seq: u32`, `residual_norm: f32`, `finals: u16`, `events: u16`, then `u32` counters: frames, rejected, missing, corrupt, dropped |
+//! | `0x84` | [`Message::Ack`] | `request: u8` (the kind answered, 0 for a corrupt packet), `code: u8` ([`code`]), `detail: u32` |
+//!
+//! Every request gets exactly one answer: `Info` for `Hello`, `Status` or a
+//! failing `Ack` for `Frame`, an `Ack` for the rest; a corrupt packet gets
+//! an `Ack` with [`code::CORRUPT`], so a host resends without waiting for a
+//! timeout. Frame sequence numbers increase by one per frame; a skipped
+//! number marks that frame missing, a repeat of the last accepted number
+//! (a resend whose answer was lost) is answered with the same `Status`
+//! again and not encoded twice. Sequence numbers wrap at 2³²: the device
+//! extends them to 64-bit frame indices by the forward difference.
+//!
+//! # Versioning
+//!
+//! [`PROTOCOL_VERSION`] is reported in `Info` and bumped on any change of
+//! layout or meaning; kinds this version does not define are corrupt.
+
+use crate::blob::crc32;
+use cobs::{DecodeResult, DecoderState};
+
+/// Protocol version reported in [`Info`].
+pub const PROTOCOL_VERSION: u8 = 1;
+/// Most values in one frame.
+pub const MAX_VALUES: usize = 64;
+/// Most blob bytes in one [`Message::DictChunk`].
+pub const MAX_CHUNK: usize = 256;
+/// Longest payload (kind, body, CRC) of any message: a frame of
+/// [`MAX_VALUES`] values (a chunk of [`MAX_CHUNK`] bytes is shorter).
+pub const MAX_PAYLOAD: usize = 1 + 4 + 1 + 4 * MAX_VALUES + 4;
+const _: () = assert!(1 + 4 + MAX_CHUNK + 4 <= MAX_PAYLOAD);
+/// Longest packet on the wire: both delimiters and the COBS overhead.
+pub const MAX_PACKET: usize = MAX_PAYLOAD + MAX_PAYLOAD / 254 + 3;
+
+/// `Ack` codes.
+pub mod code {
+    /// Done.
+    pub const OK: u8 = 0;
+    /// A corrupt packet arrived (`detail`: corrupt packets so far).
+    pub const CORRUPT: u8 = 1;
+    /// A frame of the wrong length (`detail`: values expected).
+    pub const WRONG_LENGTH: u8 = 2;
+    /// A frame with NaN or infinity (`detail`: the channel).
+    pub const NON_FINITE: u8 = 3;
+    /// A frame sequence number before the last accepted one (`detail`: the last).
+    pub const OUT_OF_ORDER: u8 = 4;
+    /// No dictionary is loaded, or raw frames without a stored projection.
+    pub const NO_DICTIONARY: u8 = 5;
+    /// An uploaded blob was refused (`detail`: byte offset or length at fault).
+    pub const BAD_DICTIONARY: u8 = 6;
+    /// A request out of place (a chunk without `DictBegin`, a gap in offsets).
+    pub const BAD_REQUEST: u8 = 7;
+    /// A setting the encoder refuses (a non-finite threshold).
+    pub const BAD_CONFIG: u8 = 8;
+}
+
+/// Message kinds, the payload's first byte.
+pub mod kind {
+    /// [`Message::Hello`](super::Message::Hello).
+    pub const HELLO: u8 = 0x01;
+    /// [`Message::Reset`](super::Message::Reset).
+    pub const RESET: u8 = 0x02;
+    /// [`Message::Flush`](super::Message::Flush).
+    pub const FLUSH: u8 = 0x03;
+    /// [`Message::Frame`](super::Message::Frame).
+    pub const FRAME: u8 = 0x04;
+    /// [`Message::SetThreshold`](super::Message::SetThreshold).
+    pub const SET_THRESHOLD: u8 = 0x05;
+    /// [`Message::DictBegin`](super::Message::DictBegin).
+    pub const DICT_BEGIN: u8 = 0x06;
+    /// [`Message::DictChunk`](super::Message::DictChunk).
+    pub const DICT_CHUNK: u8 = 0x07;
+    /// [`Message::DictCommit`](super::Message::DictCommit).
+    pub const DICT_COMMIT: u8 = 0x08;
+    /// [`Message::DictBuiltin`](super::Message::DictBuiltin).
+    pub const DICT_BUILTIN: u8 = 0x09;
+    /// [`Message::Info`](super::Message::Info).
+    pub const INFO: u8 = 0x81;
+    /// [`Message::Event`](super::Message::Event).
+    pub const EVENT: u8 = 0x82;
+    /// [`Message::Status`](super::Message::Status).
+    pub const STATUS: u8 = 0x83;
+    /// [`Message::Ack`](super::Message::Ack).
+    pub const ACK: u8 = 0x84;
+}
+
+/// Which channels a frame's values are in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Space {
+    /// The dictionary's channels (after its projection, if any).
+    Dictionary,
+    /// The raw channels, projected by the device with the stored PCA.
+    Raw,
+}
+
+/// A frame's values, borrowed from a packet or from the sender.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Values<'a> {
+    /// Little-endian `f32` bytes as received (a multiple of 4).
+    Bytes(&'a [u8]),
+    /// Values to send.
+    Floats(&'a [f32]),
+}
+
+impl Values<'_> {
+    /// Number of values.
+    pub fn len(&self) -> usize {
+        match self {
+            Values::Bytes(b) => b.len() / 4,
+            Values::Floats(f) => f.len(),
+        }
+    }
+
+    /// No values.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Value `i`, if there is one.
+    pub fn get(&self, i: usize) -> Option<f32> {
+        match self {
+            Values::Bytes(b) => b
+                .get(4 * i..4 * i + 4)
+                .map(|w| f32::from_le_bytes([w[0], w[1], w[2], w[3]])),
+            Values::Floats(f) => f.get(i).copied(),
+        }
+    }
+
+    /// Copies the values into `out`; returns how many, or `None` if `out`
+    /// is too short.
+    pub fn copy_to(&self, out: &mut [f32]) -> Option<usize> {
+        let n = self.len();
+        let dest = out.get_mut(..n)?;
+        for (i, v) in dest.iter_mut().enumerate() {
+            *v = self.get(i)?;
+        }
+        Some(n)
+    }
+}
+
+/// What a device reports of itself.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Info {
+    /// [`PROTOCOL_VERSION`] of the device.
+    pub protocol: u8,
+    /// Capacity: channels `D`.
+    pub capacity_channels: u16,
+    /// Capacity: primitives `P`.
+    pub capacity_primitives: u16,
+    /// Capacity: primitive length `Q`.
+    pub capacity_length: u16,
+    /// Capacity: raw channels `M`.
+    pub capacity_raw: u16,
+    /// Window `N` of the encoder.
+    pub window: u16,
+    /// Latency `Λ` of the encoder.
+    pub latency: u16,
+    /// Channels of the loaded dictionary.
+    pub channels: u16,
+    /// Raw channels of the loaded dictionary (0 without projection).
+    pub raw_channels: u16,
+    /// Primitives of the loaded dictionary.
+    pub primitives: u16,
+    /// CRC of the loaded dictionary blob (0 if none).
+    pub dictionary_crc: u32,
+    /// Event threshold.
+    pub threshold: f32,
+    /// Coverage bound δ.
+    pub delta: f32,
+}
+
+/// Counters a device reports with every [`Message::Status`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct DeviceCounters {
+    /// Frames encoded.
+    pub frames: u32,
+    /// Frames refused (wrong length, not finite, out of order).
+    pub rejected: u32,
+    /// Frames marked missing (skipped sequence numbers).
+    pub missing: u32,
+    /// Corrupt packets received.
+    pub corrupt: u32,
+    /// Bytes lost before decoding (receiver overrun, oversized packets).
+    pub dropped: u32,
+}
+
+/// A protocol message; see the module docs for the layout of each.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Message<'a> {
+    /// Ask for [`Message::Info`].
+    Hello,
+    /// Drop the stream state and counters.
+    Reset,
+    /// End of stream: the remaining activations become final.
+    Flush,
+    /// One frame.
+    Frame {
+        /// Sequence number.
+        seq: u32,
+        /// Channels of the values.
+        space: Space,
+        /// The values.
+        values: Values<'a>,
+    },
+    /// Set the event threshold.
+    SetThreshold(f32),
+    /// Start uploading a blob of `len` bytes.
+    DictBegin {
+        /// Blob length.
+        len: u32,
+    },
+    /// A piece of the blob being uploaded.
+    DictChunk {
+        /// Byte offset in the blob.
+        offset: u32,
+        /// The bytes.
+        data: &'a [u8],
+    },
+    /// Validate and use the uploaded blob.
+    DictCommit,
+    /// Use the built-in dictionary again.
+    DictBuiltin,
+    /// The device's answer to `Hello`.
+    Info(Info),
+    /// A final activation at least as strong as the threshold.
+    Event {
+        /// Frame whose arrival made it final.
+        seq: u32,
+        /// Primitive.
+        primitive: u16,
+        /// Onset frame index.
+        onset: i64,
+        /// Strength.
+        strength: f32,
+    },
+    /// What a frame did.
+    Status {
+        /// The frame.
+        seq: u32,
+        /// Residual norm after the frame (novelty).
+        residual_norm: f32,
+        /// Activations that became final.
+        finals: u16,
+        /// Of those, events.
+        events: u16,
+        /// Counters so far.
+        counters: DeviceCounters,
+    },
+    /// Outcome of a request.
+    Ack {
+        /// Kind of the request answered (0 for a corrupt packet).
+        request: u8,
+        /// [`code`].
+        code: u8,
+        /// Detail, by code.
+        detail: u32,
+    },
+}
+
+/// Why a message could not be encoded or decoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum WireError {
+    /// The output buffer is too small.
+    BufferTooSmall,
+    /// A frame with more than [`MAX_VALUES`] values or a chunk over [`MAX_CHUNK`] bytes.
+    TooLong,
+    /// COBS framing broken (a delimiter inside a run).
+    Framing,
+    /// A payload over [`MAX_PAYLOAD`] bytes.
+    Oversized,
+    /// Shorter than a kind and a CRC.
+    Short,
+    /// The CRC does not match.
+    Crc,
+    /// A kind this protocol version does not define.
+    UnknownKind(u8),
+    /// The body's length does not fit the kind.
+    BadLength {
+        /// The kind.
+        kind: u8,
+    },
+}
+
+struct Writer<'b> {
+    buf: &'b mut [u8],
+    len: usize,
+}
+
+impl Writer<'_> {
+    fn bytes(&mut self, b: &[u8]) -> Result<(), WireError> {
+        let dest = self
+            .buf
+            .get_mut(self.len..self.len + b.len())
+            .ok_or(WireError::BufferTooSmall)?;
+        dest.copy_from_slice(b);
+        self.len += b.len();
+        Ok(())
+    }
+}
+
+struct Reader<'b> {
+    body: &'b [u8],
+    at: usize,
+    kind: u8,
+}
+
+impl<'b> Reader<'b> {
+    fn take(&mut self, n: usize) -> Result<&'b [u8], WireError> {
+        let b = self
+            .body
+            .get(self.at..self.at + n)
+            .ok_or(WireError::BadLength { kind: self.kind })?;
+        self.at += n;
+        Ok(b)
+    }
+    fn word<const K: usize>(&mut self) -> Result<[u8; K], WireError> {
+        let mut w = [0u8; K];
+        w.copy_from_slice(self.take(K)?);
+        Ok(w)
+    }
+    fn u8(&mut self) -> Result<u8, WireError> {
+        Ok(self.word::<1>()?[0])
+    }
+    fn u16(&mut self) -> Result<u16, WireError> {
+        Ok(u16::from_le_bytes(self.word()?))
+    }
+    fn u32(&mut self) -> Result<u32, WireError> {
+        Ok(u32::from_le_bytes(self.word()?))
+    }
+    fn f32(&mut self) -> Result<f32, WireError> {
+        Ok(f32::from_le_bytes(self.word()?))
+    }
+    fn i64(&mut self) -> Result<i64, WireError> {
+        Ok(i64::from_le_bytes(self.word()?))
+    }
+    fn rest(&mut self) -> &'b [u8] {
+        let r = self.body.get(self.at..).unwrap_or(&[]);
+        self.at = self.body.len();
+        r
+    }
+    fn end(&self) -> Result<(), WireError> {
+        if self.at == self.body.len() {
+            Ok(())
+        } else {
+            Err(WireError::BadLength { kind: self.kind })
+        }
+    }
+}
+
+impl<'a> Message<'a> {
+    /// The kind byte.
+    pub fn kind(&self) -> u8 {
+        match self {
+            Message::Hello => kind::HELLO,
+            Message::Reset => kind::RESET,
+            Message::Flush => kind::FLUSH,
+            Message::Frame { .. } => kind::FRAME,
+            Message::SetThreshold(_) => kind::SET_THRESHOLD,
+            Message::DictBegin { .. } => kind::DICT_BEGIN,
+            Message::DictChunk { .. } => kind::DICT_CHUNK,
+            Message::DictCommit => kind::DICT_COMMIT,
+            Message::DictBuiltin => kind::DICT_BUILTIN,
+            Message::Info(_) => kind::INFO,
+            Message::Event { .. } => kind::EVENT,
+            Message::Status { .. } => kind::STATUS,
+            Message::Ack { .. } => kind::ACK,
+        }
+    }
+
+    /// The same message with no borrowed contents, if it has none
+    /// (everything but frames and chunks): a receiver can keep it after the
+    /// packet buffer moves on.
+    pub fn detach(self) -> Option<Message<'static>> {
+        Some(match self {
+            Message::Frame { .. } | Message::DictChunk { .. } => return None,
+            Message::Hello => Message::Hello,
+            Message::Reset => Message::Reset,
+            Message::Flush => Message::Flush,
+            Message::SetThreshold(t) => Message::SetThreshold(t),
+            Message::DictBegin { len } => Message::DictBegin { len },
+            Message::DictCommit => Message::DictCommit,
+            Message::DictBuiltin => Message::DictBuiltin,
+            Message::Info(i) => Message::Info(i),
+            Message::Event {
+                seq,
+                primitive,
+                onset,
+                strength,
+            } => Message::Event {
+                seq,
+                primitive,
+                onset,
+                strength,
+            },
+            Message::Status {
+                seq,
+                residual_norm,
+                finals,
+                events,
+                counters,
+            } => Message::Status {
+                seq,
+                residual_norm,
+                finals,
+                events,
+                counters,
+            },
+            Message::Ack {
+                request,
+                code,
+                detail,
+            } => Message::Ack {
+                request,
+                code,
+                detail,
+            },
+        })
+    }
+
+    fn write_payload(&self, w: &mut Writer<'_>) -> Result<(), WireError> {
+        w.bytes(&[self.kind()])?;
+        match *self {
+            Message::Hello
+            | Message::Reset
+            | Message::Flush
+            | Message::DictCommit
+            | Message::DictBuiltin => {}
+            Message::Frame { seq, space, values } => {
+                if values.len() > MAX_VALUES {
+                    return Err(WireError::TooLong);
+                }
+                w.bytes(&seq.to_le_bytes())?;
+                w.bytes(&[match space {
+                    Space::Dictionary => 0,
+                    Space::Raw => 1,
+                }])?;
+                for i in 0..values.len() {
+                    let v = values.get(i).ok_or(WireError::TooLong)?;
+                    w.bytes(&v.to_le_bytes())?;
+                }
+            }
+            Message::SetThreshold(t) => w.bytes(&t.to_le_bytes())?,
+            Message::DictBegin { len } => w.bytes(&len.to_le_bytes())?,
+            Message::DictChunk { offset, data } => {
+                if data.len() > MAX_CHUNK {
+                    return Err(WireError::TooLong);
+                }
+                w.bytes(&offset.to_le_bytes())?;
+                w.bytes(data)?;
+            }
+            Message::Info(i) => {
+                w.bytes(&[i.protocol, 0])?;
+                for v in [
+                    i.capacity_channels,
+                    i.capacity_primitives,
+                    i.capacity_length,
+                    i.capacity_raw,
+                    i.window,
+                    i.latency,
+                    i.channels,
+                    i.raw_channels,
+                    i.primitives,
+                ] {
+                    w.bytes(&v.to_le_bytes())?;
+                }
+                w.bytes(&i.dictionary_crc.to_le_bytes())?;
+                w.bytes(&i.threshold.to_le_bytes())?;
+                w.bytes(&i.delta.to_le_bytes())?;
+            }
+            Message::Event {
+                seq,
+                primitive,
+                onset,
+                strength,
+            } => {
+                w.bytes(&seq.to_le_bytes())?;
+                w.bytes(&primitive.to_le_bytes())?;
+                w.bytes(&onset.to_le_bytes())?;
+                w.bytes(&strength.to_le_bytes())?;
+            }
+            Message::Status {
+                seq,
+                residual_norm,
+                finals,
+                events,
+                counters: c,
+            } => {
+                w.bytes(&seq.to_le_bytes())?;
+                w.bytes(&residual_norm.to_le_bytes())?;
+                w.bytes(&finals.to_le_bytes())?;
+                w.bytes(&events.to_le_bytes())?;
+                for v in [c.frames, c.rejected, c.missing, c.corrupt, c.dropped] {
+                    w.bytes(&v.to_le_bytes())?;
+                }
+            }
+            Message::Ack {
+                request,
+                code,
+                detail,
+            } => {
+                w.bytes(&[request, code])?;
+                w.bytes(&detail.to_le_bytes())?;
+            }
+        }
+        let crc = crc32(w.buf.get(..w.len).ok_or(WireError::BufferTooSmall)?);
+        w.bytes(&crc.to_le_bytes())
+    }
+
+    /// Writes the framed packet (delimiters, COBS, CRC) into `out`; returns
+    /// its length (at most [`MAX_PACKET`]).
+    pub fn encode(&self, out: &mut [u8]) -> Result<usize, WireError> {
+        let mut payload = [0u8; MAX_PAYLOAD];
+        let mut w = Writer {
+            buf: &mut payload,
+            len: 0,
+        };
+        self.write_payload(&mut w)?;
+        let len = w.len;
+        let (first, rest) = out.split_first_mut().ok_or(WireError::BufferTooSmall)?;
+        *first = 0;
+        let n = cobs::try_encode(&payload[..len], rest).map_err(|_| WireError::BufferTooSmall)?;
+        *rest.get_mut(n).ok_or(WireError::BufferTooSmall)? = 0;
+        Ok(n + 2)
+    }
+
+    /// Parses a decoded payload (kind, body, CRC).
+    pub fn parse(payload: &'a [u8]) -> Result<Self, WireError> {
+        if payload.len() < 5 {
+            return Err(WireError::Short);
+        }
+        let (content, crc) = payload.split_at(payload.len() - 4);
+        let stored = u32::from_le_bytes([crc[0], crc[1], crc[2], crc[3]]);
+        if crc32(content) != stored {
+            return Err(WireError::Crc);
+        }
+        let kind = content[0];
+        let mut r = Reader {
+            body: &content[1..],
+            at: 0,
+            kind,
+        };
+        let m = match kind {
+            kind::HELLO => Message::Hello,
+            kind::RESET => Message::Reset,
+            kind::FLUSH => Message::Flush,
+            kind::DICT_COMMIT => Message::DictCommit,
+            kind::DICT_BUILTIN => Message::DictBuiltin,
+            kind::FRAME => {
+                let seq = r.u32()?;
+                let space = match r.u8()? {
+                    0 => Space::Dictionary,
+                    1 => Space::Raw,
+                    _ => return Err(WireError::BadLength { kind }),
+                };
+                let values = r.rest();
+                if !values.len().is_multiple_of(4) || values.len() / 4 > MAX_VALUES {
+                    return Err(WireError::BadLength { kind });
+                }
+                Message::Frame {
+                    seq,
+                    space,
+                    values: Values::Bytes(values),
+                }
+            }
+            kind::SET_THRESHOLD => Message::SetThreshold(r.f32()?),
+            kind::DICT_BEGIN => Message::DictBegin { len: r.u32()? },
+            kind::DICT_CHUNK => {
+                let offset = r.u32()?;
+                let data = r.rest();
+                if data.len() > MAX_CHUNK {
+                    return Err(WireError::BadLength { kind });
+                }
+                Message::DictChunk { offset, data }
+            }
+            kind::INFO => {
+                let protocol = r.u8()?;
+                r.u8()?;
+                Message::Info(Info {
+                    protocol,
+                    capacity_channels: r.u16()?,
+                    capacity_primitives: r.u16()?,
+                    capacity_length: r.u16()?,
+                    capacity_raw: r.u16()?,
+                    window: r.u16()?,
+                    latency: r.u16()?,
+                    channels: r.u16()?,
+                    raw_channels: r.u16()?,
+                    primitives: r.u16()?,
+                    dictionary_crc: r.u32()?,
+                    threshold: r.f32()?,
+                    delta: r.f32()?,
+                })
+            }
+            kind::EVENT => Message::Event {
+                seq: r.u32()?,
+                primitive: r.u16()?,
+                onset: r.i64()?,
+                strength: r.f32()?,
+            },
+            kind::STATUS => Message::Status {
+                seq: r.u32()?,
+                residual_norm: r.f32()?,
+                finals: r.u16()?,
+                events: r.u16()?,
+                counters: DeviceCounters {
+                    frames: r.u32()?,
+                    rejected: r.u32()?,
+                    missing: r.u32()?,
+                    corrupt: r.u32()?,
+                    dropped: r.u32()?,
+                },
+            },
+            kind::ACK => Message::Ack {
+                request: r.u8()?,
+                code: r.u8()?,
+                detail: r.u32()?,
+            },
+            other => return Err(WireError::UnknownKind(other)),
+        };
+        r.end()?;
+        Ok(m)
+    }
+}
+
+/// What a [`Decoder`] has seen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct DecoderCounters {
+    /// Packets decoded and passed on.
+    pub packets: u32,
+    /// Packets discarded: broken framing, oversized, bad CRC, bad length,
+    /// unknown kind.
+    pub corrupt: u32,
+    /// Bytes discarded with oversized packets.
+    pub dropped: u32,
+}
+
+/// Streaming packet decoder: feed it any chunks of the byte stream; it
+/// calls back once per packet, with the message or why it was discarded.
+///
+/// # Examples
+/// ```
+/// use stprim_core::wire::{Decoder, Message, MAX_PACKET};
+/// let mut wire = [0u8; 2 * MAX_PACKET + 3];
+/// let n = Message::Hello.encode(&mut wire[3..]).unwrap();
+/// wire[..3].copy_from_slice(b"\x17?!"); // garbage before the packet
+/// let m = Message::SetThreshold(0.25).encode(&mut wire[3 + n..]).unwrap();
+/// let mut dec = Decoder::new();
+/// let mut seen = Vec::new();
+/// for chunk in wire[..3 + n + m].chunks(5) {
+///     dec.feed(chunk, |r| seen.push(r.map(|m| m.kind())));
+/// }
+/// assert_eq!(seen.len(), 3);
+/// assert!(seen[0].is_err()); // the garbage, counted
+/// assert_eq!(seen[1..], [Ok(0x01), Ok(0x05)]);
+/// assert_eq!(dec.counters().corrupt, 1);
+/// ```
+#[derive(Debug)]
+pub struct Decoder {
+    state: DecoderState,
+    buf: [u8; MAX_PAYLOAD],
+    len: usize,
+    overflow: bool,
+    counters: DecoderCounters,
+}
+
+impl Default for Decoder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Decoder {
+    /// A decoder waiting for a packet.
+    pub const fn new() -> Self {
+        Decoder {
+            state: DecoderState::Idle,
+            buf: [0; MAX_PAYLOAD],
+            len: 0,
+            overflow: false,
+            counters: DecoderCounters {
+                packets: 0,
+                corrupt: 0,
+                dropped: 0,
+            },
+        }
+    }
+
+    /// What it has seen.
+    pub fn counters(&self) -> DecoderCounters {
+        self.counters
+    }
+
+    /// Forgets the counters (the packet in progress is kept).
+    pub fn reset_counters(&mut self) {
+        self.counters = DecoderCounters::default();
+    }
+
+    /// Feeds bytes; `on_packet` is called for every packet completed in
+    /// them, in order.
+    pub fn feed(
+        &mut self,
+        bytes: &[u8],
+        mut on_packet: impl FnMut(Result<Message<'_>, WireError>),
+    ) {
+        for &b in bytes {
+            match self.state.feed(b) {
+                Ok(DecodeResult::NoData) => {}
+                Ok(DecodeResult::DataStart) => {
+                    self.len = 0;
+                    self.overflow = false;
+                }
+                Ok(DecodeResult::DataContinue(v)) => {
+                    if let Some(slot) = self.buf.get_mut(self.len) {
+                        *slot = v;
+                        self.len += 1;
+                    } else {
+                        self.overflow = true;
+                        self.counters.dropped += 1;
+                    }
+                }
+                Ok(DecodeResult::DataComplete) => {
+                    let result = if self.overflow {
+                        Err(WireError::Oversized)
+                    } else {
+                        Message::parse(&self.buf[..self.len])
+                    };
+                    match result {
+                        Ok(_) => self.counters.packets += 1,
+                        Err(_) => self.counters.corrupt += 1,
+                    }
+                    on_packet(result);
+                }
+                Err(_) => {
+                    self.counters.corrupt += 1;
+                    on_packet(Err(WireError::Framing));
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn samples() -> [Message<'static>; 13] {
+        const VALUES: [f32; 3] = [1.5, -0.0, 3.25e-7];
+        [
+            Message::Hello,
+            Message::Reset,
+            Message::Flush,
+            Message::Frame {
+                seq: 0xfffe_0001,
+                space: Space::Raw,
+                values: Values::Floats(&VALUES),
+            },
+            Message::SetThreshold(0.5),
+            Message::DictBegin { len: 8232 },
+            Message::DictChunk {
+                offset: 256,
+                data: &[0, 0, 1, 0, 255, 0],
+            },
+            Message::DictCommit,
+            Message::DictBuiltin,
+            Message::Info(Info {
+                protocol: PROTOCOL_VERSION,
+                capacity_channels: 8,
+                capacity_primitives: 4,
+                capacity_length: 64,
+                capacity_raw: 64,
+                window: 128,
+                latency: 64,
+                channels: 8,
+                raw_channels: 62,
+                primitives: 3,
+                dictionary_crc: 0xdead_beef,
+                threshold: 0.5,
+                delta: 1.0,
+            }),
+            Message::Event {
+                seq: 7,
+                primitive: 2,
+                onset: -40,
+                strength: 0.75,
+            },
+            Message::Status {
+                seq: 9,
+                residual_norm: 0.125,
+                finals: 1,
+                events: 0,
+                counters: DeviceCounters {
+                    frames: 10,
+                    rejected: 1,
+                    missing: 2,
+                    corrupt: 3,
+                    dropped: 4,
+                },
+            },
+            Message::Ack {
+                request: kind::FLUSH,
+                code: code::OK,
+                detail: 0,
+            },
+        ]
+    }
+
+    fn same(a: &Message<'_>, b: &Message<'_>) -> bool {
+        match (a, b) {
+            (
+                Message::Frame {
+                    seq: s1,
+                    space: p1,
+                    values: v1,
+                },
+                Message::Frame {
+                    seq: s2,
+                    space: p2,
+                    values: v2,
+                },
+            ) => {
+                s1 == s2
+                    && p1 == p2
+                    && v1.len() == v2.len()
+                    && (0..v1.len())
+                        .all(|i| v1.get(i).map(f32::to_bits) == v2.get(i).map(f32::to_bits))
+            }
+            _ => a == b,
+        }
+    }
+
+    #[test]
+    fn every_message_round_trips_through_the_decoder() {
+        let mut wire = [0u8; 13 * MAX_PACKET];
+        let mut n = 0;
+        for m in samples() {
+            n += m.encode(&mut wire[n..]).unwrap();
+        }
+        for chunk in [1, 2, 7, 64, wire.len()] {
+            let mut dec = Decoder::new();
+            let mut got = 0;
+            for piece in wire[..n].chunks(chunk) {
+                dec.feed(piece, |r| {
+                    let m = r.unwrap();
+                    assert!(same(&m, &samples()[got]), "{m:?}");
+                    got += 1;
+                });
+            }
+            assert_eq!(got, 13);
+            assert_eq!(dec.counters().corrupt, 0);
+        }
+    }
+
+    #[test]
+    fn packets_never_contain_zero_between_delimiters() {
+        for m in samples() {
+            let mut wire = [0u8; MAX_PACKET];
+            let n = m.encode(&mut wire).unwrap();
+            assert!(n <= MAX_PACKET);
+            assert_eq!((wire[0], wire[n - 1]), (0, 0));
+            assert!(wire[1..n - 1].iter().all(|&b| b != 0));
+        }
+    }
+
+    #[test]
+    fn the_longest_messages_fit_max_packet() {
+        let data = [0x5au8; MAX_CHUNK];
+        let values = [1.0f32; MAX_VALUES];
+        let mut wire = [0u8; MAX_PACKET];
+        for m in [
+            Message::DictChunk {
+                offset: 0,
+                data: &data,
+            },
+            Message::Frame {
+                seq: 0,
+                space: Space::Raw,
+                values: Values::Floats(&values),
+            },
+        ] {
+            m.encode(&mut wire).unwrap();
+        }
+        let too_many = [1.0f32; MAX_VALUES + 1];
+        let m = Message::Frame {
+            seq: 0,
+            space: Space::Dictionary,
+            values: Values::Floats(&too_many),
+        };
+        assert_eq!(m.encode(&mut wire), Err(WireError::TooLong));
+        assert_eq!(
+            Message::Hello.encode(&mut wire[..4]),
+            Err(WireError::BufferTooSmall)
+        );
+    }
+
+    #[test]
+    fn a_flipped_bit_anywhere_is_corrupt_and_the_next_packet_survives() {
+        let mut clean = [0u8; 2 * MAX_PACKET];
+        let first = samples()[11].encode(&mut clean).unwrap();
+        let second = Message::Hello.encode(&mut clean[first..]).unwrap();
+        for at in 0..first {
+            for bit in 0..8 {
+                let mut wire = clean;
+                wire[at] ^= 1 << bit;
+                let mut dec = Decoder::new();
+                let mut ok = 0;
+                let mut hello = 0;
+                dec.feed(&wire[..first + second], |r| {
+                    if let Ok(m) = r {
+                        ok += 1;
+                        hello += usize::from(m == Message::Hello);
+                    }
+                });
+                // CRC-32 catches every single-bit error; the leading
+                // delimiter of the next packet resynchronizes.
+                assert_eq!((ok, hello), (1, 1), "byte {at} bit {bit}");
+            }
+        }
+    }
+
+    #[test]
+    fn oversized_and_malformed_payloads_are_counted() {
+        let mut dec = Decoder::new();
+        let mut errors = [None; 4];
+        let mut k = 0;
+        let mut record = |r: Result<Message<'_>, WireError>| {
+            errors[k] = r.err();
+            k += 1;
+        };
+        // Well-framed, but longer than any payload.
+        let mut long = [0u8; 410];
+        let n = cobs::encode(&[0x11u8; 400], &mut long[1..]);
+        dec.feed(&long[..n + 2], &mut record);
+        // A well-framed payload with a valid CRC but an unknown kind.
+        let mut payload = [0x7fu8, 0, 0, 0, 0];
+        let crc = crc32(&payload[..1]).to_le_bytes();
+        payload[1..].copy_from_slice(&crc);
+        let mut wire = [0u8; 16];
+        let n = cobs::encode(&payload, &mut wire[1..]);
+        dec.feed(&wire[..n + 2], &mut record);
+        // A HELLO with a stray body byte.
+        let mut payload = [kind::HELLO, 9, 0, 0, 0, 0];
+        let crc = crc32(&payload[..2]).to_le_bytes();
+        payload[2..].copy_from_slice(&crc);
+        let n = cobs::encode(&payload, &mut wire[1..]);
+        wire[n + 1] = 0;
+        dec.feed(&wire[..n + 2], &mut record);
+        // Too short to hold a CRC.
+        dec.feed(&[0, 2, 1, 0], &mut record);
+        assert_eq!(
+            errors,
+            [
+                Some(WireError::Oversized),
+                Some(WireError::UnknownKind(0x7f)),
+                Some(WireError::BadLength { kind: kind::HELLO }),
+                Some(WireError::Short),
+            ]
+        );
+        assert_eq!(dec.counters().corrupt, 4);
+        assert!(dec.counters().dropped > 0);
+    }
+}

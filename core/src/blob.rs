@@ -50,11 +50,21 @@ pub const FLAG_PREPROCESSING: u16 = 1;
 /// Bytes before the lengths.
 pub const HEADER_LEN: usize = 28;
 
-pub(crate) static CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+static CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 /// CRC-32 (ISO-HDLC) of `bytes`, as stored at the end of a blob.
 pub fn crc32(bytes: &[u8]) -> u32 {
     CRC32.checksum(bytes)
+}
+
+/// CRC-32 of `prefix · bytes` from `crc` = [`crc32`]`(prefix)`: a CRC
+/// computed piece by piece, with no state but the value so far.
+pub fn crc32_continue(crc: u32, bytes: &[u8]) -> u32 {
+    // ISO-HDLC is reflected with all-ones output XOR: the register after
+    // `prefix` is `!crc`, and `digest_with_initial` reflects what it is given.
+    let mut digest = CRC32.digest_with_initial((!crc).reverse_bits());
+    digest.update(bytes);
+    digest.finalize()
 }
 
 /// Why a blob was rejected; each corruption has its own variant.

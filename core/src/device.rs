@@ -17,6 +17,7 @@
 
 use crate::dictionary::ProjectError;
 use crate::dictionary::{Dictionary, Upload};
+
 use crate::stream::{StreamConfig, StreamEncoder, StreamError};
 use crate::wire::{
     code, kind, Decoder, DeviceCounters, Info, Message, Space, Values, WireError, MAX_PACKET,
@@ -43,7 +44,8 @@ struct Engine<'b, const D: usize, const P: usize, const Q: usize, const N: usize
     builtin: Option<&'b [u8]>,
     dict: Dictionary<D, P, Q, M>,
     encoder: StreamEncoder<D, P, Q, N>,
-    upload: Option<Upload>,
+    upload: Upload,
+    uploading: bool,
     threshold: f32,
     last: Option<LastFrame>,
     counters: DeviceCounters,
@@ -97,7 +99,8 @@ impl<'b, const D: usize, const P: usize, const Q: usize, const N: usize, const M
                 builtin: None,
                 dict: Dictionary::new(),
                 encoder: StreamEncoder::idle(),
-                upload: None,
+                upload: Upload::NONE,
+                uploading: false,
                 threshold: 0.0,
                 last: None,
                 counters: DeviceCounters {
@@ -221,7 +224,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
     Engine<'_, D, P, Q, N, M>
 {
     fn load_builtin(&mut self) -> Result<(), StartError> {
-        self.upload = None;
+        self.uploading = false;
         self.last = None;
         let blob = self.builtin.unwrap_or(&[]);
         self.dict.load(blob).map_err(StartError::Blob)?;
@@ -295,15 +298,16 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
             Message::DictBegin { len } => {
                 self.last = None;
                 self.encoder.reset();
-                let upload = self.dict.begin_upload(len as usize);
-                self.upload = Some(upload);
+                self.upload = self.dict.begin_upload(len as usize);
+                self.uploading = true;
                 ack(kind::DICT_BEGIN, code::OK, len, send);
             }
             Message::DictChunk { offset, data } => {
-                let Some(upload) = self.upload.as_mut() else {
+                if !self.uploading {
                     ack(kind::DICT_CHUNK, code::BAD_REQUEST, offset, send);
                     return;
-                };
+                }
+                let upload = &mut self.upload;
                 if offset as usize != upload.received() {
                     // A resend of a chunk already taken is acknowledged
                     // again; anything else is a gap.
@@ -334,11 +338,12 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
                 }
             }
             Message::DictCommit => {
-                let Some(upload) = self.upload.take() else {
+                if !self.uploading {
                     ack(kind::DICT_COMMIT, code::BAD_REQUEST, 0, send);
                     return;
-                };
-                let result = self.dict.finish_upload(&upload);
+                }
+                self.uploading = false;
+                let result = self.dict.finish_upload(&self.upload);
                 match result
                     .map_err(blob_detail)
                     .and_then(|()| self.bind().map_err(|e| refusal(e).1))
@@ -366,7 +371,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
     }
 
     fn frame(&mut self, seq: u32, space: Space, values: Values<'_>, send: &mut impl FnMut(&[u8])) {
-        if self.upload.is_some() || self.dict.is_empty() {
+        if self.uploading || self.dict.is_empty() {
             self.refuse(code::NO_DICTIONARY, 0, send);
             return;
         }

@@ -6,7 +6,9 @@
 //! channels. All storage is inline: `4·(P·Q·D + M + M·D)` bytes plus a few
 //! words. The actual dimensions are values, read from the blob.
 
-use crate::blob::{self, BlobError, BlobView, Dimension, Layout, Shape, CRC32, HEADER_LEN};
+use crate::blob::{
+    self, crc32_continue, BlobError, BlobView, Dimension, Layout, Shape, HEADER_LEN,
+};
 use crate::model::Primitives;
 
 /// Why a raw frame could not be projected.
@@ -171,16 +173,7 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<
         self.crc = 0;
         Upload {
             len,
-            received: 0,
-            partial: [0; 4],
-            header: [0; HEADER_LEN],
-            shape: None,
-            layout: None,
-            frames: 0,
-            cursor: (0, 0),
-            scalars: (0.0, 0.0),
-            stored_crc: 0,
-            digest: CRC32.digest(),
+            ..Upload::NONE
         }
     }
 
@@ -196,7 +189,7 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<
         }
         let crc_at = upload.len.saturating_sub(4);
         let before_crc = crc_at.saturating_sub(upload.received).min(data.len());
-        upload.digest.update(&data[..before_crc]);
+        upload.crc = crc32_continue(upload.crc, &data[..before_crc]);
         for &b in data {
             upload.partial[upload.received % 4] = b;
             upload.received += 1;
@@ -224,9 +217,11 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<
                 up.scalars = blob::scalars(&up.header)?;
                 self.channels = shape.channels;
                 self.raw = 0;
-                up.shape = Some(shape);
+                up.shape = shape;
+                up.has_shape = true;
             }
-        } else if let Some(shape) = up.shape {
+        } else if up.has_shape {
+            let shape = up.shape;
             if at < shape.weights_at {
                 let q = blob::length(u32::from_le_bytes(word), at)?;
                 Self::check_length(q)?;
@@ -236,7 +231,8 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<
                     .get_mut(p)
                     .ok_or(BlobError::BadDimension { offset: at })? = q;
                 up.frames += q;
-            } else if let Some(layout) = up.layout {
+            } else if up.has_layout {
+                let layout = up.layout;
                 if at < layout.mean_at {
                     let v = blob::value(value, at)?;
                     let (mut p, mut k) = up.cursor;
@@ -278,13 +274,12 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<
         }
         // The lengths are complete once the word before the weights is in
         // (at once for a blob of no primitives).
-        if let (Some(shape), None) = (up.shape, up.layout) {
-            if at + 4 == shape.weights_at {
-                up.layout = Some(blob::layout(shape, up.frames, up.len)?);
-                self.weights = [[[0.0; D]; Q]; P];
-                self.mean = [0.0; M];
-                self.basis = [[0.0; D]; M];
-            }
+        if up.has_shape && !up.has_layout && at + 4 == up.shape.weights_at {
+            up.layout = blob::layout(up.shape, up.frames, up.len)?;
+            up.has_layout = true;
+            self.weights = [[[0.0; D]; Q]; P];
+            self.mean = [0.0; M];
+            self.basis = [[0.0; D]; M];
         }
         Ok(())
     }
@@ -292,19 +287,14 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<
     /// Completes an upload: checks that every byte arrived and the CRC,
     /// then makes the dictionary usable.
     pub fn finish_upload(&mut self, upload: &Upload) -> Result<(), BlobError> {
-        if upload.received < upload.len || upload.layout.is_none() {
+        if upload.received < upload.len || !upload.has_layout {
             return Err(BlobError::Truncated {
                 expected: upload.len.max(HEADER_LEN + 4),
                 actual: upload.received,
             });
         }
-        let Some(shape) = upload.shape else {
-            return Err(BlobError::Truncated {
-                expected: HEADER_LEN + 4,
-                actual: upload.received,
-            });
-        };
-        let computed = upload.digest.clone().finalize();
+        let shape = upload.shape;
+        let computed = upload.crc;
         if computed != upload.stored_crc {
             return Err(BlobError::CrcMismatch {
                 stored: upload.stored_crc,
@@ -389,23 +379,53 @@ impl<const D: usize, const P: usize, const Q: usize, const M: usize> Dictionary<
 }
 
 /// An upload in progress (see [`Dictionary::begin_upload`]).
-#[derive(Clone)]
+#[derive(Clone, Copy)]
 pub struct Upload {
     len: usize,
     received: usize,
     partial: [u8; 4],
     header: [u8; HEADER_LEN],
-    shape: Option<Shape>,
-    layout: Option<Layout>,
+    shape: Shape,
+    has_shape: bool,
+    layout: Layout,
+    has_layout: bool,
     frames: usize,
     // (primitive, index in its packed region) of the next weight.
     cursor: (usize, usize),
     scalars: (f32, f32),
     stored_crc: u32,
-    digest: crc::Digest<'static, u32>,
+    // CRC-32 of the bytes before the stored CRC, so far.
+    crc: u32,
 }
 
 impl Upload {
+    // All zero (no Option niches), so that a device holding one in a
+    // `static` keeps it in `.bss`.
+    pub(crate) const NONE: Upload = Upload {
+        len: 0,
+        received: 0,
+        partial: [0; 4],
+        header: [0; HEADER_LEN],
+        shape: Shape {
+            channels: 0,
+            primitives: 0,
+            raw_channels: 0,
+            weights_at: 0,
+        },
+        has_shape: false,
+        layout: Layout {
+            mean_at: 0,
+            basis_at: 0,
+            end: 0,
+        },
+        has_layout: false,
+        frames: 0,
+        cursor: (0, 0),
+        scalars: (0.0, 0.0),
+        stored_crc: 0,
+        crc: 0,
+    };
+
     /// Bytes taken so far.
     pub fn received(&self) -> usize {
         self.received

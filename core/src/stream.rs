@@ -825,29 +825,25 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                 break;
             }
             iterations += 1;
-            let mut h = [[0.0f32; FREE_MAX]; FREE_MAX];
+            // The Gram entries are looked up again for every solve below
+            // rather than kept: stack space is scarce on a device.
+            let entry = |enc: &Self, i: usize, j: usize| {
+                let (pi, si) = free[i];
+                let (pj, sj) = free[j];
+                let lag = sj - si;
+                let overlap = lag > -(prims.length(pj) as i64) && lag < prims.length(pi) as i64;
+                if overlap {
+                    enc.gram(pi, pj, lag as isize)
+                } else {
+                    0.0
+                }
+            };
             let mut step = [0.0f32; FREE_MAX];
             let mut scale = 0.0f32;
             for i in 0..count {
-                let (pi, si) = free[i];
-                for j in 0..=i {
-                    let (pj, sj) = free[j];
-                    let lag = sj - si;
-                    let overlap = lag > -(prims.length(pj) as i64) && lag < prims.length(pi) as i64;
-                    let v = if overlap {
-                        self.gram(pi, pj, lag as isize)
-                    } else {
-                        0.0
-                    };
-                    h[i][j] = v;
-                    h[j][i] = v;
-                }
-                scale = scale.max(h[i][i]);
-                step[i] = -self.estimate[pi][slot::<N>(si)];
+                scale = scale.max(entry(self, i, i));
             }
-            for (i, row) in h[..count].iter_mut().enumerate() {
-                row[i] += NEWTON_RIDGE * scale;
-            }
+            let ridge = NEWTON_RIDGE * scale;
             let horizon = self.now + prims.max_length() as i64 - 1;
             // Solve; an activation on a bound whose direction points out of
             // the box is held there and the rest solved again.
@@ -862,8 +858,10 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                     for j in 0..=i {
                         m[i * count + j + b - i] = if held[i] || held[j] {
                             f32::from(u8::from(i == j))
+                        } else if i == j {
+                            entry(self, i, i) + ridge
                         } else {
-                            h[i][j]
+                            entry(self, i, j)
                         };
                     }
                     let (p, s) = free[i];

@@ -156,6 +156,11 @@ enum Command {
         /// Output blob.
         #[arg(long, value_name = "D.bin")]
         out: PathBuf,
+        /// Leave the stored PCA out: the device then takes frames in the
+        /// dictionary's channels (`stprim replay --dict D.json` projects
+        /// them on the host), and needs no room for the projection.
+        #[arg(long)]
+        no_preprocessing: bool,
     },
     /// Show the dimensions, sizes and checksum of a dictionary (JSON or blob).
     Inspect {
@@ -350,8 +355,15 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             }
         }
         Command::Demo { out_dir } => cmd_demo(&out_dir, out, err),
-        Command::Export { dict, out: path } => {
-            let d = Dictionary::load(&dict)?;
+        Command::Export {
+            dict,
+            out: path,
+            no_preprocessing,
+        } => {
+            let mut d = Dictionary::load(&dict)?;
+            if no_preprocessing {
+                d.preprocessing = None;
+            }
             let bytes = d.to_blob().map_err(|e| Error::file(&dict, e))?;
             write_file(&path, &bytes)?;
             let crc = BlobView::parse(&bytes).map(|b| b.crc()).unwrap_or(0);

@@ -407,3 +407,14 @@ fn an_upload_refuses_whatever_a_load_refuses() {
     // Both outcomes are exercised (resealed weight edits load fine).
     assert!(refused > 2_500 && refused < 4_900, "{refused}");
 }
+
+#[test]
+fn a_crc_continued_piece_by_piece_is_the_crc_of_the_whole() {
+    let bytes = sample(2, true).to_blob().unwrap();
+    for cut in [0, 1, 3, 4, 100, bytes.len() - 1, bytes.len()] {
+        let first = stprim_core::blob::crc32_continue(0, &bytes[..cut]);
+        assert_eq!(first, crc32(&bytes[..cut]));
+        let whole = stprim_core::blob::crc32_continue(first, &bytes[cut..]);
+        assert_eq!(whole, crc32(&bytes), "cut {cut}");
+    }
+}

@@ -1,0 +1,24 @@
+//! The device: serves the stprim serial protocol on the board's UART with
+//! the built-in dictionary (replaceable over the protocol).
+#![no_std]
+#![no_main]
+
+use cortex_m_rt::entry;
+use stprim_firmware::{board::Serial, ReferenceDevice, BUILTIN};
+
+// All-zero initializer: the device lives in .bss and costs no flash.
+static mut DEVICE: ReferenceDevice = ReferenceDevice::new();
+
+#[entry]
+fn main() -> ! {
+    // SAFETY: the only reference to DEVICE, taken once before the loop.
+    let device = unsafe { &mut *core::ptr::addr_of_mut!(DEVICE) };
+    let mut serial = Serial::take();
+    // A refused built-in blob leaves the device answering every frame
+    // with NO_DICTIONARY until one is uploaded.
+    let _ = device.start(BUILTIN);
+    loop {
+        let Ok(()) = device.serve_once(&mut serial);
+        device.note_dropped(serial.take_overruns());
+    }
+}

@@ -1,6 +1,6 @@
 //! `stprim`, the host side: dictionary formats, CSV input and output, batch
 //! encoding with the exact solver of `stprim-core`, streaming through its
-//! streaming encoder, synthetic ground truth, and the `stprim` command line.
+//! streaming encoder, the serial tools that talk to a device, synthetic ground truth, and the `stprim` command line.
 
 pub mod bvh;
 pub mod cli;
@@ -11,6 +11,7 @@ pub mod error;
 pub mod mocap;
 pub mod pca;
 pub mod report;
+pub mod serial;
 pub mod stream;
 pub mod synth;
 pub mod train;

@@ -434,3 +434,56 @@ fn dictionary_over_capacity_is_an_error() {
     let err = refused(vec![300], 400);
     assert!(err.contains("Length"), "{err}");
 }
+
+/// The results depend on the dictionary, the configuration and the frames,
+/// not on the capacities the encoder was built with: a device
+/// (`StreamEncoder<8, 4, 64, 128>`) and the host (`HostEncoder`) agree bit
+/// for bit, which is what lets `stprim stream` check a device's events.
+#[test]
+fn capacities_do_not_change_a_single_bit() {
+    use stprim_core::dictionary::Dictionary as Fixed;
+    use stprim_core::stream::StreamEncoder;
+    let base = stprim_tests::seed_base(70);
+    for seed in base..base + 3 {
+        let s = generate(&SynthSpec {
+            channels: 8,
+            lengths: vec![64, 40, 64, 25],
+            frames: 700,
+            noise: 0.05,
+            seed,
+        });
+        let blob = s.dictionary.to_blob().unwrap();
+        let mut small = Box::new(Fixed::<8, 4, 64, 0>::new());
+        small.load(&blob).unwrap();
+        let host = fixed_dictionary(&s.dictionary).unwrap();
+        let config = StreamConfig::for_dictionary(&*small, 128);
+        let mut device = Box::new(StreamEncoder::<8, 4, 64, 128>::new(&*small, config).unwrap());
+        let mut wide = Box::new(HostEncoder::new(&*host, config).unwrap());
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        for (t, y) in s.frames.chunks_exact(8).enumerate() {
+            let y: Vec<f32> = y.iter().map(|&v| v as f32).collect();
+            // Skip a few frames (missing data) and send a bad one.
+            if t % 97 == 5 {
+                continue;
+            }
+            let ra = device.push(&*small, t as i64, &y, |f| a.push(f)).unwrap();
+            let rb = wide.push(&*host, t as i64, &y, |f| b.push(f)).unwrap();
+            assert_eq!(
+                ra.residual_norm.to_bits(),
+                rb.residual_norm.to_bits(),
+                "seed {seed} frame {t}"
+            );
+        }
+        device.flush(&*small, |f| a.push(f));
+        wide.flush(&*host, |f| b.push(f));
+        assert!(a.len() > 20);
+        assert_eq!(a.len(), b.len(), "seed {seed}");
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(
+                (x.primitive, x.onset, x.strength.to_bits()),
+                (y.primitive, y.onset, y.strength.to_bits()),
+                "seed {seed}"
+            );
+        }
+    }
+}

@@ -1,0 +1,433 @@
+//! `stprim replay` and `stprim listen`: the serial tools.
+
+use super::{read_input, say};
+use crate::error::{Error, Result};
+use crate::serial::{
+    open_port, read_capture, CaptureWriter, DeviceEvent, Direction, FrameOutcome, Inbox, Link,
+};
+use crate::stream::fixed_dictionary;
+use crate::Dictionary;
+use serde_json::json;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+use stprim_core::wire::{Info, Message, Space};
+
+/// Options of `stprim replay`.
+pub(super) struct ReplayOptions {
+    pub port: String,
+    pub baud: u32,
+    pub input: PathBuf,
+    pub dict: Option<PathBuf>,
+    pub rate: Option<f64>,
+    pub threshold: Option<f32>,
+    pub upload: bool,
+    pub record: Option<PathBuf>,
+    pub inject_errors: f64,
+    pub seed: u64,
+    pub timeout_ms: u64,
+    pub json: bool,
+}
+
+fn event_line(e: &DeviceEvent) -> String {
+    // The same line as `stprim stream` prints, so the two can be compared.
+    json!({"event": {"primitive": e.primitive, "onset": e.onset, "strength": f64::from(e.strength)}})
+        .to_string()
+}
+
+fn describe(info: &Info) -> String {
+    format!(
+        "device: protocol {}, dictionary CRC-32 {:#010x} ({} channels, {} raw, {} primitives), window {}, latency {}, threshold {}, capacity D={} P={} Q={} M={}",
+        info.protocol,
+        info.dictionary_crc,
+        info.channels,
+        info.raw_channels,
+        info.primitives,
+        info.window,
+        info.latency,
+        info.threshold,
+        info.capacity_channels,
+        info.capacity_primitives,
+        info.capacity_length,
+        info.capacity_raw
+    )
+}
+
+pub(super) fn cmd_replay(
+    o: &ReplayOptions,
+    out: &mut dyn Write,
+    err: &mut dyn Write,
+) -> Result<()> {
+    let dict = o.dict.as_deref().map(Dictionary::load).transpose()?;
+    let mut accepted = Vec::new();
+    if let Some(d) = &dict {
+        accepted.push(d.channels);
+        if let Some(pre) = &d.preprocessing {
+            accepted.push(pre.raw_channels());
+        }
+    }
+    let frames = read_input(&o.input, &accepted)?;
+    let port = open_port(&o.port, o.baud)?;
+    let mut link = Link::new(port, o.port.clone());
+    link.answer_timeout = Duration::from_millis(o.timeout_ms);
+    if let Some(path) = &o.record {
+        link.record_to(CaptureWriter::create(path)?);
+    }
+    let mut info = link.hello()?;
+    let _ = writeln!(err, "{}", describe(&info));
+    if let Some(d) = &dict {
+        let mut bare = d.clone();
+        bare.preprocessing = None;
+        let full = d.to_blob()?;
+        let bare_blob = bare.to_blob()?;
+        let crc = |b: &[u8]| {
+            stprim_core::blob::BlobView::parse(b)
+                .map(|v| v.crc())
+                .unwrap_or(0)
+        };
+        if o.upload {
+            let fits_raw = d
+                .preprocessing
+                .as_ref()
+                .is_some_and(|p| p.raw_channels() <= usize::from(info.capacity_raw));
+            let blob = if fits_raw { &full } else { &bare_blob };
+            let got = link.upload(blob)?;
+            let _ = writeln!(err, "uploaded {} bytes, CRC-32 {got:#010x}", blob.len());
+            info = link.hello()?;
+        } else if info.dictionary_crc != crc(&full) && info.dictionary_crc != crc(&bare_blob) {
+            let _ = writeln!(
+                err,
+                "warning: the device's dictionary (CRC-32 {:#010x}) is not {}'s ({:#010x}); use --upload to send it",
+                info.dictionary_crc,
+                o.dict.as_deref().map(Path::display).map(|d| d.to_string()).unwrap_or_default(),
+                crc(&bare_blob)
+            );
+        }
+    }
+    // What to send: the dictionary's channels, projected here with the
+    // dictionary's stored PCA (in f32, as the encoder would) when the input
+    // is raw; raw frames only to a device that can project them itself.
+    let d_channels = usize::from(info.channels);
+    let (values, channels, space) = match &dict {
+        Some(d)
+            if frames.channels != d.channels
+                && usize::from(info.raw_channels) == frames.channels =>
+        {
+            (
+                frames
+                    .values
+                    .iter()
+                    .map(|&v| v as f32)
+                    .collect::<Vec<f32>>(),
+                frames.channels,
+                Space::Raw,
+            )
+        }
+        Some(d) if frames.channels != d.channels => {
+            let fixed = fixed_dictionary(d)?;
+            let mut projected =
+                Vec::with_capacity(frames.values.len() / frames.channels * d.channels);
+            let mut raw = vec![0.0f32; frames.channels];
+            for row in frames.values.chunks_exact(frames.channels) {
+                for (r, &v) in raw.iter_mut().zip(row) {
+                    *r = v as f32;
+                }
+                let mut y = [0.0f32; crate::stream::MAX_CHANNELS];
+                fixed
+                    .project(&raw, &mut y)
+                    .map_err(|e| Error::file(&o.input, format!("cannot project a frame: {e:?}")))?;
+                projected.extend_from_slice(&y[..d.channels]);
+            }
+            (projected, d.channels, Space::Dictionary)
+        }
+        _ => {
+            let space = if frames.channels == d_channels {
+                Space::Dictionary
+            } else if frames.channels == usize::from(info.raw_channels) {
+                Space::Raw
+            } else {
+                return Err(Error::file(
+                    &o.input,
+                    format!(
+                        "{} channels, but the device takes {} (or {} raw); pass --dict to project raw frames",
+                        frames.channels, info.channels, info.raw_channels
+                    ),
+                ));
+            };
+            (
+                frames.values.iter().map(|&v| v as f32).collect(),
+                frames.channels,
+                space,
+            )
+        }
+    };
+    link.reset()?;
+    if let Some(t) = o.threshold {
+        link.set_threshold(t)?;
+    }
+    if o.inject_errors > 0.0 {
+        link.inject_errors(o.inject_errors, o.seed);
+    }
+    let mut events = Vec::new();
+    let start = Instant::now();
+    let mut refused = 0u64;
+    let mut last_counters = None;
+    let total = values.len() / channels;
+    for (k, row) in values.chunks_exact(channels).enumerate() {
+        if let Some(rate) = o.rate {
+            let due = start + Duration::from_secs_f64(k as f64 / rate);
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+        }
+        match link.frame(k as u32, row, space, &mut |e| events.push(e))? {
+            FrameOutcome::Encoded { counters, .. } => last_counters = Some(counters),
+            FrameOutcome::Refused(code, detail) => {
+                refused += 1;
+                let _ = writeln!(
+                    err,
+                    "frame {k} refused by the device (code {code}, detail {detail})"
+                );
+            }
+        }
+    }
+    link.flush(&mut |e| events.push(e))?;
+    let seconds = start.elapsed().as_secs_f64();
+    for e in &events {
+        say(out, event_line(e))?;
+    }
+    let c = last_counters.unwrap_or_default();
+    let summary = json!({"summary": {
+        "frames": total,
+        "encoded": c.frames,
+        "refused": refused,
+        "missing": c.missing,
+        "events": events.len(),
+        "corrupt_packets_seen_by_device": c.corrupt,
+        "bytes_dropped_by_device": c.dropped,
+        "bytes_corrupted_on_the_way": link.corrupted_bytes,
+        "resends": link.resends,
+        "corrupt_packets_from_device": link.corrupt_received(),
+        "seconds": seconds,
+        "frames_per_second": total as f64 / seconds.max(1e-9),
+    }});
+    if o.json {
+        say(out, summary.to_string())
+    } else {
+        let _ = writeln!(
+            err,
+            "replayed {total} frames in {seconds:.2} s: {} encoded, {refused} refused, {} events; {} resends, {} corrupt packets seen by the device",
+            c.frames,
+            events.len(),
+            link.resends,
+            c.corrupt
+        );
+        Ok(())
+    }
+}
+
+/// Options of `stprim listen`.
+pub(super) struct ListenOptions {
+    pub port: Option<String>,
+    pub input: Option<PathBuf>,
+    pub baud: u32,
+    pub dict: Option<PathBuf>,
+    pub record: Option<PathBuf>,
+    pub duration: Option<f64>,
+    pub hello: bool,
+    pub status: bool,
+    pub json: bool,
+}
+
+struct Printer<'o> {
+    out: &'o mut dyn Write,
+    json: bool,
+    status: bool,
+    events: u64,
+    statuses: u64,
+    last: Option<stprim_core::wire::DeviceCounters>,
+}
+
+impl Printer<'_> {
+    fn message(&mut self, m: &Message<'_>) -> Result<()> {
+        match *m {
+            Message::Info(info) => {
+                if self.json {
+                    say(
+                        self.out,
+                        json!({"info": {"protocol": info.protocol, "dictionary_crc": info.dictionary_crc,
+                            "channels": info.channels, "raw_channels": info.raw_channels,
+                            "primitives": info.primitives, "window": info.window,
+                            "latency": info.latency, "threshold": info.threshold}})
+                        .to_string(),
+                    )
+                } else {
+                    say(self.out, describe(&info))
+                }
+            }
+            Message::Event {
+                seq,
+                primitive,
+                onset,
+                strength,
+            } => {
+                self.events += 1;
+                if self.json {
+                    say(
+                        self.out,
+                        json!({"event": {"primitive": primitive, "onset": onset,
+                            "strength": f64::from(strength), "seq": seq}})
+                        .to_string(),
+                    )
+                } else {
+                    say(
+                        self.out,
+                        format!("event: primitive {primitive} at frame {onset}, strength {strength:.3} (final at frame {seq})"),
+                    )
+                }
+            }
+            Message::Status {
+                seq,
+                residual_norm,
+                finals,
+                events,
+                counters,
+            } => {
+                self.statuses += 1;
+                self.last = Some(counters);
+                if !self.status {
+                    return Ok(());
+                }
+                if self.json {
+                    say(
+                        self.out,
+                        json!({"status": {"seq": seq, "residual_norm": residual_norm, "finals": finals,
+                            "events": events, "frames": counters.frames, "rejected": counters.rejected,
+                            "missing": counters.missing, "corrupt": counters.corrupt,
+                            "dropped": counters.dropped}})
+                        .to_string(),
+                    )
+                } else {
+                    say(self.out, format!("status: frame {seq}, residual {residual_norm:.4}, {finals} final, {events} events"))
+                }
+            }
+            Message::Ack {
+                request,
+                code,
+                detail,
+            } => {
+                if self.status {
+                    say(
+                        self.out,
+                        format!("ack: request {request:#04x}, code {code}, detail {detail}"),
+                    )
+                } else {
+                    Ok(())
+                }
+            }
+            // Host-to-device messages seen on the line (a capture of both
+            // directions decoded as one) are not the device's.
+            _ => Ok(()),
+        }
+    }
+
+    fn summary(&mut self, corrupt: u32) -> Result<()> {
+        let c = self.last.unwrap_or_default();
+        if self.json {
+            say(
+                self.out,
+                json!({"summary": {"events": self.events, "statuses": self.statuses,
+                    "corrupt_packets_received": corrupt, "device_frames": c.frames,
+                    "device_rejected": c.rejected, "device_missing": c.missing,
+                    "device_corrupt": c.corrupt, "device_dropped": c.dropped}})
+                .to_string(),
+            )
+        } else {
+            say(
+                self.out,
+                format!(
+                    "{} events, {} statuses, {corrupt} corrupt packets received; device counters: {} frames, {} rejected, {} missing, {} corrupt, {} bytes dropped",
+                    self.events, self.statuses, c.frames, c.rejected, c.missing, c.corrupt, c.dropped
+                ),
+            )
+        }
+    }
+}
+
+pub(super) fn cmd_listen(
+    o: &ListenOptions,
+    out: &mut dyn Write,
+    err: &mut dyn Write,
+) -> Result<()> {
+    let dict = o.dict.as_deref().map(Dictionary::load).transpose()?;
+    let mut printer = Printer {
+        out,
+        json: o.json,
+        status: o.status,
+        events: 0,
+        statuses: 0,
+        last: None,
+    };
+    if let Some(path) = &o.input {
+        let (records, truncated) = read_capture(path)?;
+        let mut inbox = Inbox::default();
+        for r in records
+            .iter()
+            .filter(|r| r.direction == Direction::FromDevice)
+        {
+            inbox.feed(&r.bytes);
+            while let Some(m) = inbox.pop() {
+                printer.message(&m)?;
+            }
+        }
+        printer.summary(inbox.corrupt())?;
+        return match truncated {
+            Some(e) => Err(e),
+            None => Ok(()),
+        };
+    }
+    let Some(port_name) = &o.port else {
+        return Err(Error::new(
+            "listen: give --port PATH (a device) or --input FILE (a capture)",
+        ));
+    };
+    let port = open_port(port_name, o.baud)?;
+    let mut link = Link::new(port, port_name.clone());
+    if let Some(path) = &o.record {
+        link.record_to(CaptureWriter::create(path)?);
+    }
+    if o.hello {
+        // A device's bytes are lost while nobody listens: speak first.
+        link.send(&Message::Hello)?;
+    }
+    if let Some(d) = &dict {
+        let _ = writeln!(
+            err,
+            "dictionary {}: {} channels, {} primitives",
+            o.dict
+                .as_deref()
+                .map(Path::display)
+                .map(|p| p.to_string())
+                .unwrap_or_default(),
+            d.channels,
+            d.lengths.len()
+        );
+    }
+    let end = o
+        .duration
+        .map(|s| Instant::now() + Duration::from_secs_f64(s));
+    let result = loop {
+        let deadline = match end {
+            Some(e) if Instant::now() >= e => break Ok(()),
+            Some(e) => e.min(Instant::now() + Duration::from_millis(200)),
+            None => Instant::now() + Duration::from_millis(200),
+        };
+        match link.receive(deadline) {
+            Ok(Some(m)) => printer.message(&m)?,
+            Ok(None) => {}
+            Err(e) => break Err(e),
+        }
+    };
+    printer.summary(link.corrupt_received())?;
+    result
+}

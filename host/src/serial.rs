@@ -35,19 +35,22 @@ pub fn open_port(path: &str, baud: u32) -> Result<Box<dyn serialport::SerialPort
     serialport::new(path, baud)
         .timeout(Duration::from_millis(20))
         .open()
-        .map_err(|e| {
-            use serialport::ErrorKind as K;
-            use std::io::ErrorKind as Io;
-            let why = match e.kind() {
-                K::NoDevice | K::Io(Io::NotFound) => "no such serial port".to_string(),
-                K::Io(Io::PermissionDenied) => {
-                    "permission denied (is your user in the `dialout` group?)".to_string()
-                }
-                K::InvalidInput => format!("not a usable serial port: {}", e.description),
-                _ => format!("cannot open: {}", e.description),
-            };
-            Error::new(format!("{path}: {why}"))
-        })
+        .map_err(|e| port_error(path, &e))
+}
+
+/// What a person should read when `path` cannot be opened.
+pub fn port_error(path: &str, e: &serialport::Error) -> Error {
+    use serialport::ErrorKind as K;
+    use std::io::ErrorKind as Io;
+    let why = match e.kind() {
+        K::NoDevice | K::Io(Io::NotFound) => "no such serial port".to_string(),
+        K::Io(Io::PermissionDenied) => {
+            "permission denied (is your user in the `dialout` group?)".to_string()
+        }
+        K::InvalidInput => format!("not a usable serial port: {}", e.description),
+        _ => format!("cannot open: {}", e.description),
+    };
+    Error::new(format!("{path}: {why}"))
 }
 
 /// Which way bytes went, in a capture.
@@ -223,6 +226,8 @@ pub struct Link<P: Read + Write> {
     rng: crate::synth::SplitMix,
     /// Bytes the injector changed.
     pub corrupted_bytes: u64,
+    /// Packets the injector changed (each one the device must count).
+    pub corrupted_packets: u64,
 }
 
 /// How a frame fared.
@@ -253,6 +258,7 @@ impl<P: Read + Write> Link<P> {
             corrupt_rate: 0.0,
             rng: crate::synth::SplitMix::new(1),
             corrupted_bytes: 0,
+            corrupted_packets: 0,
         }
     }
 
@@ -285,12 +291,14 @@ impl<P: Read + Write> Link<P> {
             .map_err(|e| Error::new(format!("cannot encode {message:?}: {e:?}")))?;
         let bytes = &mut buf[..n];
         if self.corrupt_rate > 0.0 {
+            let before = self.corrupted_bytes;
             for b in bytes.iter_mut() {
                 if self.rng.uniform() < self.corrupt_rate {
                     *b ^= (self.rng.next_u64() % 255 + 1) as u8;
                     self.corrupted_bytes += 1;
                 }
             }
+            self.corrupted_packets += u64::from(self.corrupted_bytes > before);
         }
         if let Some(c) = self.capture.as_mut() {
             c.record(Direction::ToDevice, bytes)?;
@@ -506,5 +514,103 @@ impl<P: Read + Write> Link<P> {
             (code::OK, crc) => Ok(crc),
             (c, d) => Err(fail(&self.name, "the commit", c, d)),
         }
+    }
+}
+
+/// What a replay collected.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayRun {
+    /// Events, in the order the device sent them.
+    pub events: Vec<DeviceEvent>,
+    /// Frames the device refused: (frame, code, detail).
+    pub refused: Vec<(usize, u8, u32)>,
+    /// The device's counters after the last frame it encoded.
+    pub counters: stprim_core::wire::DeviceCounters,
+    /// Seconds from the first frame to the end of the flush.
+    pub seconds: f64,
+}
+
+/// Streams frames (`channels` values each, frame `k` as sequence number
+/// `k`) to a device: reset, every frame (paced to `rate` frames per second
+/// if given), flush.
+pub fn replay_frames<P: Read + Write>(
+    link: &mut Link<P>,
+    values: &[f32],
+    channels: usize,
+    space: Space,
+    rate: Option<f64>,
+) -> Result<ReplayRun> {
+    link.reset()?;
+    let mut run = ReplayRun::default();
+    let start = Instant::now();
+    for (k, row) in values.chunks_exact(channels.max(1)).enumerate() {
+        if let Some(rate) = rate {
+            let due = start + Duration::from_secs_f64(k as f64 / rate);
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+        }
+        let events = &mut run.events;
+        match link.frame(k as u32, row, space, &mut |e| events.push(e))? {
+            FrameOutcome::Encoded { counters, .. } => run.counters = counters,
+            FrameOutcome::Refused(code, detail) => run.refused.push((k, code, detail)),
+        }
+    }
+    let events = &mut run.events;
+    link.flush(&mut |e| events.push(e))?;
+    run.seconds = start.elapsed().as_secs_f64();
+    Ok(run)
+}
+
+/// The frames to send a device, and in which channels: the dictionary's
+/// channels, projected here with the dictionary's stored PCA (in `f32`, as
+/// the encoder's `push_raw` does, so the device sees the very frames the
+/// host encodes) when the input is raw and the device cannot project; raw
+/// frames to a device that holds the projection.
+pub fn frames_for_device(
+    dict: Option<&crate::Dictionary>,
+    frames: &crate::csv::Frames,
+    info: &Info,
+    input: &Path,
+) -> Result<(Vec<f32>, usize, Space)> {
+    let as_f32 = || {
+        frames
+            .values
+            .iter()
+            .map(|&v| v as f32)
+            .collect::<Vec<f32>>()
+    };
+    let device_raw = usize::from(info.raw_channels);
+    match dict {
+        Some(d) if frames.channels != d.channels && device_raw == frames.channels => {
+            Ok((as_f32(), frames.channels, Space::Raw))
+        }
+        Some(d) if frames.channels != d.channels => {
+            let fixed = crate::stream::fixed_dictionary(d)?;
+            let mut projected = Vec::with_capacity(frames.values.len() / frames.channels.max(1) * d.channels);
+            let mut raw = vec![0.0f32; frames.channels];
+            for (t, row) in frames.values.chunks_exact(frames.channels.max(1)).enumerate() {
+                for (r, &v) in raw.iter_mut().zip(row) {
+                    *r = v as f32;
+                }
+                let mut y = [0.0f32; crate::stream::MAX_CHANNELS];
+                fixed
+                    .project(&raw, &mut y)
+                    .map_err(|e| Error::file(input, format!("frame {t}: cannot project: {e:?}")))?;
+                projected.extend_from_slice(&y[..d.channels]);
+            }
+            Ok((projected, d.channels, Space::Dictionary))
+        }
+        _ if frames.channels == usize::from(info.channels) => {
+            Ok((as_f32(), frames.channels, Space::Dictionary))
+        }
+        _ if frames.channels == device_raw && device_raw > 0 => Ok((as_f32(), frames.channels, Space::Raw)),
+        _ => Err(Error::file(
+            input,
+            format!(
+                "{} channels, but the device takes {} (or {} raw); pass --dict to project raw frames",
+                frames.channels, info.channels, info.raw_channels
+            ),
+        )),
     }
 }

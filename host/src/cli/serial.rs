@@ -3,15 +3,15 @@
 use super::{read_input, say};
 use crate::error::{Error, Result};
 use crate::serial::{
-    open_port, read_capture, CaptureWriter, DeviceEvent, Direction, FrameOutcome, Inbox, Link,
+    frames_for_device, open_port, read_capture, replay_frames, CaptureWriter, DeviceEvent,
+    Direction, Inbox, Link,
 };
-use crate::stream::fixed_dictionary;
 use crate::Dictionary;
 use serde_json::json;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use stprim_core::wire::{Info, Message, Space};
+use stprim_core::wire::{Info, Message};
 
 /// Options of `stprim replay`.
 pub(super) struct ReplayOptions {
@@ -104,99 +104,28 @@ pub(super) fn cmd_replay(
             );
         }
     }
-    // What to send: the dictionary's channels, projected here with the
-    // dictionary's stored PCA (in f32, as the encoder would) when the input
-    // is raw; raw frames only to a device that can project them itself.
-    let d_channels = usize::from(info.channels);
-    let (values, channels, space) = match &dict {
-        Some(d)
-            if frames.channels != d.channels
-                && usize::from(info.raw_channels) == frames.channels =>
-        {
-            (
-                frames
-                    .values
-                    .iter()
-                    .map(|&v| v as f32)
-                    .collect::<Vec<f32>>(),
-                frames.channels,
-                Space::Raw,
-            )
-        }
-        Some(d) if frames.channels != d.channels => {
-            let fixed = fixed_dictionary(d)?;
-            let mut projected =
-                Vec::with_capacity(frames.values.len() / frames.channels * d.channels);
-            let mut raw = vec![0.0f32; frames.channels];
-            for row in frames.values.chunks_exact(frames.channels) {
-                for (r, &v) in raw.iter_mut().zip(row) {
-                    *r = v as f32;
-                }
-                let mut y = [0.0f32; crate::stream::MAX_CHANNELS];
-                fixed
-                    .project(&raw, &mut y)
-                    .map_err(|e| Error::file(&o.input, format!("cannot project a frame: {e:?}")))?;
-                projected.extend_from_slice(&y[..d.channels]);
-            }
-            (projected, d.channels, Space::Dictionary)
-        }
-        _ => {
-            let space = if frames.channels == d_channels {
-                Space::Dictionary
-            } else if frames.channels == usize::from(info.raw_channels) {
-                Space::Raw
-            } else {
-                return Err(Error::file(
-                    &o.input,
-                    format!(
-                        "{} channels, but the device takes {} (or {} raw); pass --dict to project raw frames",
-                        frames.channels, info.channels, info.raw_channels
-                    ),
-                ));
-            };
-            (
-                frames.values.iter().map(|&v| v as f32).collect(),
-                frames.channels,
-                space,
-            )
-        }
-    };
-    link.reset()?;
+    let (values, channels, space) = frames_for_device(dict.as_ref(), &frames, &info, &o.input)?;
     if let Some(t) = o.threshold {
         link.set_threshold(t)?;
     }
     if o.inject_errors > 0.0 {
         link.inject_errors(o.inject_errors, o.seed);
     }
-    let mut events = Vec::new();
-    let start = Instant::now();
-    let mut refused = 0u64;
-    let mut last_counters = None;
-    let total = values.len() / channels;
-    for (k, row) in values.chunks_exact(channels).enumerate() {
-        if let Some(rate) = o.rate {
-            let due = start + Duration::from_secs_f64(k as f64 / rate);
-            if let Some(wait) = due.checked_duration_since(Instant::now()) {
-                std::thread::sleep(wait);
-            }
-        }
-        match link.frame(k as u32, row, space, &mut |e| events.push(e))? {
-            FrameOutcome::Encoded { counters, .. } => last_counters = Some(counters),
-            FrameOutcome::Refused(code, detail) => {
-                refused += 1;
-                let _ = writeln!(
-                    err,
-                    "frame {k} refused by the device (code {code}, detail {detail})"
-                );
-            }
-        }
+    let total = values.len() / channels.max(1);
+    let run = replay_frames(&mut link, &values, channels, space, o.rate)?;
+    for (k, code, detail) in &run.refused {
+        let _ = writeln!(
+            err,
+            "frame {k} refused by the device (code {code}, detail {detail})"
+        );
     }
-    link.flush(&mut |e| events.push(e))?;
-    let seconds = start.elapsed().as_secs_f64();
+    let events = run.events;
+    let refused = run.refused.len();
+    let c = run.counters;
+    let seconds = run.seconds;
     for e in &events {
         say(out, event_line(e))?;
     }
-    let c = last_counters.unwrap_or_default();
     let summary = json!({"summary": {
         "frames": total,
         "encoded": c.frames,
@@ -206,6 +135,7 @@ pub(super) fn cmd_replay(
         "corrupt_packets_seen_by_device": c.corrupt,
         "bytes_dropped_by_device": c.dropped,
         "bytes_corrupted_on_the_way": link.corrupted_bytes,
+        "packets_corrupted_on_the_way": link.corrupted_packets,
         "resends": link.resends,
         "corrupt_packets_from_device": link.corrupt_received(),
         "seconds": seconds,

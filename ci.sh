@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
-# The one test command: formatting, lints, every test, docs, and the no_std
-# builds of stprim-core. CI (.ci/run) and a developer run the same thing.
+# The one test command: formatting, lints, every test, docs, the no_std
+# builds of stprim-core, and the firmware: built for both boards (the linker
+# enforcing its flash and RAM budget) and, where qemu-system-arm is
+# installed, run under QEMU against replayed CMU data. CI (.ci/run) and a
+# developer run the same thing.
 set -euo pipefail
 cd "$(dirname "$0")"
 
@@ -8,9 +11,14 @@ step() { printf '\n==> %s\n' "$*"; }
 
 step "cargo fmt --check"
 cargo fmt --all -- --check
+(cd firmware && cargo fmt --all -- --check)
 
 step "cargo clippy --all-targets -- -D warnings"
 cargo clippy --workspace --all-targets -- -D warnings
+(cd firmware && cargo clippy --release -- -D warnings)
+(cd firmware && cargo clippy --release --features bench --bin bench -- -D warnings)
+(cd firmware && cargo clippy --release --no-default-features --features stm32f405 \
+    --target-dir target/stm32f405 -- -D warnings)
 
 step "cargo test (host: core, host, integration tests)"
 cargo test --workspace
@@ -26,5 +34,20 @@ cargo build -p stprim-core --target thumbv6m-none-eabi --release
 
 step "benchmarks compile"
 cargo bench --workspace --no-run
+
+if command -v flip-link >/dev/null; then
+    if command -v qemu-system-arm >/dev/null; then
+        step "firmware under QEMU (cargo xtask qemu) and its cost (cargo xtask bench, size)"
+        cargo xtask qemu
+        cargo xtask bench
+        cargo xtask size
+    else
+        step "firmware builds (qemu-system-arm not installed: QEMU tests not run)"
+        cargo xtask firmware
+    fi
+else
+    step "flip-link not installed (cargo install flip-link): firmware not built"
+    [ "${STPRIM_REQUIRE_QEMU:-0}" != 1 ] || { echo "flip-link is required here"; exit 1; }
+fi
 
 printf '\nci.sh: all checks passed\n'

@@ -1,5 +1,5 @@
-//! The device application: bytes in from a serial line, [`wire`] packets
-//! decoded, frames through the [`stream`] encoder, events and status
+//! The device application: bytes in from a serial line, [`wire`](crate::wire) packets
+//! decoded, frames through the [`stream`](crate::stream) encoder, events and status
 //! encoded back out. Board-independent: a board supplies the bytes and a
 //! sink for the answers (or any [`embedded_io`] port, see
 //! [`Device::serve_once`]), so the same logic runs on a Cortex-M and in host

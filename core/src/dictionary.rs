@@ -1,5 +1,5 @@
 //! A fixed-capacity dictionary for devices: shapes in const generics, loaded
-//! from a [`blob`](crate::blob), immutable once loaded.
+//! from a [`blob`], immutable once loaded.
 //!
 //! `Dictionary<D, P, Q, M>` holds up to `D` channels, `P` primitives of up
 //! to `Q` frames each, and (optionally) a projection from up to `M` raw

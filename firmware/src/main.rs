@@ -4,6 +4,8 @@
 #![no_main]
 
 use cortex_m_rt::entry;
+#[cfg(feature = "defmt")]
+use defmt_semihosting as _;
 use stprim_firmware::{board::Serial, ReferenceDevice, BUILTIN};
 
 // All-zero initializer: the device lives in .bss and costs no flash.
@@ -16,9 +18,17 @@ fn main() -> ! {
     let mut serial = Serial::take();
     // A refused built-in blob leaves the device answering every frame
     // with NO_DICTIONARY until one is uploaded.
-    let _ = device.start(BUILTIN);
+    let started = device.start(BUILTIN);
+    #[cfg(feature = "defmt")]
+    defmt::info!("stprim: {}, device {}", started, device.info());
+    let _ = started;
     loop {
         let Ok(()) = device.serve_once(&mut serial);
-        device.note_dropped(serial.take_overruns());
+        let overruns = serial.take_overruns();
+        if overruns > 0 {
+            #[cfg(feature = "defmt")]
+            defmt::warn!("UART overrun: {} bytes lost", overruns);
+            device.note_dropped(overruns);
+        }
     }
 }

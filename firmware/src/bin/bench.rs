@@ -17,7 +17,6 @@ use cortex_m_rt::{entry, exception};
 use stprim_core::wire::{Message, Space, Values, MAX_PACKET};
 use stprim_firmware::{board, report, ReferenceDevice, CHANNELS, LENGTH, PRIMITIVES, WINDOW};
 
-
 static BLOB: &[u8] = include_bytes!("../../data/reference.bin");
 static FRAMES: &[u8] = include_bytes!("../../data/reference-frames.bin");
 /// Frames before the window is full are not the steady state.
@@ -99,7 +98,11 @@ fn main() -> ! {
         board::exit(1);
     }
     let frames = FRAMES.len() / (4 * CHANNELS);
-    let mut whole = Stats { total: 0, max: 0, count: 0 };
+    let mut whole = Stats {
+        total: 0,
+        max: 0,
+        count: 0,
+    };
     let mut sent = 0usize;
     let mut statuses = 0usize;
     for k in 0..frames {
@@ -125,7 +128,11 @@ fn main() -> ! {
         }
     }
     if device.counters().frames as usize != frames {
-        report!("bench: {} of {} frames encoded", device.counters().frames, frames);
+        report!(
+            "bench: {} of {} frames encoded",
+            device.counters().frames,
+            frames
+        );
         board::exit(1);
     }
     let mut lowest = RAM_START;

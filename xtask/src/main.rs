@@ -1,0 +1,222 @@
+//! `cargo xtask TASK`: the firmware's build, QEMU tests and measurements,
+//! as one command each.
+//!
+//! - `firmware`: builds the firmware (release) for both boards.
+//! - `qemu`: builds it and runs the QEMU tests (`tests/tests/qemu.rs`): the
+//!   ELF under `qemu-system-arm -machine mps2-an386`, driven by `stprim
+//!   replay` over a pty. Exits 0 only if they pass.
+//! - `bench`: the instruction count per frame under QEMU with `-icount`,
+//!   and the stack high-water mark.
+//! - `size`: flash and RAM of the firmware ELF.
+//!
+//! Needs `flip-link` (`cargo install flip-link`) and the
+//! `thumbv7em-none-eabihf` target; `qemu` and `bench` need
+//! `qemu-system-arm`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default()
+}
+
+fn elf(name: &str) -> PathBuf {
+    root()
+        .join("firmware/target/thumbv7em-none-eabihf/release")
+        .join(name)
+}
+
+fn run(what: &str, cmd: &mut Command) -> Result<(), String> {
+    eprintln!("xtask: {what}");
+    let status = cmd
+        .status()
+        .map_err(|e| format!("{what}: cannot start {:?}: {e}", cmd.get_program()))?;
+    if status.success() {
+        Ok(())
+    } else {
+        Err(format!("{what}: failed ({status})"))
+    }
+}
+
+fn check_tool(tool: &str, hint: &str) -> Result<(), String> {
+    match Command::new(tool).arg("--version").output() {
+        Ok(_) => Ok(()),
+        Err(_) => Err(format!("{tool} not found: {hint}")),
+    }
+}
+
+fn cargo() -> Command {
+    Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+}
+
+fn firmware() -> Result<(), String> {
+    check_tool("flip-link", "cargo install --locked flip-link")?;
+    let dir = root().join("firmware");
+    run(
+        "build the firmware (mps2-an386)",
+        cargo().current_dir(&dir).args(["build", "--release"]),
+    )?;
+    run(
+        "build the bench (mps2-an386)",
+        cargo().current_dir(&dir).args([
+            "build",
+            "--release",
+            "--features",
+            "bench",
+            "--bin",
+            "bench",
+        ]),
+    )?;
+    run(
+        "build the firmware with defmt logging (decode: qemu ... | defmt-print -e ELF)",
+        cargo()
+            .current_dir(&dir)
+            .args([
+                "build",
+                "--release",
+                "--features",
+                "defmt",
+                "--target-dir",
+                "target/defmt",
+            ])
+            .env("DEFMT_LOG", "info"),
+    )?;
+    run(
+        "build the firmware for the second board (stm32f405)",
+        cargo().current_dir(&dir).args([
+            "build",
+            "--release",
+            "--no-default-features",
+            "--features",
+            "stm32f405",
+            "--target-dir",
+            "target/stm32f405",
+        ]),
+    )
+}
+
+fn qemu() -> Result<(), String> {
+    check_tool("qemu-system-arm", "apt-get install qemu-system-arm")?;
+    firmware()?;
+    run(
+        "QEMU tests",
+        cargo()
+            .current_dir(root())
+            .args([
+                "test",
+                "-p",
+                "stprim-tests",
+                "--test",
+                "qemu",
+                "--",
+                "--test-threads",
+                "1",
+            ])
+            .env("STPRIM_REQUIRE_QEMU", "1")
+            .env("STPRIM_FIRMWARE_ELF", elf("stprim-fw")),
+    )
+}
+
+fn bench() -> Result<(), String> {
+    check_tool("qemu-system-arm", "apt-get install qemu-system-arm")?;
+    firmware()?;
+    run(
+        "bench under qemu-system-arm -icount shift=10",
+        Command::new("qemu-system-arm")
+            .args(["-machine", "mps2-an386", "-cpu", "cortex-m4", "-nographic"])
+            .args(["-semihosting-config", "enable=on,target=native"])
+            .args(["-icount", "shift=10", "-kernel"])
+            .arg(elf("bench")),
+    )
+}
+
+/// Section sizes of an ELF32 (little-endian), read from its section headers.
+fn sections(path: &Path) -> Result<Vec<(String, u32, u32)>, String> {
+    let b = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let bad = || format!("{}: not a little-endian ELF32 file", path.display());
+    if b.len() < 52 || &b[..4] != b"\x7fELF" || b[4] != 1 || b[5] != 1 {
+        return Err(bad());
+    }
+    let u16_at = |at: usize| b.get(at..at + 2).map(|s| u16::from_le_bytes([s[0], s[1]]));
+    let u32_at = |at: usize| {
+        b.get(at..at + 4)
+            .map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+    };
+    let shoff = u32_at(32).ok_or_else(bad)? as usize;
+    let shentsize = usize::from(u16_at(46).ok_or_else(bad)?);
+    let shnum = usize::from(u16_at(48).ok_or_else(bad)?);
+    let shstrndx = usize::from(u16_at(50).ok_or_else(bad)?);
+    let header = |i: usize| shoff + i * shentsize;
+    let strtab = u32_at(header(shstrndx) + 16).ok_or_else(bad)? as usize;
+    let mut out = Vec::new();
+    for i in 0..shnum {
+        let h = header(i);
+        let name_at = strtab + u32_at(h).ok_or_else(bad)? as usize;
+        let flags = u32_at(h + 8).ok_or_else(bad)?;
+        let size = u32_at(h + 20).ok_or_else(bad)?;
+        let kind = u32_at(h + 4).ok_or_else(bad)?;
+        let name: String = b[name_at..]
+            .iter()
+            .take_while(|&&c| c != 0)
+            .map(|&c| char::from(c))
+            .collect();
+        // Allocated sections only (SHF_ALLOC); kind 8 is NOBITS (.bss).
+        if flags & 2 != 0 {
+            out.push((name, size, kind));
+        }
+    }
+    Ok(out)
+}
+
+fn size() -> Result<(), String> {
+    firmware()?;
+    for (board, path) in [
+        ("mps2-an386", elf("stprim-fw")),
+        (
+            "stm32f405",
+            root().join("firmware/target/stm32f405/thumbv7em-none-eabihf/release/stprim-fw"),
+        ),
+    ] {
+        let s = sections(&path)?;
+        let flash: u32 = s
+            .iter()
+            .filter(|(_, _, k)| *k != 8)
+            .map(|(_, n, _)| n)
+            .sum();
+        let ram: u32 = s
+            .iter()
+            .filter(|(name, _, _)| name == ".data" || name == ".bss" || name == ".uninit")
+            .map(|(_, n, _)| n)
+            .sum();
+        println!(
+            "{board}: flash {flash} bytes ({:.1} KiB of 64), static RAM {ram} bytes ({:.1} KiB of 32; the stack takes the rest)",
+            f64::from(flash) / 1024.0,
+            f64::from(ram) / 1024.0
+        );
+        for (name, n, _) in &s {
+            println!("  {name:<16} {n:>7}");
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let task = std::env::args().nth(1).unwrap_or_default();
+    let result = match task.as_str() {
+        "firmware" => firmware(),
+        "qemu" => qemu(),
+        "bench" => bench(),
+        "size" => size(),
+        _ => Err("usage: cargo xtask firmware | qemu | bench | size".to_string()),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("xtask: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

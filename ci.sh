@@ -21,7 +21,8 @@ cargo clippy --workspace --all-targets -- -D warnings
     --target-dir target/stm32f405 -- -D warnings)
 
 step "cargo test (host: core, host, integration tests)"
-cargo test --workspace
+# The QEMU tests need the firmware built first: `cargo xtask qemu` below.
+STPRIM_REQUIRE_QEMU=0 cargo test --workspace
 
 step "cargo doc (warnings are errors)"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps

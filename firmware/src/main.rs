@@ -6,7 +6,7 @@
 use cortex_m_rt::entry;
 #[cfg(feature = "defmt")]
 use defmt_semihosting as _;
-use stprim_firmware::{board::Serial, ReferenceDevice, BUILTIN};
+use stprim_firmware::{board, ReferenceDevice, BUILTIN};
 
 // All-zero initializer: the device lives in .bss and costs no flash.
 static mut DEVICE: ReferenceDevice = ReferenceDevice::new();
@@ -15,7 +15,7 @@ static mut DEVICE: ReferenceDevice = ReferenceDevice::new();
 fn main() -> ! {
     // SAFETY: the only reference to DEVICE, taken once before the loop.
     let device = unsafe { &mut *core::ptr::addr_of_mut!(DEVICE) };
-    let mut serial = Serial::take();
+    let mut serial = board::take_serial();
     // A refused built-in blob leaves the device answering every frame
     // with NO_DICTIONARY until one is uploaded.
     let started = device.start(BUILTIN);

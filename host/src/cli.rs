@@ -156,82 +156,10 @@ enum Command {
     /// Prints the events as JSON lines, the same lines `stprim stream`
     /// prints, so the two can be compared; then a summary. Each frame waits
     /// for the device's answer and is sent again if the line corrupted it.
-    Replay {
-        /// The device's serial port.
-        #[arg(long, value_name = "PATH")]
-        port: String,
-        /// Baud rate (ignored by ptys).
-        #[arg(long, default_value_t = 115_200)]
-        baud: u32,
-        /// Frames: AMC, BVH or CSV, as for `stream`.
-        #[arg(long, value_name = "FILE")]
-        input: PathBuf,
-        /// Dictionary whose stored PCA projects raw frames before sending
-        /// (and whose CRC is checked against the device's).
-        #[arg(long, value_name = "D.json")]
-        dict: Option<PathBuf>,
-        /// Frames per second to send at [default: as fast as the device answers].
-        #[arg(long, value_name = "HZ")]
-        rate: Option<f64>,
-        /// Event threshold to set on the device first.
-        #[arg(long)]
-        threshold: Option<f32>,
-        /// Upload the --dict dictionary to the device first.
-        #[arg(long, requires = "dict")]
-        upload: bool,
-        /// Capture everything that crosses the line to this file.
-        #[arg(long, value_name = "FILE")]
-        record: Option<PathBuf>,
-        /// Testing aid: change each byte sent with this probability.
-        #[arg(long, default_value_t = 0.0, value_name = "P")]
-        inject_errors: f64,
-        /// Seed of --inject-errors.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Milliseconds to wait for an answer before sending again.
-        #[arg(long, default_value_t = 500)]
-        timeout_ms: u64,
-        /// Print the summary as JSON too.
-        #[arg(long)]
-        json: bool,
-    },
+    Replay(serial::ReplayOptions),
     /// Decode a device's serial stream (events, status, counters) live, or
     /// from a capture file.
-    Listen {
-        /// The device's serial port.
-        #[arg(
-            long,
-            value_name = "PATH",
-            required_unless_present = "input",
-            conflicts_with = "input"
-        )]
-        port: Option<String>,
-        /// A capture written by `--record` (decoded instead of a port).
-        #[arg(long, value_name = "FILE")]
-        input: Option<PathBuf>,
-        /// Baud rate (ignored by ptys).
-        #[arg(long, default_value_t = 115_200)]
-        baud: u32,
-        /// The device's dictionary, for its dimensions.
-        #[arg(long, value_name = "D.json")]
-        dict: Option<PathBuf>,
-        /// Capture everything that crosses the line to this file.
-        #[arg(long, value_name = "FILE")]
-        record: Option<PathBuf>,
-        /// Stop after this many seconds [default: until the device goes].
-        #[arg(long, value_name = "SECS")]
-        duration: Option<f64>,
-        /// Do not greet the device first (a device's bytes are lost while
-        /// no host listens, so a Hello is sent by default).
-        #[arg(long)]
-        no_hello: bool,
-        /// Print every frame's status and every acknowledgement too.
-        #[arg(long)]
-        status: bool,
-        /// JSON lines instead of text.
-        #[arg(long)]
-        json: bool,
-    },
+    Listen(serial::ListenOptions),
     /// Write the device blob of a dictionary.
     Export {
         /// Dictionary (JSON).
@@ -325,62 +253,8 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             out,
             err,
         ),
-        Command::Replay {
-            port,
-            baud,
-            input,
-            dict,
-            rate,
-            threshold,
-            upload,
-            record,
-            inject_errors,
-            seed,
-            timeout_ms,
-            json,
-        } => serial::cmd_replay(
-            &serial::ReplayOptions {
-                port,
-                baud,
-                input,
-                dict,
-                rate,
-                threshold,
-                upload,
-                record,
-                inject_errors,
-                seed,
-                timeout_ms,
-                json,
-            },
-            out,
-            err,
-        ),
-        Command::Listen {
-            port,
-            input,
-            baud,
-            dict,
-            record,
-            duration,
-            no_hello,
-            status,
-            json,
-        } => serial::cmd_listen(
-            &serial::ListenOptions {
-                port,
-                input,
-                baud,
-                dict,
-                record,
-                duration,
-                hello: !no_hello,
-                status,
-                json,
-            },
-            out,
-            err,
-        ),
+        Command::Replay(o) => serial::cmd_replay(&o, out, err),
+        Command::Listen(o) => serial::cmd_listen(&o, out, err),
         Command::Stream {
             dict,
             input,

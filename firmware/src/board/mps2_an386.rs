@@ -1,7 +1,7 @@
 //! QEMU's mps2-an386 (Cortex-M4F, 25 MHz): CMSDK APB UART0 at 0x4000_4000,
 //! semihosting for the exit code.
 
-use core::convert::Infallible;
+use super::{Serial, Uart};
 use core::ptr::{read_volatile, write_volatile};
 
 const UART0: usize = 0x4000_4000;
@@ -13,8 +13,8 @@ const TX_FULL: u32 = 1 << 0;
 const RX_FULL: u32 = 1 << 1;
 const RX_OVERRUN: u32 = 1 << 3;
 
-/// UART0.
-pub struct Serial {
+/// CMSDK UART0.
+pub struct Uart0 {
     overruns: u32,
 }
 
@@ -22,22 +22,17 @@ fn reg(offset: usize) -> *mut u32 {
     (UART0 + offset) as *mut u32
 }
 
-impl Serial {
-    /// Enables UART0 (TX and RX). QEMU drops output with BAUDDIV < 16.
-    pub fn take() -> Self {
-        // SAFETY: UART0's registers, used by this driver only.
-        unsafe {
-            write_volatile(reg(BAUDDIV), 16);
-            write_volatile(reg(CTRL), 0b11);
-        }
-        Serial { overruns: 0 }
+/// Enables UART0 (TX and RX). QEMU drops output with BAUDDIV < 16.
+pub fn take_serial() -> Serial<Uart0> {
+    // SAFETY: UART0's registers, used by this driver only.
+    unsafe {
+        write_volatile(reg(BAUDDIV), 16);
+        write_volatile(reg(CTRL), 0b11);
     }
+    Serial::new(Uart0 { overruns: 0 })
+}
 
-    /// Bytes lost to receiver overruns since the last call.
-    pub fn take_overruns(&mut self) -> u32 {
-        core::mem::take(&mut self.overruns)
-    }
-
+impl Uart0 {
     fn state(&mut self) -> u32 {
         // SAFETY: reading UART0's status register has no side effect.
         let s = unsafe { read_volatile(reg(STATE)) };
@@ -50,38 +45,27 @@ impl Serial {
     }
 }
 
-impl embedded_io::ErrorType for Serial {
-    type Error = Infallible;
-}
-
-impl embedded_io::Read for Serial {
-    fn read(&mut self, buf: &mut [u8]) -> Result<usize, Infallible> {
-        if buf.is_empty() {
-            return Ok(0);
-        }
-        while self.state() & RX_FULL == 0 {}
-        let mut n = 0;
-        while n < buf.len() && self.state() & RX_FULL != 0 {
-            // SAFETY: reading DATA pops the received byte.
-            buf[n] = unsafe { read_volatile(reg(DATA)) } as u8;
-            n += 1;
-        }
-        Ok(n)
-    }
-}
-
-impl embedded_io::Write for Serial {
-    fn write(&mut self, buf: &[u8]) -> Result<usize, Infallible> {
-        for &b in buf {
-            while self.state() & TX_FULL != 0 {}
-            // SAFETY: writing DATA sends one byte.
-            unsafe { write_volatile(reg(DATA), u32::from(b)) };
-        }
-        Ok(buf.len())
+impl Uart for Uart0 {
+    fn rx_ready(&mut self) -> bool {
+        self.state() & RX_FULL != 0
     }
 
-    fn flush(&mut self) -> Result<(), Infallible> {
-        Ok(())
+    fn read_byte(&mut self) -> u8 {
+        // SAFETY: reading DATA pops the received byte.
+        unsafe { read_volatile(reg(DATA)) as u8 }
+    }
+
+    fn tx_ready(&mut self) -> bool {
+        self.state() & TX_FULL == 0
+    }
+
+    fn write_byte(&mut self, byte: u8) {
+        // SAFETY: writing DATA sends one byte.
+        unsafe { write_volatile(reg(DATA), u32::from(byte)) };
+    }
+
+    fn take_overruns(&mut self) -> u32 {
+        core::mem::take(&mut self.overruns)
     }
 }
 

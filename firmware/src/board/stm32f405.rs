@@ -2,7 +2,7 @@
 //! PA9 (TX) / PA10 (RX), 115 200 baud from the 16 MHz HSI clock after
 //! reset. No semihosting on a board in the field: `exit` halts.
 
-use core::convert::Infallible;
+use super::{Serial, Uart};
 use core::ptr::{read_volatile, write_volatile};
 use panic_halt as _;
 
@@ -22,7 +22,7 @@ const SR_TXE: u32 = 1 << 7;
 const SR_ORE: u32 = 1 << 3;
 
 /// USART1.
-pub struct Serial {
+pub struct Usart1 {
     overruns: u32,
 }
 
@@ -34,27 +34,22 @@ fn modify(addr: usize, clear: u32, set: u32) {
     }
 }
 
-impl Serial {
-    /// Clocks GPIOA and USART1, routes PA9/PA10 to AF7, enables TX and RX.
-    pub fn take() -> Self {
-        modify(RCC_AHB1ENR, 0, 1 << 0);
-        modify(RCC_APB2ENR, 0, 1 << 4);
-        modify(GPIOA_MODER, 0b1111 << 18, 0b1010 << 18);
-        modify(GPIOA_AFRH, 0xff << 4, 0x77 << 4);
-        // 16 MHz / 115 200 = 138.9: mantissa 8, fraction 11.
-        // SAFETY: USART1's baud and control registers.
-        unsafe {
-            write_volatile(BRR as *mut u32, (8 << 4) | 11);
-            write_volatile(CR1 as *mut u32, (1 << 13) | (1 << 3) | (1 << 2));
-        }
-        Serial { overruns: 0 }
+/// Clocks GPIOA and USART1, routes PA9/PA10 to AF7, enables TX and RX.
+pub fn take_serial() -> Serial<Usart1> {
+    modify(RCC_AHB1ENR, 0, 1 << 0);
+    modify(RCC_APB2ENR, 0, 1 << 4);
+    modify(GPIOA_MODER, 0b1111 << 18, 0b1010 << 18);
+    modify(GPIOA_AFRH, 0xff << 4, 0x77 << 4);
+    // 16 MHz / 115 200 = 138.9: mantissa 8, fraction 11.
+    // SAFETY: USART1's baud and control registers.
+    unsafe {
+        write_volatile(BRR as *mut u32, (8 << 4) | 11);
+        write_volatile(CR1 as *mut u32, (1 << 13) | (1 << 3) | (1 << 2));
     }
+    Serial::new(Usart1 { overruns: 0 })
+}
 
-    /// Bytes lost to receiver overruns since the last call.
-    pub fn take_overruns(&mut self) -> u32 {
-        core::mem::take(&mut self.overruns)
-    }
-
+impl Usart1 {
     fn status(&mut self) -> u32 {
         // SAFETY: reading the status register.
         let s = unsafe { read_volatile(SR as *const u32) };
@@ -66,38 +61,27 @@ impl Serial {
     }
 }
 
-impl embedded_io::ErrorType for Serial {
-    type Error = Infallible;
-}
-
-impl embedded_io::Read for Serial {
-    fn read(&mut self, buf: &mut [u8]) -> Result<usize, Infallible> {
-        if buf.is_empty() {
-            return Ok(0);
-        }
-        while self.status() & SR_RXNE == 0 {}
-        let mut n = 0;
-        while n < buf.len() && self.status() & SR_RXNE != 0 {
-            // SAFETY: reading DR pops the received byte.
-            buf[n] = unsafe { read_volatile(DR as *const u32) } as u8;
-            n += 1;
-        }
-        Ok(n)
-    }
-}
-
-impl embedded_io::Write for Serial {
-    fn write(&mut self, buf: &[u8]) -> Result<usize, Infallible> {
-        for &b in buf {
-            while self.status() & SR_TXE == 0 {}
-            // SAFETY: writing DR sends one byte.
-            unsafe { write_volatile(DR as *mut u32, u32::from(b)) };
-        }
-        Ok(buf.len())
+impl Uart for Usart1 {
+    fn rx_ready(&mut self) -> bool {
+        self.status() & SR_RXNE != 0
     }
 
-    fn flush(&mut self) -> Result<(), Infallible> {
-        Ok(())
+    fn read_byte(&mut self) -> u8 {
+        // SAFETY: reading DR pops the received byte.
+        unsafe { read_volatile(DR as *const u32) as u8 }
+    }
+
+    fn tx_ready(&mut self) -> bool {
+        self.status() & SR_TXE != 0
+    }
+
+    fn write_byte(&mut self, byte: u8) {
+        // SAFETY: writing DR sends one byte.
+        unsafe { write_volatile(DR as *mut u32, u32::from(byte)) };
+    }
+
+    fn take_overruns(&mut self) -> u32 {
+        core::mem::take(&mut self.overruns)
     }
 }
 

@@ -14,19 +14,54 @@ use std::time::{Duration, Instant};
 use stprim_core::wire::{Info, Message};
 
 /// Options of `stprim replay`.
+#[derive(Debug, clap::Args)]
 pub(super) struct ReplayOptions {
+    /// The device's serial port.
+    #[arg(long, value_name = "PATH")]
     pub port: String,
+    /// Baud rate (ignored by ptys).
+    #[arg(long, default_value_t = 115_200)]
     pub baud: u32,
+    /// Frames: AMC, BVH or CSV, as for `stream`.
+    #[arg(long, value_name = "FILE")]
     pub input: PathBuf,
+    /// Dictionary whose stored PCA projects raw frames before sending
+    /// (and whose CRC is checked against the device's).
+    #[arg(long, value_name = "D.json")]
     pub dict: Option<PathBuf>,
+    /// Frames per second to send at [default: as fast as the device answers].
+    #[arg(long, value_name = "HZ")]
     pub rate: Option<f64>,
+    /// Event threshold to set on the device first.
+    #[arg(long)]
     pub threshold: Option<f32>,
+    /// Upload the --dict dictionary to the device first.
+    #[arg(long, requires = "dict")]
     pub upload: bool,
+    /// Capture everything that crosses the line to this file.
+    #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
+    /// Testing aid: change each byte sent with this probability.
+    #[arg(long, default_value_t = 0.0, value_name = "P")]
     pub inject_errors: f64,
+    /// Seed of --inject-errors.
+    #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Milliseconds to wait for an answer before sending again.
+    #[arg(long, default_value_t = 500)]
     pub timeout_ms: u64,
+    /// Print the summary as JSON too.
+    #[arg(long)]
     pub json: bool,
+}
+
+/// CRCs a device reports for `dict`: its blob without the PCA (what a
+/// device that takes projected frames holds), and with it.
+fn dictionary_crcs(dict: &Dictionary) -> Result<Vec<u32>> {
+    let mut bare = dict.clone();
+    bare.preprocessing = None;
+    let crc = |b: Vec<u8>| stprim_core::blob::crc32(&b[..b.len().saturating_sub(4)]);
+    Ok(vec![crc(bare.to_blob()?), crc(dict.to_blob()?)])
 }
 
 fn event_line(e: &DeviceEvent) -> String {
@@ -80,11 +115,7 @@ pub(super) fn cmd_replay(
         bare.preprocessing = None;
         let full = d.to_blob()?;
         let bare_blob = bare.to_blob()?;
-        let crc = |b: &[u8]| {
-            stprim_core::blob::BlobView::parse(b)
-                .map(|v| v.crc())
-                .unwrap_or(0)
-        };
+        let crcs = dictionary_crcs(d)?;
         if o.upload {
             let fits_raw = d
                 .preprocessing
@@ -94,13 +125,13 @@ pub(super) fn cmd_replay(
             let got = link.upload(blob)?;
             let _ = writeln!(err, "uploaded {} bytes, CRC-32 {got:#010x}", blob.len());
             info = link.hello()?;
-        } else if info.dictionary_crc != crc(&full) && info.dictionary_crc != crc(&bare_blob) {
+        } else if !crcs.contains(&info.dictionary_crc) {
             let _ = writeln!(
                 err,
                 "warning: the device's dictionary (CRC-32 {:#010x}) is not {}'s ({:#010x}); use --upload to send it",
                 info.dictionary_crc,
                 o.dict.as_deref().map(Path::display).map(|d| d.to_string()).unwrap_or_default(),
-                crc(&bare_blob)
+                crcs[0]
             );
         }
     }
@@ -157,20 +188,48 @@ pub(super) fn cmd_replay(
 }
 
 /// Options of `stprim listen`.
+#[derive(Debug, clap::Args)]
 pub(super) struct ListenOptions {
+    /// The device's serial port.
+    #[arg(
+        long,
+        value_name = "PATH",
+        required_unless_present = "input",
+        conflicts_with = "input"
+    )]
     pub port: Option<String>,
+    /// A capture written by `--record` (decoded instead of a port).
+    #[arg(long, value_name = "FILE")]
     pub input: Option<PathBuf>,
+    /// Baud rate (ignored by ptys).
+    #[arg(long, default_value_t = 115_200)]
     pub baud: u32,
+    /// The dictionary the device should hold: a warning if its CRC is not
+    /// the device's.
+    #[arg(long, value_name = "D.json")]
     pub dict: Option<PathBuf>,
+    /// Capture everything that crosses the line to this file.
+    #[arg(long, value_name = "FILE")]
     pub record: Option<PathBuf>,
+    /// Stop after this many seconds [default: until the device goes].
+    #[arg(long, value_name = "SECS")]
     pub duration: Option<f64>,
-    pub hello: bool,
+    /// Do not greet the device first (a device's bytes are lost while
+    /// no host listens, so a Hello is sent by default).
+    #[arg(long)]
+    pub no_hello: bool,
+    /// Print every frame's status and every acknowledgement too.
+    #[arg(long)]
     pub status: bool,
+    /// JSON lines instead of text.
+    #[arg(long)]
     pub json: bool,
 }
 
 struct Printer<'o> {
     out: &'o mut dyn Write,
+    // CRCs of the blobs of --dict (with and without its PCA).
+    expected: Vec<u32>,
     json: bool,
     status: bool,
     events: u64,
@@ -182,6 +241,20 @@ impl Printer<'_> {
     fn message(&mut self, m: &Message<'_>) -> Result<()> {
         match *m {
             Message::Info(info) => {
+                if !self.expected.is_empty() && !self.expected.contains(&info.dictionary_crc) {
+                    let w = format!(
+                        "warning: the device's dictionary (CRC-32 {:#010x}) is not --dict's ({:#010x})",
+                        info.dictionary_crc, self.expected[0]
+                    );
+                    say(
+                        self.out,
+                        if self.json {
+                            json!({"warning": w}).to_string()
+                        } else {
+                            w
+                        },
+                    )?;
+                }
                 if self.json {
                     say(
                         self.out,
@@ -290,8 +363,13 @@ pub(super) fn cmd_listen(
     err: &mut dyn Write,
 ) -> Result<()> {
     let dict = o.dict.as_deref().map(Dictionary::load).transpose()?;
+    let mut expected = Vec::new();
+    if let Some(d) = &dict {
+        expected = dictionary_crcs(d)?;
+    }
     let mut printer = Printer {
         out,
+        expected,
         json: o.json,
         status: o.status,
         events: 0,
@@ -326,7 +404,7 @@ pub(super) fn cmd_listen(
     if let Some(path) = &o.record {
         link.record_to(CaptureWriter::create(path)?);
     }
-    if o.hello {
+    if !o.no_hello {
         // A device's bytes are lost while nobody listens: speak first.
         link.send(&Message::Hello)?;
     }

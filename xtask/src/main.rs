@@ -4,7 +4,8 @@
 //! - `firmware`: builds the firmware (release) for both boards.
 //! - `qemu`: builds it and runs the QEMU tests (`tests/tests/qemu.rs`): the
 //!   ELF under `qemu-system-arm -machine mps2-an386`, driven by `stprim
-//!   replay` over a pty. Exits 0 only if they pass.
+//!   replay` over a pty; then boots the defmt build and decodes its log
+//!   with `defmt-print` (if installed). Exits 0 only if all pass.
 //! - `bench`: the instruction count per frame under QEMU with `-icount`,
 //!   and the stack high-water mark.
 //! - `size`: flash and RAM of the firmware ELF.
@@ -117,7 +118,62 @@ fn qemu() -> Result<(), String> {
             ])
             .env("STPRIM_REQUIRE_QEMU", "1")
             .env("STPRIM_FIRMWARE_ELF", elf("stprim-fw")),
-    )
+    )?;
+    defmt_log()
+}
+
+/// Boots the defmt build under QEMU and decodes its log with defmt-print:
+/// the start-up line must say the built-in dictionary loaded.
+fn defmt_log() -> Result<(), String> {
+    use std::io::{BufRead, BufReader};
+    use std::process::Stdio;
+    if check_tool("defmt-print", "").is_err() {
+        if std::env::var("STPRIM_REQUIRE_QEMU").as_deref() == Ok("1") {
+            return Err("defmt-print not found: cargo install --locked defmt-print".into());
+        }
+        eprintln!("xtask: defmt-print not installed: the defmt log is not decoded");
+        return Ok(());
+    }
+    eprintln!("xtask: the defmt build under QEMU, decoded by defmt-print");
+    let elf = root().join("firmware/target/defmt/thumbv7em-none-eabihf/release/stprim-fw");
+    let mut qemu = Command::new("qemu-system-arm")
+        .args(["-machine", "mps2-an386", "-cpu", "cortex-m4"])
+        .args(["-display", "none", "-monitor", "none", "-serial", "null"])
+        .args(["-semihosting-config", "enable=on,target=native", "-kernel"])
+        .arg(&elf)
+        .stdout(Stdio::piped())
+        .spawn()
+        .map_err(|e| format!("qemu-system-arm: {e}"))?;
+    let log = qemu.stdout.take().ok_or("no QEMU output")?;
+    let mut print = Command::new("defmt-print")
+        .arg("-e")
+        .arg(&elf)
+        .stdin(log)
+        .stdout(Stdio::piped())
+        .spawn()
+        .map_err(|e| format!("defmt-print: {e}"))?;
+    let out = print.stdout.take().ok_or("no defmt-print output")?;
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(out).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let found = rx.recv_timeout(std::time::Duration::from_secs(20));
+    let _ = qemu.kill();
+    let _ = print.kill();
+    let _ = qemu.wait();
+    let _ = print.wait();
+    match found {
+        Ok(line) if line.contains("stprim: Ok(())") => {
+            eprintln!("xtask: defmt: {line}");
+            Ok(())
+        }
+        Ok(line) => Err(format!("unexpected defmt log line: {line}")),
+        Err(_) => Err("no defmt log line within 20 s".into()),
+    }
 }
 
 fn bench() -> Result<(), String> {

@@ -100,6 +100,9 @@ enum Command {
         /// ASF skeleton of AMC inputs [default: NN.asf beside NN_xx.amc].
         #[arg(long, value_name = "S.asf")]
         asf: Option<PathBuf>,
+        /// How to read the inputs [default: by the extension].
+        #[arg(long, value_enum, default_value = "auto")]
+        format: InputFormat,
         /// PCA dimensions fitted on the training data [default: 2 for AMC,
         /// none for CSV].
         #[arg(long)]
@@ -289,6 +292,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
         Command::Train {
             input,
             asf,
+            format,
             pca_dim,
             primitives,
             length,
@@ -321,7 +325,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                     )))
                 }
             };
-            let (seqs, channels, pre) = load_training(&input, asf.as_deref(), pca_dim)?;
+            let (seqs, channels, pre) = load_training(&input, asf.as_deref(), format, pca_dim)?;
             let lengths = parse_lengths(&length, primitives, &seqs[0], channels)?;
             let options = crate::train::TrainOptions {
                 lengths,
@@ -334,14 +338,12 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                 max_iterations: max_iters,
                 ..Default::default()
             };
+            let mut progress = Progress::new(max_iters, err);
             let (mut dict, report) =
                 crate::train::train(&seqs, channels, &options, |k, f, alive| {
-                    let _ = write!(
-                        err,
-                        "\riteration {k}: objective {f:.6e}, {alive} primitives alive   "
-                    );
+                    progress.iteration(k, f, alive)
                 })?;
-            let _ = writeln!(err);
+            progress.finish();
             if let Some(dir) = &report_dir {
                 write_training_report(dir, &dict, &report, &seqs[0], delta, is_mocap(&input))?;
             }
@@ -590,20 +592,23 @@ fn cmd_demo(out_dir: &Path, out: &mut dyn Write, err: &mut dyn Write) -> Result<
             train_path.display()
         ),
     )?;
-    let (seqs, channels, pre) = load_training(std::slice::from_ref(&train_path), None, Some(2))?;
+    let (seqs, channels, pre) = load_training(
+        std::slice::from_ref(&train_path),
+        None,
+        InputFormat::Auto,
+        Some(2),
+    )?;
     let lengths = parse_lengths("auto", 2, &seqs[0], channels)?;
     let options = crate::train::TrainOptions {
         lengths: lengths.clone(),
         max_iterations: 40,
         ..Default::default()
     };
+    let mut progress = Progress::new(options.max_iterations, err);
     let (mut dict, report) = crate::train::train(&seqs, channels, &options, |k, f, alive| {
-        let _ = write!(
-            err,
-            "\r  iteration {k}: objective {f:.4e}, {alive} primitive(s) alive   "
-        );
+        progress.iteration(k, f, alive)
     })?;
-    let _ = writeln!(err);
+    progress.finish();
     let report_dir = out_dir.join("report");
     write_training_report(&report_dir, &dict, &report, &seqs[0], options.delta, true)?;
     dict.preprocessing = pre;
@@ -662,22 +667,67 @@ fn cmd_demo(out_dir: &Path, out: &mut dyn Write, err: &mut dyn Write) -> Result<
     say(out, s)
 }
 
+/// How an input file is read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum InputFormat {
+    /// By the extension: `.amc`, `.bvh`, anything else CSV.
+    Auto,
+    /// CMU ASF/AMC motion (the ASF from `--asf`, else `NN.asf` beside it).
+    Amc,
+    /// BVH motion.
+    Bvh,
+    /// CSV, one frame a row.
+    Csv,
+}
+
+impl InputFormat {
+    fn of(self, path: &Path) -> InputFormat {
+        let ext = |e: &str| path.extension().is_some_and(|x| x.eq_ignore_ascii_case(e));
+        match self {
+            InputFormat::Auto if ext("amc") => InputFormat::Amc,
+            InputFormat::Auto if ext("bvh") => InputFormat::Bvh,
+            InputFormat::Auto => InputFormat::Csv,
+            f => f,
+        }
+    }
+}
+
+/// The skeleton of an AMC file: `asf` if given, else `NN.asf` beside
+/// `NN_xx.amc`.
+fn asf_for(path: &Path, asf: Option<&Path>) -> PathBuf {
+    match asf {
+        Some(a) => a.to_path_buf(),
+        None => {
+            let name = path
+                .file_name()
+                .map(|n| n.to_string_lossy().to_string())
+                .unwrap_or_default();
+            let subject = name.split('_').next().unwrap_or("");
+            path.with_file_name(format!("{subject}.asf"))
+        }
+    }
+}
+
 /// Reads an input of frames: an AMC motion (59 channels, its ASF beside it
 /// as NN.asf) or CSV accepting the given channel counts.
 fn read_input(path: &Path, accepted: &[usize]) -> Result<crate::csv::Frames> {
-    let ext = |e: &str| path.extension().is_some_and(|x| x.eq_ignore_ascii_case(e));
-    let motion = if ext("amc") {
-        let name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().to_string())
-            .unwrap_or_default();
-        let subject = name.split('_').next().unwrap_or("");
-        let sk = crate::mocap::read_asf(&path.with_file_name(format!("{subject}.asf")))?;
-        crate::mocap::read_amc(path, &sk)?.without_root_translation()
-    } else if ext("bvh") {
-        crate::bvh::read_bvh(path)?
-    } else {
-        return read_frames(path, accepted);
+    read_input_as(path, accepted, InputFormat::Auto, None)
+}
+
+/// [`read_input`] with the format and the ASF given.
+fn read_input_as(
+    path: &Path,
+    accepted: &[usize],
+    format: InputFormat,
+    asf: Option<&Path>,
+) -> Result<crate::csv::Frames> {
+    let motion = match format.of(path) {
+        InputFormat::Amc => {
+            let sk = crate::mocap::read_asf(&asf_for(path, asf))?;
+            crate::mocap::read_amc(path, &sk)?.without_root_translation()
+        }
+        InputFormat::Bvh => crate::bvh::read_bvh(path)?,
+        _ => return read_frames(path, accepted),
     };
     if !accepted.is_empty() && !accepted.contains(&motion.channels.len()) {
         return Err(Error::file(
@@ -713,6 +763,7 @@ fn in_dictionary_space(dict: &Dictionary, frames: &crate::csv::Frames) -> Vec<f6
 fn load_training(
     inputs: &[PathBuf],
     asf: Option<&Path>,
+    format: InputFormat,
     pca_dim: Option<usize>,
 ) -> Result<(
     Vec<Vec<f64>>,
@@ -722,30 +773,9 @@ fn load_training(
     let mut raw = Vec::new();
     let mut width = None;
     for path in inputs {
-        let is_amc = path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("amc"));
-        let (values, channels) = if is_amc {
-            let asf_path = match asf {
-                Some(a) => a.to_path_buf(),
-                None => {
-                    let name = path
-                        .file_name()
-                        .map(|n| n.to_string_lossy().to_string())
-                        .unwrap_or_default();
-                    let subject = name.split('_').next().unwrap_or("");
-                    path.with_file_name(format!("{subject}.asf"))
-                }
-            };
-            let sk = crate::mocap::read_asf(&asf_path)?;
-            let m = crate::mocap::read_amc(path, &sk)?.without_root_translation();
-            let c = m.channels.len();
-            (m.values, c)
-        } else {
-            // BVH or CSV.
-            let f = read_input(path, &[])?;
-            (f.values, f.channels)
-        };
+        let is_amc = format.of(path) == InputFormat::Amc;
+        let f = read_input_as(path, &[], format, asf)?;
+        let (values, channels) = (f.values, f.channels);
         if let Some(w) = width {
             if w != channels {
                 return Err(Error::file(
@@ -977,4 +1007,46 @@ fn cmd_inspect(path: &Path, json: bool, out: &mut dyn Write) -> Result<()> {
         dict.scale.map_or("unset".into(), |d| d.to_string())
     );
     say(out, s)
+}
+
+/// Training progress: a bar on a terminal, one line per iteration
+/// otherwise (a log keeps every line, no carriage returns).
+struct Progress<'e> {
+    bar: Option<indicatif::ProgressBar>,
+    err: &'e mut dyn Write,
+}
+
+impl<'e> Progress<'e> {
+    fn new(max_iterations: usize, err: &'e mut dyn Write) -> Self {
+        use std::io::IsTerminal;
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let bar = indicatif::ProgressBar::new(max_iterations as u64);
+            if let Ok(style) = indicatif::ProgressStyle::with_template(
+                "training {bar:30} {pos}/{len} iterations, {elapsed}: {msg}",
+            ) {
+                bar.set_style(style);
+            }
+            bar
+        });
+        Progress { bar, err }
+    }
+
+    fn iteration(&mut self, k: usize, objective: f64, alive: usize) {
+        let msg = format!("objective {objective:.6e}, {alive} primitives alive");
+        match &self.bar {
+            Some(bar) => {
+                bar.set_position(k as u64);
+                bar.set_message(msg);
+            }
+            None => {
+                let _ = writeln!(self.err, "iteration {k}: {msg}");
+            }
+        }
+    }
+
+    fn finish(&mut self) {
+        if let Some(bar) = self.bar.take() {
+            bar.finish_and_clear();
+        }
+    }
 }

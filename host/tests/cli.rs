@@ -123,3 +123,60 @@ fn train_writes_dictionary_and_report() {
     assert_eq!(e["frames"], 406);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn train_reads_inputs_as_the_format_says_and_logs_each_iteration() {
+    let dir = std::env::temp_dir().join(format!("stprim-format-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    // An AMC file without its extension, its skeleton named by --asf.
+    let motion = dir.join("walk.dat");
+    std::fs::copy(
+        concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cmu/35_01.amc"),
+        &motion,
+    )
+    .unwrap();
+    let dict = dir.join("d.json");
+    let args = |format: &str| {
+        vec![
+            "train".to_string(),
+            "--input".into(),
+            motion.to_str().unwrap().into(),
+            "--format".into(),
+            format.into(),
+            "--asf".into(),
+            "data/cmu/35.asf".into(),
+            "--max-iters".into(),
+            "2".into(),
+            "--out".into(),
+            dict.to_str().unwrap().into(),
+        ]
+    };
+    let run = |format: &str| {
+        let a = args(format);
+        stprim(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let out = run("amc");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    // Not a terminal: one plain line per iteration, no carriage returns.
+    assert!(err.contains("iteration 1: objective"), "{err}");
+    assert!(err.contains("iteration 2: objective"), "{err}");
+    assert!(!err.contains('\r'), "{err}");
+    // Read as CSV, the AMC text is not numbers: the error names the line.
+    let out = run("csv");
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("walk.dat:"), "{err}");
+    // As BVH it is not a hierarchy.
+    let out = run("bvh");
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("walk.dat"));
+    let out = run("mp3");
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "an unknown format is a usage error"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -126,6 +126,10 @@ enum Command {
         /// Group norm: l211 (per frame) or l221 (per primitive).
         #[arg(long, default_value = "l211")]
         norm: String,
+        /// squared (SPEC §3: squared data and smoothness terms) or paper
+        /// (the paper's unsquared norms, W-step to a certified duality gap).
+        #[arg(long, default_value = "squared")]
+        loss: String,
         /// Initialization: sines or random.
         #[arg(long, default_value = "sines")]
         init: String,
@@ -300,6 +304,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             eta,
             delta,
             norm,
+            loss,
             init,
             seed,
             max_iters,
@@ -313,6 +318,15 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                 other => {
                     return Err(Error::new(format!(
                         "--norm {other:?}: expected l211 or l221"
+                    )))
+                }
+            };
+            let loss = match loss.as_str() {
+                "squared" => crate::wstep::Loss::Squared,
+                "paper" => crate::wstep::Loss::Paper,
+                other => {
+                    return Err(Error::new(format!(
+                        "--loss {other:?}: expected squared or paper"
                     )))
                 }
             };
@@ -333,6 +347,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                 eta,
                 delta,
                 norm,
+                loss,
                 init,
                 seed,
                 max_iterations: max_iters,

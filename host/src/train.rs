@@ -13,7 +13,7 @@ use crate::dictionary::Dictionary;
 use crate::encode::encode;
 use crate::error::{Error, Result};
 use crate::synth::SplitMix;
-use crate::wstep::{self, GroupNorm, Sequence, WProblem};
+use crate::wstep::{self, GroupNorm, Loss, Sequence, WProblem};
 use serde_json::json;
 
 /// How primitives start.
@@ -39,6 +39,8 @@ pub struct TrainOptions {
     pub delta: f64,
     /// Group norm.
     pub norm: GroupNorm,
+    /// Squared terms (SPEC §3) or the paper's unsquared norms.
+    pub loss: Loss,
     /// Initialization.
     pub init: Init,
     /// Seed of the initialization.
@@ -60,6 +62,7 @@ impl Default for TrainOptions {
             eta: 0.05,
             delta: 1.0,
             norm: GroupNorm::L211,
+            loss: Loss::Squared,
             init: Init::Sines,
             seed: 1,
             max_iterations: 50,
@@ -83,6 +86,10 @@ pub struct TrainReport {
     pub scale: f64,
     /// Seconds.
     pub seconds: f64,
+    /// With the paper's loss: the largest relative duality gap a W-step
+    /// ended with (0 for the squared loss, whose W-steps run to their
+    /// optimality test).
+    pub wstep_gap: f64,
 }
 
 impl TrainReport {
@@ -95,6 +102,7 @@ impl TrainReport {
             "lengths": self.lengths,
             "scale": self.scale,
             "seconds": self.seconds,
+            "wstep_gap": self.wstep_gap,
         })
     }
 }
@@ -116,10 +124,12 @@ pub fn principal_period(x: &[f64], lo: usize, hi: usize) -> usize {
         .unwrap_or(lo)
 }
 
-/// The paper's objective for the given activations (scaled data).
-fn objective(problem: &WProblem<'_>, w: &[f64]) -> f64 {
-    problem.objective(w)
-}
+/// Relative duality gap the W-step of the paper's loss is solved to.
+pub const PAPER_GAP: f64 = 1e-4;
+
+/// Most majorization rounds per W-step of the paper's loss (each a squared
+/// W-step); the gap reached is reported.
+pub const PAPER_ROUNDS: usize = 20;
 
 /// Trains a dictionary on `sequences` (`L_i · D` values each); `progress`
 /// is called after every iteration with (iteration, objective, primitives
@@ -156,6 +166,7 @@ pub fn train(
         .collect();
     let mut history = Vec::new();
     let mut previous = f64::INFINITY;
+    let mut worst_gap = 0.0f64;
     for iteration in 0..options.max_iterations {
         // H-step: exact, per sequence; keep the old activations if the new
         // ones are not better (solver tolerance), so nothing ever increases.
@@ -192,11 +203,21 @@ pub fn train(
             lengths: &lengths,
             sequences: &seqs,
             lambda: options.lambda,
+            lambda_per_primitive: None,
             eta: options.eta,
             norm: options.norm,
         };
-        wstep::solve(&problem, &mut w, 1e-6, 2000);
-        let f = objective(&problem, &w);
+        let f = match options.loss {
+            Loss::Squared => {
+                wstep::solve(&problem, &mut w, 1e-6, 2000);
+                problem.objective(&w)
+            }
+            Loss::Paper => {
+                let r = wstep::solve_paper(&problem, &mut w, PAPER_GAP, PAPER_ROUNDS);
+                worst_gap = worst_gap.max(r.step);
+                problem.paper_objective(&w)
+            }
+        };
         history.push(f);
         let alive = (0..lengths.len())
             .filter(|&p| {
@@ -246,6 +267,7 @@ pub fn train(
         lengths: kept_lengths,
         scale,
         seconds: start.elapsed().as_secs_f64(),
+        wstep_gap: worst_gap,
     };
     dict.training = Some(json!({
         "method": "ours",
@@ -253,6 +275,7 @@ pub fn train(
         "eta": options.eta,
         "delta_train": options.delta,
         "norm": format!("{:?}", options.norm),
+        "loss": format!("{:?}", options.loss),
         "init": format!("{:?}", options.init),
         "seed": options.seed,
         "initial_lengths": options.lengths,

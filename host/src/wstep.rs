@@ -49,10 +49,23 @@ pub struct WProblem<'a> {
     pub sequences: &'a [Sequence<'a>],
     /// Smoothness weight λ.
     pub lambda: f64,
+    /// Per-primitive smoothness weights, replacing λ if given (the paper's
+    /// loss is solved as a sequence of such problems).
+    pub lambda_per_primitive: Option<&'a [f64]>,
     /// Group-norm weight η.
     pub eta: f64,
     /// Which group norm.
     pub norm: GroupNorm,
+}
+
+/// Which data and smoothness terms the W-step (and training) minimize.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Loss {
+    /// `½ Σ m_t ||y_t − ŷ_t||² + (λ/2) Σ_p ||∇²W_p||²_F + ηΩ(W)` (SPEC §3).
+    Squared,
+    /// The paper's unsquared norms:
+    /// `||M(Y − Ŷ)||_F + λ Σ_p ||∇²W_p||_F + ηΩ(W)`.
+    Paper,
 }
 
 /// How the W-step ended.
@@ -90,24 +103,268 @@ impl WProblem<'_> {
             prims.reconstruct(seq.activations, &mut yhat);
             f += masked_half_sq_error(seq.frames, &yhat, seq.mask, self.channels);
         }
-        f + 0.5 * self.lambda * self.curvature_sq(w)
+        let curvature = self.curvature_sq(w);
+        f + 0.5
+            * (0..self.lengths.len())
+                .map(|p| self.lambda_of(p) * curvature[p])
+                .sum::<f64>()
     }
 
-    /// `Σ_p ||∇² W_p||²_F`.
-    fn curvature_sq(&self, w: &[f64]) -> f64 {
+    /// λ of primitive `p`.
+    fn lambda_of(&self, p: usize) -> f64 {
+        self.lambda_per_primitive
+            .and_then(|l| l.get(p).copied())
+            .unwrap_or(self.lambda)
+    }
+
+    /// `||∇² W_p||²_F` of every primitive.
+    fn curvature_sq(&self, w: &[f64]) -> Vec<f64> {
         let d = self.channels;
         let stride = self.stride();
-        let mut s = 0.0;
+        let mut out = vec![0.0; self.lengths.len()];
         for (p, &q_len) in self.lengths.iter().enumerate() {
             for q in 1..q_len.saturating_sub(1) {
                 for c in 0..d {
                     let at = |k: usize| w[p * stride + k * d + c];
                     let v = at(q + 1) - 2.0 * at(q) + at(q - 1);
-                    s += v * v;
+                    out[p] += v * v;
                 }
             }
         }
-        s
+        out
+    }
+
+    /// `Σ_seq Σ_t m_t ||y_t − ŷ_t||²`.
+    fn residual_sq(&self, w: &[f64]) -> f64 {
+        let prims = self.view(w);
+        let mut f = 0.0;
+        for seq in self.sequences {
+            let mut yhat = vec![0.0; seq.frames.len()];
+            prims.reconstruct(seq.activations, &mut yhat);
+            f += 2.0 * masked_half_sq_error(seq.frames, &yhat, seq.mask, self.channels);
+        }
+        f
+    }
+
+    /// `Σ_seq Σ_t m_t <ŷ_t − y_t, y_t>`.
+    fn residual_dot_frames(&self, w: &[f64]) -> f64 {
+        let prims = self.view(w);
+        let d = self.channels;
+        let mut f = 0.0;
+        for seq in self.sequences {
+            let mut yhat = vec![0.0; seq.frames.len()];
+            prims.reconstruct(seq.activations, &mut yhat);
+            for (t, (a, y)) in yhat
+                .chunks_exact(d)
+                .zip(seq.frames.chunks_exact(d))
+                .enumerate()
+            {
+                if seq.mask.is_none_or(|m| m[t]) {
+                    f += a.iter().zip(y).map(|(a, y)| (a - y) * y).sum::<f64>();
+                }
+            }
+        }
+        f
+    }
+
+    /// The dual point of the paper's W-step at `w` (see [`solve_paper`]):
+    /// returns `τ₀ = ||R||` and the factor `θ ≤ 1` that makes
+    /// `θ (R/τ₀, y_p)` dual feasible. For each primitive the curvature part
+    /// `y_p` (any point of the λ-ball) is chosen to bring the group norm's
+    /// dual constraint within `η`: the direction of `∇²W_p` if it is
+    /// clearly nonzero, else found by projected gradient (a primitive whose
+    /// curvature the norm drove to zero has a whole ball of choices).
+    fn paper_dual_scale(&self, w: &[f64], floor: f64, g: &mut [f64]) -> (f64, f64) {
+        let d = self.channels;
+        let stride = self.stride();
+        let tau0 = self.residual_sq(w).sqrt().max(floor);
+        let zeros = vec![0.0; self.lengths.len()];
+        let data_only = WProblem {
+            lambda_per_primitive: Some(&zeros),
+            ..*self
+        };
+        data_only.gradient(w, g);
+        let curvature = self.curvature_sq(w);
+        let mut worst = 0.0f64;
+        for (p, &q_len) in self.lengths.iter().enumerate() {
+            let c: Vec<f64> = g[p * stride..p * stride + q_len * d]
+                .iter()
+                .map(|v| v / tau0)
+                .collect();
+            let inner = q_len.saturating_sub(2) * d;
+            // u ∈ R^{(Q−2)·D}, ||u|| ≤ λ; v = c + ∇²ᵀu.
+            let second = |x: &[f64], q: usize, k: usize| {
+                x[(q + 1) * d + k] - 2.0 * x[q * d + k] + x[(q - 1) * d + k]
+            };
+            let mut u = vec![0.0; inner];
+            let cn = curvature[p].sqrt();
+            if cn > 1e-9 * norm(&w[p * stride..p * stride + q_len * d]).max(1e-300) {
+                let wp = &w[p * stride..p * stride + q_len * d];
+                for q in 1..q_len - 1 {
+                    for k in 0..d {
+                        u[(q - 1) * d + k] = self.lambda * second(wp, q, k) / cn;
+                    }
+                }
+            }
+            let v_of = |u: &[f64]| {
+                let mut v = c.clone();
+                for q in 1..q_len.saturating_sub(1) {
+                    for k in 0..d {
+                        let x = u[(q - 1) * d + k];
+                        v[(q + 1) * d + k] += x;
+                        v[q * d + k] -= 2.0 * x;
+                        v[(q - 1) * d + k] += x;
+                    }
+                }
+                v
+            };
+            let groups = |v: &[f64]| -> f64 {
+                match self.norm {
+                    GroupNorm::L211 => v.chunks_exact(d).map(norm).fold(0.0, f64::max),
+                    GroupNorm::L221 => norm(v),
+                }
+            };
+            let mut v = v_of(&u);
+            if inner > 0 && self.lambda > 0.0 && groups(&v) > self.eta {
+                // The optimality conditions fix v on the nonzero groups,
+                // `v_g = −η w_g/||w_g||`; aim at 0 on the others. Least
+                // squares in u: (∇²∇²ᵀ) u = ∇² (target − c), per channel.
+                let wp = &w[p * stride..p * stride + q_len * d];
+                let mut target = vec![0.0; q_len * d];
+                match self.norm {
+                    GroupNorm::L211 => {
+                        for (t, wq) in target.chunks_exact_mut(d).zip(wp.chunks_exact(d)) {
+                            let n = norm(wq);
+                            if n > 0.0 {
+                                t.iter_mut()
+                                    .zip(wq)
+                                    .for_each(|(a, b)| *a = -self.eta * b / n);
+                            }
+                        }
+                    }
+                    GroupNorm::L221 => {
+                        let n = norm(wp);
+                        if n > 0.0 {
+                            target
+                                .iter_mut()
+                                .zip(wp)
+                                .for_each(|(a, b)| *a = -self.eta * b / n);
+                        }
+                    }
+                }
+                let m = q_len - 2;
+                let mut normal = nalgebra::DMatrix::<f64>::zeros(m, m);
+                for i in 0..m {
+                    for (off, val) in [(-2i64, 1.0), (-1, -4.0), (0, 6.0), (1, -4.0), (2, 1.0)] {
+                        let j = i as i64 + off;
+                        if j >= 0 && (j as usize) < m {
+                            normal[(i, j as usize)] = val;
+                        }
+                    }
+                }
+                if let Some(chol) = normal.clone().cholesky() {
+                    let rhs: Vec<f64> = target.iter().zip(&c).map(|(t, c)| t - c).collect();
+                    for k in 0..d {
+                        let b = nalgebra::DVector::from_iterator(
+                            m,
+                            (1..q_len - 1).map(|q| second(&rhs, q, k)),
+                        );
+                        let x = chol.solve(&b);
+                        for q in 0..m {
+                            u[q * d + k] = x[q];
+                        }
+                    }
+                    let un = norm(&u);
+                    if un > self.lambda {
+                        u.iter_mut().for_each(|x| *x *= self.lambda / un);
+                    }
+                    v = v_of(&u);
+                }
+                if groups(&v) > self.eta {
+                    // Still outside (a primitive at zero, or the ball is
+                    // tight): accelerated projected gradient on
+                    // Σ_g max(0, ||v_g||² − η²) over the ball.
+                    let eta2 = self.eta * self.eta;
+                    let hinge_grad = |v: &[f64]| {
+                        let mut dv = vec![0.0; v.len()];
+                        let chunk = match self.norm {
+                            GroupNorm::L211 => d,
+                            GroupNorm::L221 => v.len(),
+                        };
+                        for (gq, vq) in dv.chunks_exact_mut(chunk).zip(v.chunks_exact(chunk)) {
+                            if vq.iter().map(|x| x * x).sum::<f64>() > eta2 {
+                                gq.iter_mut().zip(vq).for_each(|(a, b)| *a = 2.0 * b);
+                            }
+                        }
+                        dv
+                    };
+                    let project = |u: &mut [f64]| {
+                        let un = norm(u);
+                        if un > self.lambda {
+                            u.iter_mut().for_each(|x| *x *= self.lambda / un);
+                        }
+                    };
+                    let (mut x, mut t) = (u.clone(), 1.0f64);
+                    let mut yv = u.clone();
+                    for _ in 0..3000 {
+                        let dv = hinge_grad(&v_of(&yv));
+                        let mut next = yv.clone();
+                        for q in 1..q_len - 1 {
+                            for k in 0..d {
+                                next[(q - 1) * d + k] -= second(&dv, q, k) / 32.0;
+                            }
+                        }
+                        project(&mut next);
+                        let t_next = (1.0 + (1.0 + 4.0 * t * t).sqrt()) / 2.0;
+                        for i in 0..next.len() {
+                            yv[i] = next[i] + (t - 1.0) / t_next * (next[i] - x[i]);
+                        }
+                        project(&mut yv);
+                        x = next;
+                        t = t_next;
+                        if groups(&v_of(&x)) <= self.eta {
+                            break;
+                        }
+                    }
+                    if groups(&v_of(&x)) < groups(&v) {
+                        v = v_of(&x);
+                    }
+                }
+            }
+            worst = worst.max(groups(&v));
+        }
+        let theta = if worst > self.eta {
+            self.eta / worst
+        } else {
+            1.0
+        };
+        (tau0, theta)
+    }
+
+    /// The dual norm of `Ω` at `v` (same layout as `W`): the largest group
+    /// norm.
+    pub fn group_dual_norm(&self, v: &[f64]) -> f64 {
+        let d = self.channels;
+        let stride = self.stride();
+        let mut m = 0.0f64;
+        for (p, &q_len) in self.lengths.iter().enumerate() {
+            let prim = &v[p * stride..p * stride + q_len * d];
+            match self.norm {
+                GroupNorm::L211 => {
+                    for c in prim.chunks_exact(d) {
+                        m = m.max(norm(c));
+                    }
+                }
+                GroupNorm::L221 => m = m.max(norm(prim)),
+            }
+        }
+        m
+    }
+
+    /// The paper's objective: `||M(Y − Ŷ)||_F + λ Σ_p ||∇²W_p||_F + ηΩ(W)`.
+    pub fn paper_objective(&self, w: &[f64]) -> f64 {
+        let smooth: f64 = self.curvature_sq(w).iter().map(|c| c.sqrt()).sum();
+        self.residual_sq(w).sqrt() + self.lambda * smooth + self.eta * self.group_norm(w)
     }
 
     /// `Ω(W)`.
@@ -174,12 +431,13 @@ impl WProblem<'_> {
             }
         }
         // λ ∇²ᵀ ∇² W.
-        if self.lambda > 0.0 {
-            for (p, &q_len) in self.lengths.iter().enumerate() {
+        for (p, &q_len) in self.lengths.iter().enumerate() {
+            let lambda = self.lambda_of(p);
+            if lambda > 0.0 {
                 for q in 1..q_len.saturating_sub(1) {
                     for c in 0..d {
                         let at = |k: usize| p * stride + k * d + c;
-                        let v = self.lambda * (w[at(q + 1)] - 2.0 * w[at(q)] + w[at(q - 1)]);
+                        let v = lambda * (w[at(q + 1)] - 2.0 * w[at(q)] + w[at(q - 1)]);
                         g[at(q + 1)] += v;
                         g[at(q)] -= 2.0 * v;
                         g[at(q - 1)] += v;
@@ -318,5 +576,90 @@ pub fn solve(
         iterations,
         step,
         converged: step <= tolerance,
+    }
+}
+
+/// Smallest `τ` of [`solve_paper`], relative to the data's norm: a norm
+/// whose optimum is zero (a primitive the smoothness made linear) is then
+/// approached to within this, which keeps the rounds well conditioned and
+/// costs at most about `λ · TAU_FLOOR` of the objective (relative), far
+/// below the gaps it certifies.
+const TAU_FLOOR: f64 = 1e-7;
+
+/// Solves the W-step of the paper's loss ([`Loss::Paper`]) from `w`, in
+/// place, to a relative duality gap of `tolerance`.
+///
+/// Each norm is its variational form, `||x|| = min_{τ>0} ||x||²/(2τ) + τ/2`
+/// (equal at `τ = ||x||`, an upper bound for any `τ`), so fixing the `τ`s
+/// gives a squared W-step with weights `λ_p = λ τ₀/τ_p` and `η τ₀`
+/// ([`solve`]) whose objective majorizes the paper's: every round lowers
+/// it. The `τ`s are the current norms, floored at a level that starts at the
+/// data's norm and shrinks geometrically to [`TAU_FLOOR`] (a norm that
+/// reached zero could otherwise never leave it). The stopping test is a duality gap: the
+/// residual direction `R/||R||` and the curvature directions
+/// `λ ∇²W_p/||∇²W_p||` give a dual point, scaled into feasibility for the
+/// group norm; primal minus dual objective bounds the distance to the
+/// optimum.
+pub fn solve_paper(
+    problem: &WProblem<'_>,
+    w: &mut [f64],
+    tolerance: f64,
+    max_rounds: usize,
+) -> WReport {
+    let initial = problem.paper_objective(w);
+    let data_norm: f64 = problem
+        .sequences
+        .iter()
+        .flat_map(|s| s.frames.iter())
+        .map(|v| v * v)
+        .sum::<f64>()
+        .sqrt()
+        .max(1e-300);
+    let mut best = initial;
+    let mut rounds = 0;
+    let mut gap;
+    let mut candidate = w.to_vec();
+    let mut g = vec![0.0; w.len()];
+    loop {
+        let floor = (data_norm * 0.5f64.powi(rounds as i32)).max(TAU_FLOOR * data_norm);
+        let weighted_at = |w: &[f64], floor: f64| {
+            let tau0 = problem.residual_sq(w).sqrt().max(floor);
+            let lambdas: Vec<f64> = problem
+                .curvature_sq(w)
+                .iter()
+                .map(|c| problem.lambda * tau0 / c.sqrt().max(floor))
+                .collect();
+            (tau0, lambdas)
+        };
+        // The certificate at the current point.
+        let (tau0, theta) = problem.paper_dual_scale(w, TAU_FLOOR * data_norm, &mut g);
+        let dual = -theta * problem.residual_dot_frames(w) / tau0;
+        gap = (best - dual).max(0.0);
+        if gap <= tolerance * best.abs().max(1e-300) || rounds >= max_rounds {
+            break;
+        }
+        rounds += 1;
+        let (tau0, lambdas) = weighted_at(w, floor);
+        let weighted = WProblem {
+            lambda_per_primitive: Some(&lambdas),
+            eta: problem.eta * tau0,
+            ..*problem
+        };
+        candidate.copy_from_slice(w);
+        // Each round's squared problem needs solving only well enough to
+        // make progress on the gap: tighter as the gap closes.
+        solve(&weighted, &mut candidate, 1e-10, 20_000);
+        let f = problem.paper_objective(&candidate);
+        if f < best {
+            best = f;
+            w.copy_from_slice(&candidate);
+        }
+    }
+    WReport {
+        objective: best,
+        initial,
+        iterations: rounds,
+        step: gap / best.abs().max(1e-300),
+        converged: gap <= tolerance * best.abs().max(1e-300),
     }
 }

@@ -7,7 +7,7 @@ use stprim::train::{train, TrainOptions};
 #[test]
 fn objective_never_increases() {
     let base = stprim_tests::seed_base(600);
-    for k in 0..3u64 {
+    for k in 0..4u64 {
         let s = generate(&SynthSpec {
             channels: 2,
             lengths: vec![24],
@@ -15,11 +15,20 @@ fn objective_never_increases() {
             noise: 0.05,
             seed: base + k,
         });
+        let paper = k % 2 == 1;
         let options = TrainOptions {
             lengths: vec![30, 36],
-            max_iterations: 12,
+            // The paper's loss is slower (each W-step is a sequence of
+            // squared ones).
+            max_iterations: if paper { 4 } else { 12 },
             tolerance: 0.0,
             seed: base + k,
+            // The paper's unsquared loss on every other sequence.
+            loss: if paper {
+                stprim::wstep::Loss::Paper
+            } else {
+                stprim::wstep::Loss::Squared
+            },
             ..Default::default()
         };
         let (_, report) =

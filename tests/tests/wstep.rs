@@ -42,8 +42,9 @@ fn instance(seed: u64) -> Data {
 }
 
 /// Clarabel's optimum of the W-step (variables: W packed, residuals, second
-/// differences, group epigraphs).
-fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm) -> f64 {
+/// differences, group epigraphs; for the paper's loss also the epigraphs of
+/// the residual norm and of each primitive's curvature norm).
+fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm, paper: bool) -> f64 {
     let d = data.d;
     let offs: Vec<usize> = data
         .lengths
@@ -68,7 +69,9 @@ fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm) -> f64 {
             .collect(),
     };
     let ng = groups.len();
-    let nvar = nw + nr + ns + ng;
+    let np = data.lengths.len();
+    // Paper loss: t₀ ≥ ||r||, t_p ≥ ||s_p|| after the group epigraphs.
+    let nvar = nw + nr + ns + ng + if paper { 1 + np } else { 0 };
     // Rows: residual equalities (nr), smoothness equalities (ns), cones.
     let mut trip: Vec<(usize, usize, f64)> = Vec::new();
     let mut b = Vec::new();
@@ -124,16 +127,52 @@ fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm) -> f64 {
         }
         cones.push(SecondOrderConeT(1 + g.len()));
     }
-    let a = csc(row, nvar, &trip);
-    let mut ptrip = Vec::new();
-    for k in 0..nr {
-        ptrip.push((nw + k, nw + k, 1.0));
-    }
-    for k in 0..ns {
-        ptrip.push((nw + nr + k, nw + nr + k, lambda));
-    }
-    let pm = csc(nvar, nvar, &ptrip);
     let mut q = vec![0.0; nvar];
+    let mut ptrip = Vec::new();
+    if paper {
+        let t0 = nw + nr + ns + ng;
+        let cone = |trip: &mut Vec<(usize, usize, f64)>,
+                        b: &mut Vec<f64>,
+                        row: &mut usize,
+                        t: usize,
+                        vars: std::ops::Range<usize>| {
+            trip.push((*row, t, -1.0));
+            b.push(0.0);
+            *row += 1;
+            let n = vars.len();
+            for v in vars {
+                trip.push((*row, v, -1.0));
+                b.push(0.0);
+                *row += 1;
+            }
+            SecondOrderConeT(1 + n)
+        };
+        cones.push(cone(&mut trip, &mut b, &mut row, t0, nw..nw + nr));
+        q[t0] = 1.0;
+        let mut sk = 0;
+        for (p, &q_len) in data.lengths.iter().enumerate() {
+            let n = q_len.saturating_sub(2) * d;
+            let start = nw + nr + sk;
+            cones.push(cone(
+                &mut trip,
+                &mut b,
+                &mut row,
+                t0 + 1 + p,
+                start..start + n,
+            ));
+            q[t0 + 1 + p] = lambda;
+            sk += n;
+        }
+    } else {
+        for k in 0..nr {
+            ptrip.push((nw + k, nw + k, 1.0));
+        }
+        for k in 0..ns {
+            ptrip.push((nw + nr + k, nw + nr + k, lambda));
+        }
+    }
+    let a = csc(row, nvar, &trip);
+    let pm = csc(nvar, nvar, &ptrip);
     for gi in 0..ng {
         q[nw + nr + ns + gi] = eta;
     }
@@ -201,6 +240,7 @@ fn w_step_matches_clarabel() {
             lengths: &data.lengths,
             sequences: &seqs,
             lambda,
+            lambda_per_primitive: None,
             eta,
             norm,
         };
@@ -216,7 +256,7 @@ fn w_step_matches_clarabel() {
             }
         }
         let report = solve(&problem, &mut w, 1e-7, 20_000);
-        let orc = oracle(&data, lambda, eta, norm);
+        let orc = oracle(&data, lambda, eta, norm, false);
         let rel = (report.objective - orc) / orc.abs().max(1e-12);
         println!(
             "k {k}: ours {:.10e} oracle {orc:.10e} rel {rel:.2e} iters {} step {:.1e}",
@@ -225,5 +265,65 @@ fn w_step_matches_clarabel() {
         assert!(report.objective <= report.initial);
         assert!(report.converged, "k {k}: step {}", report.step);
         assert!(rel.abs() < 1e-6, "k {k}: {} vs {orc}", report.objective);
+    }
+}
+
+#[test]
+fn paper_loss_w_step_matches_clarabel() {
+    let base = stprim_tests::seed_base(700);
+    for k in 0..12u64 {
+        let data = instance(base + k);
+        let (lambda, eta, norm) = match k % 4 {
+            0 => (1.0, 0.05, GroupNorm::L211),
+            1 => (0.0, 0.5, GroupNorm::L211),
+            2 => (1.0, 0.3, GroupNorm::L221),
+            _ => (5.0, 0.05, GroupNorm::L221),
+        };
+        let seqs: Vec<Sequence> = data
+            .seqs
+            .iter()
+            .map(|(f, a)| Sequence {
+                frames: f,
+                mask: None,
+                activations: a,
+            })
+            .collect();
+        let problem = WProblem {
+            channels: data.d,
+            lengths: &data.lengths,
+            sequences: &seqs,
+            lambda,
+            lambda_per_primitive: None,
+            eta,
+            norm,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(base + k + 2000);
+        let stride = problem.stride();
+        let mut w: Vec<f64> = (0..stride * data.lengths.len())
+            .map(|_| rng.random::<f64>() - 0.5)
+            .collect();
+        for (p, &q) in data.lengths.iter().enumerate() {
+            for v in &mut w[p * stride + q * data.d..(p + 1) * stride] {
+                *v = 0.0;
+            }
+        }
+        let report = stprim::wstep::solve_paper(&problem, &mut w, 1e-4, 300);
+        let orc = oracle(&data, lambda, eta, norm, true);
+        let rel = (report.objective - orc) / orc.abs().max(1e-12);
+        println!(
+            "k {k}: ours {:.10e} oracle {orc:.10e} rel {rel:.2e} rounds {} step {:.1e}",
+            report.objective, report.iterations, report.step
+        );
+        assert!((problem.paper_objective(&w) - report.objective).abs() <= 1e-12 * orc);
+        assert!(report.objective <= report.initial);
+        // Certified: the relative duality gap (`step`) is within the
+        // tolerance, and it bounds the distance to Clarabel's optimum.
+        assert!(report.converged, "k {k}: gap {}", report.step);
+        assert!(rel >= -1e-9, "k {k}: below the optimum? {rel}");
+        assert!(
+            rel <= report.step + 1e-7,
+            "k {k}: {rel} beyond the certified gap {}",
+            report.step
+        );
     }
 }

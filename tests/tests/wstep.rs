@@ -132,10 +132,10 @@ fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm, paper: bool) -> f
     if paper {
         let t0 = nw + nr + ns + ng;
         let cone = |trip: &mut Vec<(usize, usize, f64)>,
-                        b: &mut Vec<f64>,
-                        row: &mut usize,
-                        t: usize,
-                        vars: std::ops::Range<usize>| {
+                    b: &mut Vec<f64>,
+                    row: &mut usize,
+                    t: usize,
+                    vars: std::ops::Range<usize>| {
             trip.push((*row, t, -1.0));
             b.push(0.0);
             *row += 1;

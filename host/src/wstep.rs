@@ -584,7 +584,7 @@ pub fn solve(
 /// approached to within this, which keeps the rounds well conditioned and
 /// costs at most about `λ · TAU_FLOOR` of the objective (relative), far
 /// below the gaps it certifies.
-const TAU_FLOOR: f64 = 1e-7;
+pub const TAU_FLOOR: f64 = 1e-7;
 
 /// Solves the W-step of the paper's loss ([`Loss::Paper`]) from `w`, in
 /// place, to a relative duality gap of `tolerance`.

@@ -1,0 +1,122 @@
+//! The matching-pursuit baseline of the paper's §3 (SPEC §7), after
+//! d'Avella & Bizzi: a greedy H-step over all `P (L + Q − 1)` shifted
+//! primitives, with or without a refractory period, alternating with the
+//! least-squares W-step.
+//!
+//! The pursuit: with unit-norm atoms (each shifted primitive normalized over
+//! the observed frames it covers), pick the atom with the largest scalar
+//! product with the residual, add its least-squares coefficient, subtract,
+//! and repeat until the largest scalar product is below the threshold. With
+//! the refractory period, an atom once chosen removes every atom of the
+//! same primitive that overlaps it in time (itself included) from the
+//! candidates. Only the atoms overlapping the one just chosen change their
+//! scalar products, so each pick costs `O(P · Q² · D)`.
+
+use stprim_core::model::Primitives;
+
+/// The greedy H-step: activations in the layout of
+/// `Primitives::activation_index` for `frames` (`L · D` values; `mask`
+/// marks the observed frames). Stops when no atom's scalar product with the
+/// residual reaches `threshold`, or after `max_atoms` picks.
+pub fn pursuit(
+    prims: &Primitives<'_, f64>,
+    frames: &[f64],
+    mask: Option<&[bool]>,
+    threshold: f64,
+    refractory: bool,
+    max_atoms: usize,
+) -> Vec<f64> {
+    let d = prims.channels();
+    let l = frames.len() / d.max(1);
+    let observed = |t: isize| t >= 0 && (t as usize) < l && mask.is_none_or(|m| m[t as usize]);
+    let mut residual: Vec<f64> = frames
+        .chunks_exact(d)
+        .enumerate()
+        .flat_map(|(t, f)| {
+            let keep = observed(t as isize);
+            f.iter().map(move |&v| if keep { v } else { 0.0 })
+        })
+        .collect();
+    let n = prims.activation_len(l);
+    let mut acts = vec![0.0; n];
+    // Per atom: its norm over observed frames, its scalar product with the
+    // residual (unit atom), and whether it may still be picked.
+    let mut norms = vec![0.0; n];
+    let mut products = vec![0.0; n];
+    let mut allowed = vec![true; n];
+    let atom = |p: usize, s: isize| prims.activation_index(p, s, l);
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    let product = |residual: &[f64], p: usize, s: isize, norm: f64| {
+        if norm == 0.0 {
+            return 0.0;
+        }
+        let mut c = 0.0;
+        for q in 0..prims.length(p) {
+            let t = s + q as isize;
+            if observed(t) {
+                let t = t as usize;
+                c += dot(&residual[t * d..(t + 1) * d], prims.column(p, q));
+            }
+        }
+        c / norm
+    };
+    for p in 0..prims.count() {
+        let q_len = prims.length(p) as isize;
+        for s in 1 - q_len..l as isize {
+            let i = atom(p, s);
+            let mut nn = 0.0;
+            for q in 0..prims.length(p) {
+                if observed(s + q as isize) {
+                    let w = prims.column(p, q);
+                    nn += dot(w, w);
+                }
+            }
+            norms[i] = nn.sqrt();
+            allowed[i] = norms[i] > 0.0;
+            products[i] = product(&residual, p, s, norms[i]);
+        }
+    }
+    for _ in 0..max_atoms {
+        let mut best: Option<(usize, isize, f64)> = None;
+        for p in 0..prims.count() {
+            let q_len = prims.length(p) as isize;
+            for s in 1 - q_len..l as isize {
+                let i = atom(p, s);
+                if allowed[i] && best.is_none_or(|b| products[i] > b.2) {
+                    best = Some((p, s, products[i]));
+                }
+            }
+        }
+        let Some((p, s, c)) = best else { break };
+        if c < threshold {
+            break;
+        }
+        let i = atom(p, s);
+        let alpha = c / norms[i];
+        acts[i] += alpha;
+        for q in 0..prims.length(p) {
+            let t = s + q as isize;
+            if observed(t) {
+                let t = t as usize;
+                for (r, &w) in residual[t * d..(t + 1) * d]
+                    .iter_mut()
+                    .zip(prims.column(p, q))
+                {
+                    *r -= alpha * w;
+                }
+            }
+        }
+        let last = s + prims.length(p) as isize - 1;
+        for pp in 0..prims.count() {
+            let qq = prims.length(pp) as isize;
+            for ss in (s - qq + 1).max(1 - qq)..=last.min(l as isize - 1) {
+                let j = atom(pp, ss);
+                products[j] = product(&residual, pp, ss, norms[j]);
+                if refractory && pp == p {
+                    allowed[j] = false;
+                }
+            }
+        }
+    }
+    acts
+}

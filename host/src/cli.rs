@@ -126,6 +126,10 @@ enum Command {
         /// Group norm: l211 (per frame) or l221 (per primitive).
         #[arg(long, default_value = "l211")]
         norm: String,
+        /// ours (the paper's model), or a baseline: mp, mp-refractory
+        /// (matching pursuit), sc (sparse coding, atoms of length 1).
+        #[arg(long, default_value = "ours")]
+        method: String,
         /// squared (SPEC §3: squared data and smoothness terms) or paper
         /// (the paper's unsquared norms, W-step to a certified duality gap).
         #[arg(long, default_value = "squared")]
@@ -304,6 +308,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             eta,
             delta,
             norm,
+            method,
             loss,
             init,
             seed,
@@ -353,11 +358,17 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                 max_iterations: max_iters,
                 ..Default::default()
             };
+            let method = crate::baselines::Method::parse(&method)?;
             let mut progress = Progress::new(max_iters, err);
-            let (mut dict, report) =
+            let (mut dict, report) = if method == crate::baselines::Method::Ours {
                 crate::train::train(&seqs, channels, &options, |k, f, alive| {
                     progress.iteration(k, f, alive)
-                })?;
+                })?
+            } else {
+                crate::baselines::train_baseline(&seqs, channels, &options, method, |k, f, _| {
+                    progress.iteration(k, f, options.lengths.len())
+                })?
+            };
             progress.finish();
             if let Some(dir) = &report_dir {
                 write_training_report(dir, &dict, &report, &seqs[0], delta, is_mocap(&input))?;
@@ -508,6 +519,34 @@ fn cmd_encode(
         return Err(Error::new(format!(
             "--delta {delta}: expected a finite number ≥ 0"
         )));
+    }
+    let method = crate::baselines::Method::of(&dict)?;
+    if method != crate::baselines::Method::Ours {
+        let start = Instant::now();
+        let (acts, objective) =
+            crate::baselines::encode_with_method(&dict, &values, mask.as_deref(), method)?;
+        if let Some(p) = out_path {
+            write_file(p, format_activations(&acts).as_bytes())?;
+        }
+        let seconds = start.elapsed().as_secs_f64();
+        return if json {
+            say(
+                out,
+                json!({"method": method.name(), "objective": objective, "frames": l,
+                    "channels": d, "primitives": dict.lengths.len(), "active": acts.len(),
+                    "seconds": seconds})
+                .to_string(),
+            )
+        } else {
+            say(
+                out,
+                format!(
+                    "encoded {l} frames with {} ({} activations): objective {objective:.6e}",
+                    method.name(),
+                    acts.len()
+                ),
+            )
+        };
     }
     let start = Instant::now();
     let enc = encode(&dict, &values, mask.as_deref(), delta)?;

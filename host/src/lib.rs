@@ -2,6 +2,7 @@
 //! encoding with the exact solver of `stprim-core`, streaming through its
 //! streaming encoder, the serial tools that talk to a device, synthetic ground truth, and the `stprim` command line.
 
+pub mod baselines;
 pub mod bvh;
 pub mod cli;
 pub mod csv;

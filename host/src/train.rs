@@ -291,7 +291,9 @@ fn data_objective(dict: &Dictionary, frames: &[f64], acts: &[f64]) -> f64 {
     stprim_core::model::masked_half_sq_error(frames, &yhat, None, dict.channels)
 }
 
-fn initial_weights(
+/// The initial primitives: sines away from the principal frequency, or
+/// smoothed noise (`options.init`), seeded.
+pub(crate) fn initial_weights(
     scaled: &[Vec<f64>],
     d: usize,
     lengths: &[usize],

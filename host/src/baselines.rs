@@ -1,0 +1,304 @@
+//! The paper's baselines as training methods and encoders (SPEC §7):
+//! matching pursuit with and without the refractory period ([`crate::mp`])
+//! and frame-wise sparse coding ([`crate::sc`]), trained and used through
+//! the same commands as ours. A dictionary records its method and
+//! parameters in its `training` object, and [`encode_with_method`] codes
+//! with that method's own inference; the activations mean the same for all
+//! (`ŷ_t = Σ strength · w_{p, t − onset}`; sparse-coding atoms are
+//! primitives of length 1 whose strengths may be negative).
+
+use crate::csv::Activation;
+use crate::dictionary::Dictionary;
+use crate::error::{Error, Result};
+use crate::train::{TrainOptions, TrainReport};
+use crate::wstep::{self, GroupNorm, Sequence, WProblem};
+use serde_json::json;
+
+/// How a dictionary is trained and how it encodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    /// The paper's model (SPEC §2-4).
+    Ours,
+    /// Matching pursuit.
+    Mp,
+    /// Matching pursuit with the refractory period.
+    MpRefractory,
+    /// Sparse coding (Lee et al.).
+    Sc,
+}
+
+impl Method {
+    /// The name used on the command line and in dictionaries.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Ours => "ours",
+            Method::Mp => "mp",
+            Method::MpRefractory => "mp-refractory",
+            Method::Sc => "sc",
+        }
+    }
+
+    /// Parses a name.
+    pub fn parse(s: &str) -> Result<Self> {
+        Ok(match s {
+            "ours" => Method::Ours,
+            "mp" => Method::Mp,
+            "mp-refractory" => Method::MpRefractory,
+            "sc" => Method::Sc,
+            other => {
+                return Err(Error::new(format!(
+                    "method {other:?}: expected ours, mp, mp-refractory or sc"
+                )))
+            }
+        })
+    }
+
+    /// The method a dictionary records (ours if it records none).
+    pub fn of(dict: &Dictionary) -> Result<Self> {
+        match dict
+            .training
+            .as_ref()
+            .and_then(|t| t.get("method"))
+            .and_then(|m| m.as_str())
+        {
+            Some(m) => Self::parse(m),
+            None => Ok(Method::Ours),
+        }
+    }
+}
+
+/// MP's threshold on the scalar product of the residual with a unit atom,
+/// relative to the RMS of the (training) data: the paper's 0.1.
+pub const MP_THRESHOLD: f64 = 0.1;
+/// SC's sparsity weight β on unit-RMS data (the paper's 0.01).
+pub const SC_BETA: f64 = 0.01;
+
+fn param(dict: &Dictionary, key: &str, default: f64) -> f64 {
+    dict.training
+        .as_ref()
+        .and_then(|t| t.get(key))
+        .and_then(|v| v.as_f64())
+        .unwrap_or(default)
+}
+
+/// Codes `frames` (`L · D`, the dictionary's channels) with a baseline's
+/// own inference; returns the nonzero activations and `½ Σ m_t ||y_t − ŷ_t||²`.
+pub fn encode_with_method(
+    dict: &Dictionary,
+    frames: &[f64],
+    mask: Option<&[bool]>,
+    method: Method,
+) -> Result<(Vec<Activation>, f64)> {
+    let d = dict.channels;
+    let l = frames.len() / d.max(1);
+    let scale = dict.scale.unwrap_or(1.0);
+    let prims = dict.primitives();
+    let dense = match method {
+        Method::Ours => return Err(Error::new("encode_with_method: ours is the exact solver")),
+        Method::Mp | Method::MpRefractory => crate::mp::pursuit(
+            &prims,
+            frames,
+            mask,
+            param(dict, "threshold", MP_THRESHOLD) * scale,
+            method == Method::MpRefractory,
+            20 * (l + prims.max_length()),
+        ),
+        Method::Sc => {
+            if dict.lengths.iter().any(|&q| q != 1) {
+                return Err(Error::new(
+                    "a sparse-coding dictionary has atoms of length 1",
+                ));
+            }
+            let atoms: Vec<f64> = (0..dict.lengths.len())
+                .flat_map(|p| prims.column(p, 0).to_vec())
+                .collect();
+            let beta = param(dict, "beta", SC_BETA) * scale * scale;
+            let mut dense = vec![0.0; prims.activation_len(l)];
+            for (t, y) in frames.chunks_exact(d).enumerate() {
+                if mask.is_some_and(|m| !m[t]) {
+                    continue;
+                }
+                for (j, x) in crate::sc::feature_sign(&atoms, d, y, beta)
+                    .into_iter()
+                    .enumerate()
+                {
+                    dense[prims.activation_index(j, t as isize, l)] = x;
+                }
+            }
+            dense
+        }
+    };
+    let mut yhat = vec![0.0; frames.len()];
+    prims.reconstruct(&dense, &mut yhat);
+    let objective = stprim_core::model::masked_half_sq_error(frames, &yhat, mask, d);
+    let mut acts = Vec::new();
+    for p in 0..prims.count() {
+        let q = prims.length(p) as isize;
+        for s in 1 - q..l as isize {
+            let a = dense[prims.activation_index(p, s, l)];
+            if a != 0.0 {
+                acts.push(Activation {
+                    primitive: p,
+                    onset: s,
+                    strength: a,
+                });
+            }
+        }
+    }
+    Ok((acts, objective))
+}
+
+/// Trains a baseline on `sequences` (`L_i · D` values each); `progress` is
+/// called after every iteration with (iteration, objective, atoms used).
+pub fn train_baseline(
+    sequences: &[Vec<f64>],
+    channels: usize,
+    options: &TrainOptions,
+    method: Method,
+    mut progress: impl FnMut(usize, f64, usize),
+) -> Result<(Dictionary, TrainReport)> {
+    let start = std::time::Instant::now();
+    let d = channels;
+    let count: usize = sequences.iter().map(Vec::len).sum();
+    let scale =
+        (sequences.iter().flatten().map(|v| v * v).sum::<f64>() / count.max(1) as f64).sqrt();
+    if !(scale > 0.0 && scale.is_finite()) || options.lengths.is_empty() {
+        return Err(Error::new(
+            "training data is all zero or not finite, or no lengths",
+        ));
+    }
+    let scaled: Vec<Vec<f64>> = sequences
+        .iter()
+        .map(|s| s.iter().map(|v| v / scale).collect())
+        .collect();
+    let mut history = Vec::new();
+    let (frames, params) = match method {
+        Method::Ours => return Err(Error::new("train_baseline: ours is `train::train`")),
+        Method::Mp | Method::MpRefractory => {
+            let lengths = options.lengths.clone();
+            let stride = lengths.iter().copied().max().unwrap_or(1) * d;
+            let mut w = crate::train::initial_weights(&scaled, d, &lengths, options);
+            for iteration in 0..options.max_iterations {
+                let prims = stprim_core::model::Primitives::new(d, &lengths, &w, stride)
+                    .map_err(|e| Error::new(format!("MP: {e:?}")))?;
+                let acts: Vec<Vec<f64>> = scaled
+                    .iter()
+                    .map(|s| {
+                        let l = s.len() / d;
+                        crate::mp::pursuit(
+                            &prims,
+                            s,
+                            None,
+                            MP_THRESHOLD,
+                            method == Method::MpRefractory,
+                            20 * (l + prims.max_length()),
+                        )
+                    })
+                    .collect();
+                let seqs: Vec<Sequence> = scaled
+                    .iter()
+                    .zip(&acts)
+                    .map(|(f, a)| Sequence {
+                        frames: f,
+                        mask: None,
+                        activations: a,
+                    })
+                    .collect();
+                // W by least squares: the W-step with no smoothness and no
+                // group norm.
+                let problem = WProblem {
+                    channels: d,
+                    lengths: &lengths,
+                    sequences: &seqs,
+                    lambda: 0.0,
+                    lambda_per_primitive: None,
+                    eta: 0.0,
+                    norm: GroupNorm::L211,
+                };
+                wstep::solve(&problem, &mut w, 1e-8, 5000);
+                let f = problem.smooth(&w);
+                history.push(f);
+                let used = acts.iter().flatten().filter(|&&a| a != 0.0).count();
+                progress(iteration + 1, f, used);
+            }
+            let frames: Vec<Vec<Vec<f64>>> = (0..lengths.len())
+                .map(|p| {
+                    (0..lengths[p])
+                        .map(|q| {
+                            w[p * stride + q * d..p * stride + (q + 1) * d]
+                                .iter()
+                                .map(|v| v * scale)
+                                .collect()
+                        })
+                        .collect()
+                })
+                .collect();
+            (frames, json!({"threshold": MP_THRESHOLD}))
+        }
+        Method::Sc => {
+            let k: usize = options.lengths.iter().sum();
+            // c: the largest ℓ2 norm of a (scaled) data frame.
+            let c = scaled
+                .iter()
+                .flat_map(|s| s.chunks_exact(d))
+                .map(|f| f.iter().map(|v| v * v).sum::<f64>().sqrt())
+                .fold(0.0f64, f64::max);
+            let mut rng = crate::synth::SplitMix::new(options.seed);
+            let mut atoms: Vec<f64> = (0..k * d).map(|_| rng.normal()).collect();
+            for a in atoms.chunks_exact_mut(d) {
+                let n = a.iter().map(|v| v * v).sum::<f64>().sqrt().max(1e-300);
+                a.iter_mut().for_each(|v| *v *= c / n);
+            }
+            let all: Vec<f64> = scaled.iter().flatten().copied().collect();
+            for iteration in 0..options.max_iterations {
+                let codes: Vec<f64> = all
+                    .chunks_exact(d)
+                    .flat_map(|y| crate::sc::feature_sign(&atoms, d, y, SC_BETA))
+                    .collect();
+                atoms = crate::sc::dictionary_dual(&all, d, &codes, k, c)?;
+                let mut f = SC_BETA * codes.iter().map(|v| v.abs()).sum::<f64>();
+                for (y, x) in all.chunks_exact(d).zip(codes.chunks_exact(k)) {
+                    for ch in 0..d {
+                        let fit: f64 = (0..k).map(|j| atoms[j * d + ch] * x[j]).sum();
+                        f += 0.5 * (y[ch] - fit).powi(2);
+                    }
+                }
+                history.push(f);
+                progress(
+                    iteration + 1,
+                    f,
+                    codes.iter().filter(|&&x| x != 0.0).count(),
+                );
+            }
+            let frames = atoms
+                .chunks_exact(d)
+                .map(|a| vec![a.iter().map(|v| v * scale).collect::<Vec<f64>>()])
+                .collect();
+            (frames, json!({"beta": SC_BETA, "c": c}))
+        }
+    };
+    let mut dict = Dictionary::from_frames(d, &frames);
+    dict.scale = Some(scale);
+    let lengths: Vec<usize> = frames.iter().map(Vec::len).collect();
+    let report = TrainReport {
+        objective: history,
+        kept: lengths.len(),
+        lengths,
+        scale,
+        seconds: start.elapsed().as_secs_f64(),
+        wstep_gap: 0.0,
+    };
+    let mut training = json!({
+        "method": method.name(),
+        "seed": options.seed,
+        "initial_lengths": options.lengths,
+        "report": report.to_json(),
+    });
+    if let (Some(t), Some(p)) = (training.as_object_mut(), params.as_object()) {
+        for (k, v) in p {
+            t.insert(k.clone(), v.clone());
+        }
+    }
+    dict.training = Some(training);
+    Ok((dict, report))
+}

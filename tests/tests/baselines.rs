@@ -1,0 +1,105 @@
+//! The baselines through the command line, as a user runs them: `stprim
+//! train --method mp|mp-refractory|sc`, then `stprim encode` with the
+//! method the dictionary records; the activations CSV and the dictionary
+//! JSON alone reproduce the reported objective (one meaning of the CSV for
+//! every method).
+
+use stprim::csv::read_activations;
+use stprim::Dictionary;
+use stprim_tests::{run_cli, temp_dir};
+
+fn recomputed(dict: &Dictionary, frames: &[f64], acts: &[stprim::csv::Activation]) -> f64 {
+    let d = dict.channels;
+    let mut yhat = vec![0.0; frames.len()];
+    for a in acts {
+        for q in 0..dict.lengths[a.primitive] {
+            let t = a.onset + q as isize;
+            if t < 0 || (t as usize) >= frames.len() / d {
+                continue;
+            }
+            for c in 0..d {
+                yhat[t as usize * d + c] +=
+                    a.strength * dict.weights[a.primitive * dict.stride() + q * d + c];
+            }
+        }
+    }
+    0.5 * frames
+        .iter()
+        .zip(&yhat)
+        .map(|(y, f)| (y - f) * (y - f))
+        .sum::<f64>()
+}
+
+#[test]
+fn every_method_trains_encodes_and_means_the_same_by_its_csv() {
+    let dir = temp_dir("baselines");
+    let seed = stprim_tests::seed_base(5).to_string();
+    let (code, _, err) = run_cli(&[
+        "synth",
+        "--out-dir",
+        dir.to_str().unwrap(),
+        "--channels",
+        "3",
+        "--lengths",
+        "20",
+        "--frames",
+        "250",
+        "--seed",
+        &seed,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let frames_path = dir.join("frames.csv");
+    let frames = stprim::csv::read_frames(&frames_path, &[3]).unwrap().values;
+    for (method, lengths) in [("mp", "20,30"), ("mp-refractory", "20,30"), ("sc", "3,4")] {
+        let dict_path = dir.join(format!("{method}.json"));
+        let (code, out, err) = run_cli(&[
+            "train",
+            "--input",
+            frames_path.to_str().unwrap(),
+            "--method",
+            method,
+            "--primitives",
+            "2",
+            "--length",
+            lengths,
+            "--max-iters",
+            "3",
+            "--out",
+            dict_path.to_str().unwrap(),
+            "--json",
+        ]);
+        assert_eq!(code, 0, "{method}: {err}");
+        let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+        assert_eq!(summary["iterations"], 3, "{method}");
+        let dict = Dictionary::load(&dict_path).unwrap();
+        assert_eq!(dict.training.as_ref().unwrap()["method"], method);
+        if method == "sc" {
+            assert_eq!(dict.lengths, vec![1; 7], "Σ Q_p atoms of length 1");
+        }
+        let csv = dir.join(format!("{method}.csv"));
+        let (code, out, err) = run_cli(&[
+            "encode",
+            "--dict",
+            dict_path.to_str().unwrap(),
+            "--input",
+            frames_path.to_str().unwrap(),
+            "--out",
+            csv.to_str().unwrap(),
+            "--json",
+        ]);
+        assert_eq!(code, 0, "{method}: {err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        assert_eq!(v["method"], method);
+        let acts = read_activations(&csv).unwrap();
+        assert!(!acts.is_empty(), "{method}");
+        let reported = v["objective"].as_f64().unwrap();
+        let again = recomputed(&dict, &frames, &acts);
+        assert!(
+            (reported - again).abs() <= 1e-6 * reported.max(1e-9),
+            "{method}: reported {reported}, from the CSV {again}"
+        );
+        // It explains the data better than nothing.
+        let zero = 0.5 * frames.iter().map(|v| v * v).sum::<f64>();
+        assert!(again < 0.8 * zero, "{method}: {again} vs {zero}");
+    }
+}

@@ -53,16 +53,20 @@ impl Method {
         })
     }
 
-    /// The method a dictionary records (ours if it records none).
-    pub fn of(dict: &Dictionary) -> Result<Self> {
+    /// The method a dictionary records: a baseline's name, else ours (a
+    /// dictionary of ours, of synthetic ground truth, or with no record is
+    /// coded with the exact solver).
+    pub fn of(dict: &Dictionary) -> Self {
         match dict
             .training
             .as_ref()
             .and_then(|t| t.get("method"))
             .and_then(|m| m.as_str())
         {
-            Some(m) => Self::parse(m),
-            None => Ok(Method::Ours),
+            Some("mp") => Method::Mp,
+            Some("mp-refractory") => Method::MpRefractory,
+            Some("sc") => Method::Sc,
+            _ => Method::Ours,
         }
     }
 }

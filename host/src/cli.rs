@@ -520,7 +520,7 @@ fn cmd_encode(
             "--delta {delta}: expected a finite number ≥ 0"
         )));
     }
-    let method = crate::baselines::Method::of(&dict)?;
+    let method = crate::baselines::Method::of(&dict);
     if method != crate::baselines::Method::Ours {
         let start = Instant::now();
         let (acts, objective) =

@@ -255,9 +255,10 @@ pub fn train_baseline(
             }
             let all: Vec<f64> = scaled.iter().flatten().copied().collect();
             for iteration in 0..options.max_iterations {
+                let coder = crate::sc::SparseCoder::new(&atoms, d);
                 let codes: Vec<f64> = all
                     .chunks_exact(d)
-                    .flat_map(|y| crate::sc::feature_sign(&atoms, d, y, SC_BETA))
+                    .flat_map(|y| coder.code(y, SC_BETA))
                     .collect();
                 atoms = crate::sc::dictionary_dual(&all, d, &codes, k, c)?;
                 let mut f = SC_BETA * codes.iter().map(|v| v.abs()).sum::<f64>();

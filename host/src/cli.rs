@@ -378,15 +378,23 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             if json {
                 say(out, report.to_json().to_string())
             } else {
+                let kept = if method == crate::baselines::Method::Sc {
+                    format!("{} atoms (sparse coding)", report.kept)
+                } else {
+                    format!(
+                        "{} primitive(s) kept of {}, lengths {:?} frames",
+                        report.kept,
+                        options.lengths.len(),
+                        report.lengths
+                    )
+                };
                 say(
                     out,
                     format!(
-                        "trained on {} sequence(s) of {channels} channels: {} primitive(s) kept of {}, lengths {:?} frames; \
+                        "trained on {} sequence(s) of {channels} channels ({}): {kept}; \
                          {} iterations, objective {:.6e} → {:.6e}, {:.2} s; wrote {}",
                         seqs.len(),
-                        report.kept,
-                        options.lengths.len(),
-                        report.lengths,
+                        method.name(),
                         report.objective.len(),
                         report.objective.first().copied().unwrap_or(0.0),
                         report.objective.last().copied().unwrap_or(0.0),

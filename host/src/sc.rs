@@ -23,105 +23,139 @@ use nalgebra::{DMatrix, DVector};
 /// Codes of one frame: `argmin_x ½||y − B x||² + β ||x||₁`, with `B` the
 /// `D × K` atoms (column-major in `atoms`, atom `j` at `j·D`).
 pub fn feature_sign(atoms: &[f64], d: usize, y: &[f64], beta: f64) -> Vec<f64> {
-    let k = atoms.len() / d.max(1);
-    let col = |j: usize| &atoms[j * d..(j + 1) * d];
-    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-    // Gram matrix and correlations, once.
-    let gram: Vec<f64> = (0..k * k).map(|ij| dot(col(ij / k), col(ij % k))).collect();
-    let by: Vec<f64> = (0..k).map(|j| dot(col(j), y)).collect();
-    // ∂/∂x_j ½||y − Bx||² = (BᵀB x − Bᵀy)_j
-    let grad = |x: &[f64], j: usize| -> f64 {
-        (0..k).map(|i| gram[j * k + i] * x[i]).sum::<f64>() - by[j]
-    };
-    let objective = |x: &[f64]| -> f64 {
-        let mut r = y.to_vec();
-        for (j, &xj) in x.iter().enumerate() {
-            if xj != 0.0 {
-                for (rv, &b) in r.iter_mut().zip(col(j)) {
-                    *rv -= xj * b;
-                }
-            }
-        }
-        0.5 * dot(&r, &r) + beta * x.iter().map(|v| v.abs()).sum::<f64>()
-    };
-    let mut x = vec![0.0; k];
-    let mut theta = vec![0.0f64; k];
-    let tol = 1e-12 * (1.0 + by.iter().fold(0.0f64, |m, v| m.max(v.abs())));
-    for _ in 0..10 * k + 10 {
-        // Step 2: activate the zero coefficient that violates optimality most.
-        let mut pick = None;
-        let mut worst = beta + tol;
-        for j in 0..k {
-            if x[j] == 0.0 {
-                let g = grad(&x, j);
-                if g.abs() > worst {
-                    worst = g.abs();
-                    pick = Some((j, g));
-                }
-            }
-        }
-        if let Some((j, g)) = pick {
-            theta[j] = -g.signum();
-        } else if (0..k).all(|j| x[j] == 0.0 || (grad(&x, j) + beta * x[j].signum()).abs() <= tol) {
-            // Step 4 (b): every condition holds.
-            break;
-        }
-        // Step 3: feature-sign steps until the nonzero conditions hold.
-        for _ in 0..10 * k + 10 {
-            let active: Vec<usize> = (0..k).filter(|&j| theta[j] != 0.0).collect();
-            if active.is_empty() {
-                break;
-            }
-            let n = active.len();
-            // More active atoms than channels make the active Gram matrix
-            // singular: a tiny ridge picks the least-norm minimizer (it
-            // changes the objective by about 1e-12 relative).
-            let scale = (0..n)
-                .map(|r| gram[active[r] * k + active[r]])
-                .fold(0.0f64, f64::max);
-            let a = DMatrix::from_fn(n, n, |r, c| {
-                gram[active[r] * k + active[c]] + if r == c { 1e-12 * (1.0 + scale) } else { 0.0 }
-            });
-            let b = DVector::from_fn(n, |r, _| by[active[r]] - beta * theta[active[r]]);
-            let Some(ch) = a.cholesky() else { break };
-            let solved = ch.solve(&b);
-            // Discrete line search from x_A to the new point: the end and
-            // every point where a coefficient crosses zero.
-            let old: Vec<f64> = active.iter().map(|&j| x[j]).collect();
-            let mut best = solved.iter().copied().collect::<Vec<f64>>();
-            let mut trial = x.clone();
-            for (i, &j) in active.iter().enumerate() {
-                trial[j] = best[i];
-            }
-            let mut best_f = objective(&trial);
-            for i in 0..n {
-                let (o, s) = (old[i], solved[i]);
-                if o != 0.0 && o.signum() != s.signum() {
-                    let t = o / (o - s);
-                    let point: Vec<f64> =
-                        (0..n).map(|m| old[m] + t * (solved[m] - old[m])).collect();
-                    let mut tx = x.clone();
-                    for (m, &j) in active.iter().enumerate() {
-                        tx[j] = if m == i { 0.0 } else { point[m] };
-                    }
-                    let f = objective(&tx);
-                    if f < best_f {
-                        best_f = f;
-                        best = (0..n).map(|m| tx[active[m]]).collect();
-                    }
-                }
-            }
-            for (i, &j) in active.iter().enumerate() {
-                x[j] = if best[i].abs() <= 1e-15 { 0.0 } else { best[i] };
-                theta[j] = x[j].signum() * f64::from(u8::from(x[j] != 0.0));
-            }
-            // Step 4 (a): optimality of the nonzero coefficients.
-            if (0..k).all(|j| x[j] == 0.0 || (grad(&x, j) + beta * x[j].signum()).abs() <= tol) {
-                break;
-            }
-        }
+    SparseCoder::new(atoms, d).code(y, beta)
+}
+
+/// Feature-sign search for many frames against the same atoms: the Gram
+/// matrix `BᵀB` is computed once.
+#[derive(Debug, Clone)]
+pub struct SparseCoder<'a> {
+    atoms: &'a [f64],
+    d: usize,
+    k: usize,
+    gram: Vec<f64>,
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>()
+}
+
+impl<'a> SparseCoder<'a> {
+    /// For `atoms` (`D × K`, column-major).
+    pub fn new(atoms: &'a [f64], d: usize) -> Self {
+        let k = atoms.len() / d.max(1);
+        let col = |j: usize| &atoms[j * d..(j + 1) * d];
+        let gram = (0..k * k).map(|ij| dot(col(ij / k), col(ij % k))).collect();
+        SparseCoder { atoms, d, k, gram }
     }
-    x
+
+    /// Codes of frame `y` (see [`feature_sign`]).
+    pub fn code(&self, y: &[f64], beta: f64) -> Vec<f64> {
+        self.search(y, beta)
+    }
+
+    fn search(&self, y: &[f64], beta: f64) -> Vec<f64> {
+        let (atoms, d, k, gram) = (self.atoms, self.d, self.k, &self.gram);
+        let col = |j: usize| &atoms[j * d..(j + 1) * d];
+        let by: Vec<f64> = (0..k).map(|j| dot(col(j), y)).collect();
+        // ∂/∂x_j ½||y − Bx||² = (BᵀB x − Bᵀy)_j
+        let grad = |x: &[f64], j: usize| -> f64 {
+            (0..k).map(|i| gram[j * k + i] * x[i]).sum::<f64>() - by[j]
+        };
+        let objective = |x: &[f64]| -> f64 {
+            let mut r = y.to_vec();
+            for (j, &xj) in x.iter().enumerate() {
+                if xj != 0.0 {
+                    for (rv, &b) in r.iter_mut().zip(col(j)) {
+                        *rv -= xj * b;
+                    }
+                }
+            }
+            0.5 * dot(&r, &r) + beta * x.iter().map(|v| v.abs()).sum::<f64>()
+        };
+        let mut x = vec![0.0; k];
+        let mut theta = vec![0.0f64; k];
+        let tol = 1e-12 * (1.0 + by.iter().fold(0.0f64, |m, v| m.max(v.abs())));
+        for _ in 0..10 * k + 10 {
+            // Step 2: activate the zero coefficient that violates optimality most.
+            let mut pick = None;
+            let mut worst = beta + tol;
+            for j in 0..k {
+                if x[j] == 0.0 {
+                    let g = grad(&x, j);
+                    if g.abs() > worst {
+                        worst = g.abs();
+                        pick = Some((j, g));
+                    }
+                }
+            }
+            if let Some((j, g)) = pick {
+                theta[j] = -g.signum();
+            } else if (0..k)
+                .all(|j| x[j] == 0.0 || (grad(&x, j) + beta * x[j].signum()).abs() <= tol)
+            {
+                // Step 4 (b): every condition holds.
+                break;
+            }
+            // Step 3: feature-sign steps until the nonzero conditions hold.
+            for _ in 0..10 * k + 10 {
+                let active: Vec<usize> = (0..k).filter(|&j| theta[j] != 0.0).collect();
+                if active.is_empty() {
+                    break;
+                }
+                let n = active.len();
+                // More active atoms than channels make the active Gram matrix
+                // singular: a tiny ridge picks the least-norm minimizer (it
+                // changes the objective by about 1e-12 relative).
+                let scale = (0..n)
+                    .map(|r| gram[active[r] * k + active[r]])
+                    .fold(0.0f64, f64::max);
+                let a = DMatrix::from_fn(n, n, |r, c| {
+                    gram[active[r] * k + active[c]]
+                        + if r == c { 1e-12 * (1.0 + scale) } else { 0.0 }
+                });
+                let b = DVector::from_fn(n, |r, _| by[active[r]] - beta * theta[active[r]]);
+                let Some(ch) = a.cholesky() else { break };
+                let solved = ch.solve(&b);
+                // Discrete line search from x_A to the new point: the end and
+                // every point where a coefficient crosses zero.
+                let old: Vec<f64> = active.iter().map(|&j| x[j]).collect();
+                let mut best = solved.iter().copied().collect::<Vec<f64>>();
+                let mut trial = x.clone();
+                for (i, &j) in active.iter().enumerate() {
+                    trial[j] = best[i];
+                }
+                let mut best_f = objective(&trial);
+                for i in 0..n {
+                    let (o, s) = (old[i], solved[i]);
+                    if o != 0.0 && o.signum() != s.signum() {
+                        let t = o / (o - s);
+                        let point: Vec<f64> =
+                            (0..n).map(|m| old[m] + t * (solved[m] - old[m])).collect();
+                        let mut tx = x.clone();
+                        for (m, &j) in active.iter().enumerate() {
+                            tx[j] = if m == i { 0.0 } else { point[m] };
+                        }
+                        let f = objective(&tx);
+                        if f < best_f {
+                            best_f = f;
+                            best = (0..n).map(|m| tx[active[m]]).collect();
+                        }
+                    }
+                }
+                for (i, &j) in active.iter().enumerate() {
+                    x[j] = if best[i].abs() <= 1e-15 { 0.0 } else { best[i] };
+                    theta[j] = x[j].signum() * f64::from(u8::from(x[j] != 0.0));
+                }
+                // Step 4 (a): optimality of the nonzero coefficients.
+                if (0..k).all(|j| x[j] == 0.0 || (grad(&x, j) + beta * x[j].signum()).abs() <= tol)
+                {
+                    break;
+                }
+            }
+        }
+        x
+    }
 }
 
 /// The atoms for fixed codes: `argmin_B ½||Y − B X||²_F` subject to
@@ -156,8 +190,8 @@ pub fn dictionary_dual(
         for j in 0..k {
             m[(j, j)] += ridge;
         }
-        let inv = m.cholesky()?.inverse();
-        Some(&yxt * inv)
+        // B = YXᵀ M⁻¹, i.e. M Bᵀ = (YXᵀ)ᵀ (M symmetric).
+        Some(m.cholesky()?.solve(&yxt.transpose()).transpose())
     };
     let dual = |lambda: &DVector<f64>| -> Option<f64> {
         let b = atoms_for(lambda)?;

@@ -1,5 +1,6 @@
 //! The `stprim` command line.
 
+mod experiment;
 mod serial;
 
 use crate::csv::{format_activations, read_frames, read_mask};
@@ -171,6 +172,9 @@ enum Command {
     /// Decode a device's serial stream (events, status, counters) live, or
     /// from a capture file.
     Listen(serial::ListenOptions),
+    /// Run one of the paper's experiments on real CMU data; writes JSON
+    /// results and SVG figures.
+    Experiment(experiment::ExperimentOptions),
     /// Write the device blob of a dictionary.
     Export {
         /// Dictionary (JSON).
@@ -265,6 +269,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             err,
         ),
         Command::Replay(o) => serial::cmd_replay(&o, out, err),
+        Command::Experiment(o) => experiment::cmd_experiment(&o, out),
         Command::Listen(o) => serial::cmd_listen(&o, out, err),
         Command::Stream {
             dict,

@@ -103,3 +103,46 @@ fn every_method_trains_encodes_and_means_the_same_by_its_csv() {
         assert!(again < 0.8 * zero, "{method}: {again} vs {zero}");
     }
 }
+
+#[test]
+fn the_primitives_experiment_writes_results_and_figures() {
+    let dir = temp_dir("experiment");
+    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cmu");
+    let (code, out, err) = run_cli(&[
+        "experiment",
+        "primitives",
+        "--data",
+        data,
+        "--out",
+        dir.to_str().unwrap(),
+        "--quick",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("gait cycle"), "{out}");
+    let results: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("primitives/results.json")).unwrap(),
+    )
+    .unwrap();
+    let methods: Vec<&str> = results["methods"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["method"].as_str().unwrap())
+        .collect();
+    assert_eq!(methods, ["ours", "mp", "mp-refractory", "sc"]);
+    let html = std::fs::read_to_string(dir.join("primitives/index.html")).unwrap();
+    assert!(html.contains("<img src=\"objective.svg\">"));
+    for m in ["ours", "mp", "mp-refractory"] {
+        assert!(
+            dir.join(format!("primitives/{m}/primitives.svg")).exists(),
+            "{m}"
+        );
+        assert!(
+            dir.join(format!("primitives/{m}/dictionary.json")).exists(),
+            "{m}"
+        );
+    }
+    let (code, _, err) = run_cli(&["experiment", "denoise", "--out", dir.to_str().unwrap()]);
+    assert_eq!(code, 1);
+    assert!(err.contains("not implemented yet"), "{err}");
+}

@@ -97,6 +97,21 @@ impl Preprocessing {
     }
 }
 
+impl Preprocessing {
+    /// Back to the raw channels: `x̂ = mean + B y` for `rows · D` values.
+    pub fn back_project(&self, frames: &[f64], channels: usize) -> Vec<f64> {
+        let m = self.raw_channels();
+        let mut out = Vec::with_capacity(frames.len() / channels.max(1) * m);
+        for y in frames.chunks_exact(channels) {
+            for k in 0..m {
+                let b = &self.basis[k * channels..(k + 1) * channels];
+                out.push(self.mean[k] + b.iter().zip(y).map(|(b, y)| b * y).sum::<f64>());
+            }
+        }
+        out
+    }
+}
+
 /// A dictionary of spatio-temporal primitives.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Dictionary {

@@ -142,7 +142,42 @@ fn the_primitives_experiment_writes_results_and_figures() {
             "{m}"
         );
     }
-    let (code, _, err) = run_cli(&["experiment", "denoise", "--out", dir.to_str().unwrap()]);
+    let (code, _, err) = run_cli(&["experiment", "missing", "--out", dir.to_str().unwrap()]);
     assert_eq!(code, 1);
     assert!(err.contains("not implemented yet"), "{err}");
+}
+
+#[test]
+fn the_denoise_experiment_compares_every_method_on_bundled_walks_and_runs() {
+    let dir = temp_dir("denoise");
+    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cmu");
+    let (code, out, err) = run_cli(&[
+        "experiment",
+        "denoise",
+        "--data",
+        data,
+        "--out",
+        dir.to_str().unwrap(),
+        "--quick",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("denoise/results.json")).unwrap())
+            .unwrap();
+    let summary = results["summary"].as_array().unwrap();
+    // Two activities × two noise levels × four methods.
+    assert_eq!(summary.len(), 16, "{out}");
+    for r in summary {
+        let e = r["e_pca_mean"].as_f64().unwrap();
+        assert!(e.is_finite() && e > 0.0, "{r}");
+        assert!(r["e_orig_mean"].as_f64().unwrap().is_finite());
+    }
+    for f in [
+        "walk-pca.svg",
+        "walk-orig.svg",
+        "run-pca.svg",
+        "run-orig.svg",
+    ] {
+        assert!(dir.join("denoise").join(f).exists(), "{f}");
+    }
 }

@@ -35,16 +35,20 @@ fn bundled_and_shared_trials_load() {
         }
     }
     assert!(loaded >= 3);
-    // Frame counts as SOURCES.md lists them.
+    // Every bundled trial has the frame count SOURCES.md lists for it.
     let sk = read_asf(&repo("data/cmu/35.asf")).unwrap();
-    assert_eq!(
-        read_amc(&repo("data/cmu/35_01.amc"), &sk).unwrap().len(),
-        358
-    );
-    assert_eq!(
-        read_amc(&repo("data/cmu/35_02.amc"), &sk).unwrap().len(),
-        406
-    );
+    let sources = std::fs::read_to_string(repo("data/cmu/SOURCES.md")).unwrap();
+    let mut checked = 0;
+    for line in sources.lines() {
+        let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+        if cells.len() > 3 && cells[1].ends_with(".amc") {
+            let frames: usize = cells[2].parse().unwrap();
+            let path = repo(&format!("data/cmu/{}", cells[1]));
+            assert_eq!(read_amc(&path, &sk).unwrap().len(), frames, "{}", cells[1]);
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 7);
 }
 
 #[test]

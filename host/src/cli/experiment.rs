@@ -14,8 +14,8 @@ use std::path::PathBuf;
 /// Options of `stprim experiment`.
 #[derive(Debug, clap::Args)]
 pub(super) struct ExperimentOptions {
-    /// primitives (Figs. 1-2); denoise, multisubject, missing and
-    /// sensitivity are not implemented yet.
+    /// primitives (Figs. 1-2) or denoise (Figs. 3-4); multisubject,
+    /// missing and sensitivity are not implemented yet.
     pub name: String,
     /// Directory of the CMU trials (`35.asf`, `35_01.amc`, …).
     #[arg(long, value_name = "DIR", default_value = "data/cmu")]
@@ -26,7 +26,10 @@ pub(super) struct ExperimentOptions {
     /// Seed of the initializations.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Fewer iterations (for CI).
+    /// Random splits of the trials into training and test (denoise).
+    #[arg(long, default_value_t = 10)]
+    pub splits: usize,
+    /// Fewer iterations, splits and settings (for CI).
     #[arg(long)]
     pub quick: bool,
 }
@@ -36,7 +39,8 @@ const METHODS: [Method; 4] = [Method::Ours, Method::Mp, Method::MpRefractory, Me
 pub(super) fn cmd_experiment(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     match o.name.as_str() {
         "primitives" => primitives(o, out),
-        "denoise" | "multisubject" | "missing" | "sensitivity" => Err(Error::new(format!(
+        "denoise" => denoise(o, out),
+        "multisubject" | "missing" | "sensitivity" => Err(Error::new(format!(
             "experiment {:?} is not implemented yet (issue 4); `primitives` is",
             o.name
         ))),
@@ -258,5 +262,274 @@ fn primitives(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             dir.join("results.json").display(),
             dir.join("index.html").display()
         ),
+    )
+}
+
+/// Trains `method` on `train` (PCA frames, `d` channels): P = 2 of a cycle
+/// and 1.5 cycles.
+fn fit_method(
+    method: Method,
+    train_seqs: &[Vec<f64>],
+    d: usize,
+    iterations: usize,
+    seed: u64,
+) -> Result<crate::Dictionary> {
+    let lengths = parse_lengths("auto", 2, &train_seqs[0], d)?;
+    let options = TrainOptions {
+        lengths,
+        max_iterations: iterations,
+        seed,
+        ..Default::default()
+    };
+    Ok(if method == Method::Ours {
+        train(train_seqs, d, &options, |_, _, _| {})?.0
+    } else {
+        train_baseline(train_seqs, d, &options, method, |_, _, _| {})?.0
+    })
+}
+
+/// `Ŷ` of `frames` (`L · D`) as the method encodes them.
+fn reconstruct(dict: &crate::Dictionary, frames: &[f64], method: Method) -> Result<Vec<f64>> {
+    let d = dict.channels;
+    let l = frames.len() / d;
+    let dense = if method == Method::Ours {
+        crate::encode::encode(dict, frames, None, crate::dictionary::DEFAULT_DELTA)?.activations
+    } else {
+        let (acts, _) = encode_with_method(dict, frames, None, method)?;
+        crate::stream::dense_activations(dict, l, &acts)
+    };
+    let mut yhat = vec![0.0; frames.len()];
+    dict.primitives().reconstruct(&dense, &mut yhat);
+    Ok(yhat)
+}
+
+fn rms(a: &[f64], b: &[f64]) -> f64 {
+    (a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>() / a.len().max(1) as f64).sqrt()
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len().max(1) as f64;
+    let m = v.iter().sum::<f64>() / n;
+    (
+        m,
+        (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n).sqrt(),
+    )
+}
+
+/// Denoising (the paper's Figs. 3-4): subject 35 walking and running, two
+/// trials to train and the rest to test in random splits, Gaussian noise in
+/// PCA space, errors against the clean test data in PCA space and in the 59
+/// original channels (per-entry RMS, SPEC §6), for every method.
+fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
+    let walk: Vec<String> = (2..=11).map(|k| format!("35_{k:02}")).collect();
+    let run: Vec<String> = [17, 18, 20, 21, 22, 23]
+        .iter()
+        .map(|k| format!("35_{k}"))
+        .collect();
+    let (splits, noises, dims, iterations, max_test) = if o.quick {
+        (1, vec![0.0, 100.0], vec![2], 3, 2)
+    } else {
+        (
+            o.splits.max(1),
+            vec![0.0, 25.0, 50.0, 75.0, 100.0],
+            vec![2, 4, 6, 8, 10],
+            20,
+            usize::MAX,
+        )
+    };
+    let asf = crate::mocap::read_asf(&o.data.join("35.asf"))?;
+    let dir = o.out.join("denoise");
+    std::fs::create_dir_all(&dir).map_err(|e| Error::file(&dir, format!("cannot create: {e}")))?;
+    let mut rows = Vec::new();
+    for (activity, names) in [("walk", walk), ("run", run)] {
+        let trials: Vec<(String, Vec<f64>)> = names
+            .iter()
+            .filter_map(|n| {
+                let path = o.data.join(format!("{n}.amc"));
+                path.exists().then(|| {
+                    crate::mocap::read_amc(&path, &asf)
+                        .map(|m| (n.clone(), m.without_root_translation().values))
+                })
+            })
+            .collect::<Result<_>>()?;
+        if trials.len() < 3 {
+            say(
+                out,
+                format!(
+                    "denoise: {activity}: {} trials in {}, need 3: skipped",
+                    trials.len(),
+                    o.data.display()
+                ),
+            )?;
+            continue;
+        }
+        let m = 59;
+        for split in 0..splits {
+            // Two training trials, drawn with the split's seed.
+            let mut rng =
+                crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
+            let mut order: Vec<usize> = (0..trials.len()).collect();
+            for i in (1..order.len()).rev() {
+                order.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
+            }
+            let (train_idx, test_idx) = order.split_at(2);
+            let test_idx: Vec<usize> = test_idx.iter().copied().take(max_test).collect();
+            for &dim in &dims {
+                let train_raw: Vec<f64> = train_idx
+                    .iter()
+                    .flat_map(|&i| trials[i].1.iter().copied())
+                    .collect();
+                let pre = crate::pca::fit(&train_raw, m, dim);
+                let train_v: Vec<Vec<f64>> = train_idx
+                    .iter()
+                    .map(|&i| pre.project(&trials[i].1, dim))
+                    .collect();
+                // The four methods in parallel.
+                let dicts: Vec<Result<crate::Dictionary>> = std::thread::scope(|scope| {
+                    let handles: Vec<_> = METHODS
+                        .iter()
+                        .map(|&method| {
+                            let train_v = &train_v;
+                            scope
+                                .spawn(move || fit_method(method, train_v, dim, iterations, o.seed))
+                        })
+                        .collect();
+                    handles
+                        .into_iter()
+                        .map(|h| {
+                            h.join()
+                                .unwrap_or_else(|_| Err(Error::new("a training thread panicked")))
+                        })
+                        .collect()
+                });
+                for (method, dict) in METHODS.iter().zip(dicts) {
+                    let dict = dict?;
+                    for &noise in &noises {
+                        for &ti in &test_idx {
+                            let clean = pre.project(&trials[ti].1, dim);
+                            let mut noisy = clean.clone();
+                            let sigma = f64::sqrt(noise);
+                            for v in noisy.iter_mut() {
+                                *v += sigma * rng.normal();
+                            }
+                            let yhat = reconstruct(&dict, &noisy, *method)?;
+                            let e_pca = rms(&clean, &yhat);
+                            let e_orig = rms(&trials[ti].1, &pre.back_project(&yhat, dim));
+                            rows.push(json!({
+                                "activity": activity, "split": split, "dims": dim,
+                                "noise_variance": noise, "method": method.name(),
+                                "test": trials[ti].0, "e_pca": e_pca, "e_orig": e_orig,
+                            }));
+                        }
+                    }
+                }
+            }
+            say(
+                out,
+                format!("denoise: {activity}: split {} of {splits} done", split + 1),
+            )?;
+        }
+    }
+    // Means and spreads per setting.
+    let mut table = Vec::new();
+    let key = |r: &serde_json::Value| {
+        (
+            r["activity"].as_str().unwrap_or("").to_string(),
+            r["dims"].as_u64().unwrap_or(0),
+            r["noise_variance"].as_f64().unwrap_or(0.0).to_bits(),
+            r["method"].as_str().unwrap_or("").to_string(),
+        )
+    };
+    let mut keys: Vec<_> = rows.iter().map(key).collect();
+    keys.sort();
+    keys.dedup();
+    for k in &keys {
+        let sel: Vec<&serde_json::Value> = rows.iter().filter(|r| &key(r) == k).collect();
+        let pca: Vec<f64> = sel.iter().filter_map(|r| r["e_pca"].as_f64()).collect();
+        let orig: Vec<f64> = sel.iter().filter_map(|r| r["e_orig"].as_f64()).collect();
+        let (pm, ps) = mean_std(&pca);
+        let (om, os) = mean_std(&orig);
+        table.push(json!({
+            "activity": k.0, "dims": k.1, "noise_variance": f64::from_bits(k.2), "method": k.3,
+            "e_pca_mean": pm, "e_pca_std": ps, "e_orig_mean": om, "e_orig_std": os, "n": sel.len(),
+        }));
+    }
+    // Figures: error against noise, per activity, at the smallest dimension.
+    for activity in ["walk", "run"] {
+        for (metric, what) in [
+            ("e_pca_mean", "PCA space"),
+            ("e_orig_mean", "59 original channels"),
+        ] {
+            let series: Vec<Series> = METHODS
+                .iter()
+                .map(|m| Series {
+                    label: m.name().to_string(),
+                    points: table
+                        .iter()
+                        .filter(|r| {
+                            r["activity"] == activity
+                                && r["method"] == m.name()
+                                && r["dims"] == dims[0]
+                        })
+                        .map(|r| {
+                            (
+                                r["noise_variance"].as_f64().unwrap_or(0.0),
+                                r[metric].as_f64().unwrap_or(0.0),
+                            )
+                        })
+                        .collect(),
+                    stems: false,
+                })
+                .filter(|s| !s.points.is_empty())
+                .collect();
+            if series.is_empty() {
+                continue;
+            }
+            let name = format!(
+                "{activity}-{}.svg",
+                if metric.starts_with("e_pca") {
+                    "pca"
+                } else {
+                    "orig"
+                }
+            );
+            write_file(
+                &dir.join(&name),
+                plot(
+                    &format!(
+                        "Denoising, {activity}, {}-D PCA: RMS error in {what}",
+                        dims[0]
+                    ),
+                    "noise variance",
+                    &series,
+                )
+                .as_bytes(),
+            )?;
+        }
+    }
+    let results = json!({
+        "experiment": "denoise", "splits": splits, "noise_variances": noises, "dims": dims,
+        "iterations": iterations, "seed": o.seed, "summary": table, "runs": rows,
+    });
+    write_file(&dir.join("results.json"), results.to_string().as_bytes())?;
+    for r in &table {
+        say(
+            out,
+            format!(
+                "{:>5} D={:<2} σ²={:<5} {:>14}: e_pca {:.3} ± {:.3}, e_orig {:.3} ± {:.3}",
+                r["activity"].as_str().unwrap_or(""),
+                r["dims"],
+                r["noise_variance"],
+                r["method"].as_str().unwrap_or(""),
+                r["e_pca_mean"].as_f64().unwrap_or(0.0),
+                r["e_pca_std"].as_f64().unwrap_or(0.0),
+                r["e_orig_mean"].as_f64().unwrap_or(0.0),
+                r["e_orig_std"].as_f64().unwrap_or(0.0),
+            ),
+        )?;
+    }
+    say(
+        out,
+        format!("results: {}", dir.join("results.json").display()),
     )
 }

@@ -181,3 +181,31 @@ fn the_denoise_experiment_compares_every_method_on_bundled_walks_and_runs() {
         assert!(dir.join("denoise").join(f).exists(), "{f}");
     }
 }
+
+#[test]
+fn the_missing_data_experiment_reports_errors_on_the_gap_and_overall() {
+    let dir = temp_dir("missing");
+    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cmu");
+    let (code, out, err) = run_cli(&[
+        "experiment",
+        "missing",
+        "--data",
+        data,
+        "--out",
+        dir.to_str().unwrap(),
+        "--quick",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("missing/results.json")).unwrap())
+            .unwrap();
+    let summary = results["summary"].as_array().unwrap();
+    // Five variants (ours with two inits, three baselines) × two gaps.
+    assert_eq!(summary.len(), 10, "{out}");
+    for r in summary {
+        let miss = r["e_missing_mean"].as_f64().unwrap();
+        let all = r["e_all_mean"].as_f64().unwrap();
+        assert!(miss.is_finite() && all.is_finite() && miss > 0.0, "{r}");
+    }
+    assert!(dir.join("missing/missing.svg").exists());
+}

@@ -14,8 +14,8 @@ use std::path::PathBuf;
 /// Options of `stprim experiment`.
 #[derive(Debug, clap::Args)]
 pub(super) struct ExperimentOptions {
-    /// primitives (Figs. 1-2) or denoise (Figs. 3-4); multisubject,
-    /// missing and sensitivity are not implemented yet.
+    /// primitives (Figs. 1-2), denoise (Figs. 3-4) or missing (Fig. 6);
+    /// multisubject and sensitivity are not implemented yet.
     pub name: String,
     /// Directory of the CMU trials (`35.asf`, `35_01.amc`, …).
     #[arg(long, value_name = "DIR", default_value = "data/cmu")]
@@ -40,7 +40,8 @@ pub(super) fn cmd_experiment(o: &ExperimentOptions, out: &mut dyn Write) -> Resu
     match o.name.as_str() {
         "primitives" => primitives(o, out),
         "denoise" => denoise(o, out),
-        "multisubject" | "missing" | "sensitivity" => Err(Error::new(format!(
+        "missing" => missing(o, out),
+        "multisubject" | "sensitivity" => Err(Error::new(format!(
             "experiment {:?} is not implemented yet (issue 4); `primitives` is",
             o.name
         ))),
@@ -273,12 +274,14 @@ fn fit_method(
     d: usize,
     iterations: usize,
     seed: u64,
+    init: crate::train::Init,
 ) -> Result<crate::Dictionary> {
     let lengths = parse_lengths("auto", 2, &train_seqs[0], d)?;
     let options = TrainOptions {
         lengths,
         max_iterations: iterations,
         seed,
+        init,
         ..Default::default()
     };
     Ok(if method == Method::Ours {
@@ -288,14 +291,20 @@ fn fit_method(
     })
 }
 
-/// `Ŷ` of `frames` (`L · D`) as the method encodes them.
-fn reconstruct(dict: &crate::Dictionary, frames: &[f64], method: Method) -> Result<Vec<f64>> {
+/// `Ŷ` of `frames` (`L · D`) as the method encodes them (from the observed
+/// frames only, if `mask` is given).
+fn reconstruct(
+    dict: &crate::Dictionary,
+    frames: &[f64],
+    mask: Option<&[bool]>,
+    method: Method,
+) -> Result<Vec<f64>> {
     let d = dict.channels;
     let l = frames.len() / d;
     let dense = if method == Method::Ours {
-        crate::encode::encode(dict, frames, None, crate::dictionary::DEFAULT_DELTA)?.activations
+        crate::encode::encode(dict, frames, mask, crate::dictionary::DEFAULT_DELTA)?.activations
     } else {
-        let (acts, _) = encode_with_method(dict, frames, None, method)?;
+        let (acts, _) = encode_with_method(dict, frames, mask, method)?;
         crate::stream::dense_activations(dict, l, &acts)
     };
     let mut yhat = vec![0.0; frames.len()];
@@ -390,8 +399,16 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
                         .iter()
                         .map(|&method| {
                             let train_v = &train_v;
-                            scope
-                                .spawn(move || fit_method(method, train_v, dim, iterations, o.seed))
+                            scope.spawn(move || {
+                                fit_method(
+                                    method,
+                                    train_v,
+                                    dim,
+                                    iterations,
+                                    o.seed,
+                                    crate::train::Init::Sines,
+                                )
+                            })
                         })
                         .collect();
                     handles
@@ -412,7 +429,7 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
                             for v in noisy.iter_mut() {
                                 *v += sigma * rng.normal();
                             }
-                            let yhat = reconstruct(&dict, &noisy, *method)?;
+                            let yhat = reconstruct(&dict, &noisy, None, *method)?;
                             let e_pca = rms(&clean, &yhat);
                             let e_orig = rms(&trials[ti].1, &pre.back_project(&yhat, dim));
                             rows.push(json!({
@@ -528,6 +545,184 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             ),
         )?;
     }
+    say(
+        out,
+        format!("results: {}", dir.join("results.json").display()),
+    )
+}
+
+/// Missing data (the paper's Fig. 6): subject 35 walking, two trials to
+/// train (2-D PCA), a run of Q/2 or 2Q/3 consecutive frames masked out of
+/// each test trial (Q the gait cycle), activations from the observed frames
+/// only; errors in the 59 original channels on the missing frames and on
+/// the whole trial (per-entry RMS), for every method, and for ours from
+/// sinusoid and random initializations.
+fn missing(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
+    let names: Vec<String> = (2..=11).map(|k| format!("35_{k:02}")).collect();
+    let (splits, iterations, max_test) = if o.quick {
+        (1, 3, 2)
+    } else {
+        (o.splits.max(1), 20, usize::MAX)
+    };
+    let asf = crate::mocap::read_asf(&o.data.join("35.asf"))?;
+    let trials: Vec<(String, Vec<f64>)> = names
+        .iter()
+        .filter_map(|n| {
+            let path = o.data.join(format!("{n}.amc"));
+            path.exists().then(|| {
+                crate::mocap::read_amc(&path, &asf)
+                    .map(|m| (n.clone(), m.without_root_translation().values))
+            })
+        })
+        .collect::<Result<_>>()?;
+    if trials.len() < 3 {
+        return Err(Error::file(
+            &o.data,
+            format!(
+                "{} walking trials of subject 35 (35_02-35_11), need 3",
+                trials.len()
+            ),
+        ));
+    }
+    let dir = o.out.join("missing");
+    std::fs::create_dir_all(&dir).map_err(|e| Error::file(&dir, format!("cannot create: {e}")))?;
+    let m = 59;
+    let dim = 2;
+    // (label, method, init)
+    let variants = [
+        ("ours", Method::Ours, crate::train::Init::Sines),
+        ("ours-random-init", Method::Ours, crate::train::Init::Random),
+        ("mp", Method::Mp, crate::train::Init::Sines),
+        (
+            "mp-refractory",
+            Method::MpRefractory,
+            crate::train::Init::Sines,
+        ),
+        ("sc", Method::Sc, crate::train::Init::Sines),
+    ];
+    let mut rows = Vec::new();
+    for split in 0..splits {
+        let mut rng =
+            crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
+        let mut order: Vec<usize> = (0..trials.len()).collect();
+        for i in (1..order.len()).rev() {
+            order.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
+        }
+        let (train_idx, test_idx) = order.split_at(2);
+        let train_raw: Vec<f64> = train_idx
+            .iter()
+            .flat_map(|&i| trials[i].1.iter().copied())
+            .collect();
+        let pre = crate::pca::fit(&train_raw, m, dim);
+        let train_v: Vec<Vec<f64>> = train_idx
+            .iter()
+            .map(|&i| pre.project(&trials[i].1, dim))
+            .collect();
+        let cycle = parse_lengths("auto", 1, &train_v[0], dim)?[0];
+        let dicts: Vec<Result<crate::Dictionary>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = variants
+                .iter()
+                .map(|&(_, method, init)| {
+                    let train_v = &train_v;
+                    scope.spawn(move || fit_method(method, train_v, dim, iterations, o.seed, init))
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|_| Err(Error::new("a training thread panicked")))
+                })
+                .collect()
+        });
+        for ((label, method, _), dict) in variants.iter().zip(dicts) {
+            let dict = dict?;
+            for (gap_name, gap) in [("Q/2", cycle / 2), ("2Q/3", 2 * cycle / 3)] {
+                for &ti in test_idx.iter().take(max_test) {
+                    let raw = &trials[ti].1;
+                    let v = pre.project(raw, dim);
+                    let l = v.len() / dim;
+                    // The gap in the middle of the trial.
+                    let start = l.saturating_sub(gap) / 2;
+                    let mask: Vec<bool> =
+                        (0..l).map(|t| !(start..start + gap).contains(&t)).collect();
+                    let yhat = reconstruct(&dict, &v, Some(&mask), *method)?;
+                    let back = pre.back_project(&yhat, dim);
+                    let on = |keep: &dyn Fn(usize) -> bool| {
+                        let (mut se, mut n) = (0.0, 0usize);
+                        for t in 0..l {
+                            if keep(t) {
+                                for k in 0..m {
+                                    se += (raw[t * m + k] - back[t * m + k]).powi(2);
+                                    n += 1;
+                                }
+                            }
+                        }
+                        (se / n.max(1) as f64).sqrt()
+                    };
+                    rows.push(json!({
+                        "split": split, "variant": label, "gap": gap_name, "gap_frames": gap,
+                        "test": trials[ti].0,
+                        "e_missing": on(&|t| !mask[t]),
+                        "e_all": on(&|_| true),
+                    }));
+                }
+            }
+        }
+        say(
+            out,
+            format!("missing: split {} of {splits} done", split + 1),
+        )?;
+    }
+    let mut table = Vec::new();
+    for (label, _, _) in variants {
+        for gap in ["Q/2", "2Q/3"] {
+            let sel: Vec<&serde_json::Value> = rows
+                .iter()
+                .filter(|r| r["variant"] == label && r["gap"] == gap)
+                .collect();
+            let miss: Vec<f64> = sel.iter().filter_map(|r| r["e_missing"].as_f64()).collect();
+            let all: Vec<f64> = sel.iter().filter_map(|r| r["e_all"].as_f64()).collect();
+            let (mm, ms) = mean_std(&miss);
+            let (am, asd) = mean_std(&all);
+            say(out, format!("{label:>16} gap {gap:<4}: missing frames {mm:.3} ± {ms:.3}, all frames {am:.3} ± {asd:.3}"))?;
+            table.push(
+                json!({"variant": label, "gap": gap, "e_missing_mean": mm, "e_missing_std": ms,
+                "e_all_mean": am, "e_all_std": asd, "n": sel.len()}),
+            );
+        }
+    }
+    let series: Vec<Series> = ["Q/2", "2Q/3"]
+        .iter()
+        .enumerate()
+        .map(|(g, gap)| Series {
+            label: format!("gap {gap}"),
+            points: variants
+                .iter()
+                .enumerate()
+                .filter_map(|(k, (label, _, _))| {
+                    table
+                        .iter()
+                        .find(|r| r["variant"] == *label && r["gap"] == *gap)
+                        .and_then(|r| r["e_missing_mean"].as_f64())
+                        .map(|e| (k as f64 + 0.15 * g as f64, e))
+                })
+                .collect(),
+            stems: true,
+        })
+        .collect();
+    write_file(
+        &dir.join("missing.svg"),
+        plot(
+            "Missing data: RMS error on the missing frames (59 channels); 0 ours, 1 ours (random init), 2 mp, 3 mp-refractory, 4 sc",
+            "variant",
+            &series,
+        )
+        .as_bytes(),
+    )?;
+    let results = json!({"experiment": "missing", "splits": splits, "iterations": iterations,
+        "seed": o.seed, "summary": table, "runs": rows});
+    write_file(&dir.join("results.json"), results.to_string().as_bytes())?;
     say(
         out,
         format!("results: {}", dir.join("results.json").display()),

@@ -209,3 +209,34 @@ fn the_missing_data_experiment_reports_errors_on_the_gap_and_overall() {
     }
     assert!(dir.join("missing/missing.svg").exists());
 }
+
+#[test]
+fn the_multisubject_experiment_runs_on_both_subjects() {
+    let dir = temp_dir("multisubject");
+    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cmu");
+    let (code, out, err) = run_cli(&[
+        "experiment",
+        "multisubject",
+        "--data",
+        data,
+        "--out",
+        dir.to_str().unwrap(),
+        "--quick",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let results: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("multisubject/results.json")).unwrap(),
+    )
+    .unwrap();
+    // P = 1, 2 × four methods, tested on one trial of each subject.
+    let summary = results["summary"].as_array().unwrap();
+    assert_eq!(summary.len(), 8, "{out}");
+    assert!(summary.iter().all(|r| r["n"] == 2), "{out}");
+    let tests: std::collections::BTreeSet<&str> = results["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| &r["test"].as_str().unwrap()[..2])
+        .collect();
+    assert_eq!(tests.into_iter().collect::<Vec<_>>(), ["09", "35"]);
+}

@@ -36,7 +36,6 @@ fn bundled_and_shared_trials_load() {
     }
     assert!(loaded >= 3);
     // Every bundled trial has the frame count SOURCES.md lists for it.
-    let sk = read_asf(&repo("data/cmu/35.asf")).unwrap();
     let sources = std::fs::read_to_string(repo("data/cmu/SOURCES.md")).unwrap();
     let mut checked = 0;
     for line in sources.lines() {
@@ -44,11 +43,12 @@ fn bundled_and_shared_trials_load() {
         if cells.len() > 3 && cells[1].ends_with(".amc") {
             let frames: usize = cells[2].parse().unwrap();
             let path = repo(&format!("data/cmu/{}", cells[1]));
+            let sk = read_asf(&repo(&format!("data/cmu/{}.asf", &cells[1][..2]))).unwrap();
             assert_eq!(read_amc(&path, &sk).unwrap().len(), frames, "{}", cells[1]);
             checked += 1;
         }
     }
-    assert_eq!(checked, 7);
+    assert_eq!(checked, 11);
 }
 
 #[test]

@@ -14,8 +14,8 @@ use std::path::PathBuf;
 /// Options of `stprim experiment`.
 #[derive(Debug, clap::Args)]
 pub(super) struct ExperimentOptions {
-    /// primitives (Figs. 1-2), denoise (Figs. 3-4) or missing (Fig. 6);
-    /// multisubject and sensitivity are not implemented yet.
+    /// primitives (Figs. 1-2), denoise (Figs. 3-4), multisubject (Fig. 5)
+    /// or missing (Fig. 6); sensitivity is not implemented yet.
     pub name: String,
     /// Directory of the CMU trials (`35.asf`, `35_01.amc`, …).
     #[arg(long, value_name = "DIR", default_value = "data/cmu")]
@@ -41,7 +41,8 @@ pub(super) fn cmd_experiment(o: &ExperimentOptions, out: &mut dyn Write) -> Resu
         "primitives" => primitives(o, out),
         "denoise" => denoise(o, out),
         "missing" => missing(o, out),
-        "multisubject" | "sensitivity" => Err(Error::new(format!(
+        "multisubject" => multisubject(o, out),
+        "sensitivity" => Err(Error::new(format!(
             "experiment {:?} is not implemented yet (issue 4); `primitives` is",
             o.name
         ))),
@@ -276,7 +277,20 @@ fn fit_method(
     seed: u64,
     init: crate::train::Init,
 ) -> Result<crate::Dictionary> {
-    let lengths = parse_lengths("auto", 2, &train_seqs[0], d)?;
+    fit_method_p(method, train_seqs, d, iterations, seed, init, 2)
+}
+
+/// [`fit_method`] with `primitives` primitives (lengths T, 1.5 T, 2 T, …).
+fn fit_method_p(
+    method: Method,
+    train_seqs: &[Vec<f64>],
+    d: usize,
+    iterations: usize,
+    seed: u64,
+    init: crate::train::Init,
+    primitives: usize,
+) -> Result<crate::Dictionary> {
+    let lengths = parse_lengths("auto", primitives, &train_seqs[0], d)?;
     let options = TrainOptions {
         lengths,
         max_iterations: iterations,
@@ -722,6 +736,171 @@ fn missing(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     )?;
     let results = json!({"experiment": "missing", "splits": splits, "iterations": iterations,
         "seed": o.seed, "summary": table, "runs": rows});
+    write_file(&dir.join("results.json"), results.to_string().as_bytes())?;
+    say(
+        out,
+        format!("results: {}", dir.join("results.json").display()),
+    )
+}
+
+/// Several subjects (the paper's Fig. 5): running of subjects 09 (09_03-09_06)
+/// and 35 (35_21-35_23), one trial of each subject to train (2-D PCA fitted on
+/// both), the others to test with Gaussian noise of variance 100 in PCA
+/// space, P = 1, 2, 3 primitives; e_pca and e_orig for every method.
+fn multisubject(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
+    let (splits, iterations, ps) = if o.quick {
+        (1, 3, vec![1, 2])
+    } else {
+        (o.splits.max(1), 20, vec![1, 2, 3])
+    };
+    let mut subjects = Vec::new();
+    for (subject, names) in [
+        ("09", vec!["09_03", "09_04", "09_05", "09_06"]),
+        ("35", vec!["35_21", "35_22", "35_23"]),
+    ] {
+        let asf = crate::mocap::read_asf(&o.data.join(format!("{subject}.asf")))?;
+        let trials: Vec<(String, Vec<f64>)> = names
+            .iter()
+            .filter_map(|n| {
+                let path = o.data.join(format!("{n}.amc"));
+                path.exists().then(|| {
+                    crate::mocap::read_amc(&path, &asf)
+                        .map(|m| (n.to_string(), m.without_root_translation().values))
+                })
+            })
+            .collect::<Result<_>>()?;
+        if trials.len() < 2 {
+            return Err(Error::file(
+                &o.data,
+                format!("subject {subject}: {} running trials, need 2", trials.len()),
+            ));
+        }
+        subjects.push(trials);
+    }
+    let dir = o.out.join("multisubject");
+    std::fs::create_dir_all(&dir).map_err(|e| Error::file(&dir, format!("cannot create: {e}")))?;
+    let (m, dim, noise) = (59, 2, 100.0f64);
+    let mut rows = Vec::new();
+    for split in 0..splits {
+        let mut rng =
+            crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
+        // One training trial per subject, the rest to test.
+        let mut train_raw = Vec::new();
+        let mut train_sets = Vec::new();
+        let mut tests = Vec::new();
+        for trials in &subjects {
+            let pick = (rng.next_u64() % trials.len() as u64) as usize;
+            for (i, t) in trials.iter().enumerate() {
+                if i == pick {
+                    train_raw.extend_from_slice(&t.1);
+                    train_sets.push(&t.1);
+                } else {
+                    tests.push(t);
+                }
+            }
+        }
+        let pre = crate::pca::fit(&train_raw, m, dim);
+        let train_v: Vec<Vec<f64>> = train_sets.iter().map(|t| pre.project(t, dim)).collect();
+        for &p in &ps {
+            let dicts: Vec<Result<crate::Dictionary>> = std::thread::scope(|scope| {
+                let handles: Vec<_> = METHODS
+                    .iter()
+                    .map(|&method| {
+                        let train_v = &train_v;
+                        scope.spawn(move || {
+                            fit_method_p(
+                                method,
+                                train_v,
+                                dim,
+                                iterations,
+                                o.seed,
+                                crate::train::Init::Sines,
+                                p,
+                            )
+                        })
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| {
+                        h.join()
+                            .unwrap_or_else(|_| Err(Error::new("a training thread panicked")))
+                    })
+                    .collect()
+            });
+            for (method, dict) in METHODS.iter().zip(dicts) {
+                let dict = dict?;
+                for (name, raw) in &tests {
+                    let clean = pre.project(raw, dim);
+                    let mut noisy = clean.clone();
+                    for v in noisy.iter_mut() {
+                        *v += noise.sqrt() * rng.normal();
+                    }
+                    let yhat = reconstruct(&dict, &noisy, None, *method)?;
+                    rows.push(json!({
+                        "split": split, "primitives": p, "method": method.name(), "test": name,
+                        "e_pca": rms(&clean, &yhat), "e_orig": rms(raw, &pre.back_project(&yhat, dim)),
+                    }));
+                }
+            }
+        }
+        say(
+            out,
+            format!("multisubject: split {} of {splits} done", split + 1),
+        )?;
+    }
+    let mut table = Vec::new();
+    for &p in &ps {
+        for method in METHODS {
+            let sel: Vec<&serde_json::Value> = rows
+                .iter()
+                .filter(|r| r["primitives"] == p && r["method"] == method.name())
+                .collect();
+            let pca: Vec<f64> = sel.iter().filter_map(|r| r["e_pca"].as_f64()).collect();
+            let orig: Vec<f64> = sel.iter().filter_map(|r| r["e_orig"].as_f64()).collect();
+            let (pm, psd) = mean_std(&pca);
+            let (om, osd) = mean_std(&orig);
+            say(
+                out,
+                format!(
+                    "P={p} {:>14}: e_pca {pm:.3} ± {psd:.3}, e_orig {om:.3} ± {osd:.3}",
+                    method.name()
+                ),
+            )?;
+            table.push(
+                json!({"primitives": p, "method": method.name(), "e_pca_mean": pm, "e_pca_std": psd,
+                "e_orig_mean": om, "e_orig_std": osd, "n": sel.len()}),
+            );
+        }
+    }
+    let series: Vec<Series> = METHODS
+        .iter()
+        .map(|m| Series {
+            label: m.name().to_string(),
+            points: table
+                .iter()
+                .filter(|r| r["method"] == m.name())
+                .map(|r| {
+                    (
+                        r["primitives"].as_f64().unwrap_or(0.0),
+                        r["e_pca_mean"].as_f64().unwrap_or(0.0),
+                    )
+                })
+                .collect(),
+            stems: false,
+        })
+        .collect();
+    write_file(
+        &dir.join("multisubject.svg"),
+        plot(
+            "Two subjects running, noise variance 100: RMS error in PCA space",
+            "primitives P",
+            &series,
+        )
+        .as_bytes(),
+    )?;
+    let results = json!({"experiment": "multisubject", "splits": splits, "iterations": iterations,
+        "noise_variance": noise, "seed": o.seed, "summary": table, "runs": rows});
     write_file(&dir.join("results.json"), results.to_string().as_bytes())?;
     say(
         out,

@@ -36,6 +36,9 @@ cargo build -p stprim-core --target thumbv6m-none-eabi --release
 step "benchmarks compile"
 cargo bench --workspace --no-run
 
+step "the paper's experiments, quick (stprim reproduce --quick)"
+cargo run --release --quiet -p stprim -- reproduce --quick --out target/reproduce-quick
+
 if command -v flip-link >/dev/null; then
     if command -v qemu-system-arm >/dev/null; then
         step "firmware under QEMU (cargo xtask qemu) and its cost (cargo xtask bench, size)"

@@ -175,6 +175,9 @@ enum Command {
     /// Run one of the paper's experiments on real CMU data; writes JSON
     /// results and SVG figures.
     Experiment(experiment::ExperimentOptions),
+    /// Run every experiment (primitives, denoise, multisubject, missing,
+    /// sensitivity).
+    Reproduce(experiment::ReproduceOptions),
     /// Write the device blob of a dictionary.
     Export {
         /// Dictionary (JSON).
@@ -270,6 +273,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
         ),
         Command::Replay(o) => serial::cmd_replay(&o, out, err),
         Command::Experiment(o) => experiment::cmd_experiment(&o, out),
+        Command::Reproduce(o) => experiment::cmd_reproduce(&o, out),
         Command::Listen(o) => serial::cmd_listen(&o, out, err),
         Command::Stream {
             dict,

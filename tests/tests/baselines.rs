@@ -142,9 +142,9 @@ fn the_primitives_experiment_writes_results_and_figures() {
             "{m}"
         );
     }
-    let (code, _, err) = run_cli(&["experiment", "missing", "--out", dir.to_str().unwrap()]);
+    let (code, _, err) = run_cli(&["experiment", "nope", "--out", dir.to_str().unwrap()]);
     assert_eq!(code, 1);
-    assert!(err.contains("not implemented yet"), "{err}");
+    assert!(err.contains("expected primitives, denoise"), "{err}");
 }
 
 #[test]

@@ -14,8 +14,9 @@ use std::path::PathBuf;
 /// Options of `stprim experiment`.
 #[derive(Debug, clap::Args)]
 pub(super) struct ExperimentOptions {
-    /// primitives (Figs. 1-2), denoise (Figs. 3-4), multisubject (Fig. 5)
-    /// or missing (Fig. 6); sensitivity is not implemented yet.
+    /// primitives (Figs. 1-2), denoise (Figs. 3-4), multisubject (Fig. 5),
+    /// missing (Fig. 6) or sensitivity (Fig. 7: η and P; the soft diagonal
+    /// α is not implemented yet).
     pub name: String,
     /// Directory of the CMU trials (`35.asf`, `35_01.amc`, …).
     #[arg(long, value_name = "DIR", default_value = "data/cmu")]
@@ -34,6 +35,26 @@ pub(super) struct ExperimentOptions {
     pub quick: bool,
 }
 
+/// Options of `stprim reproduce`.
+#[derive(Debug, clap::Args)]
+pub(super) struct ReproduceOptions {
+    /// Directory of the CMU trials (`35.asf`, `35_01.amc`, …).
+    #[arg(long, value_name = "DIR", default_value = "data/cmu")]
+    pub data: PathBuf,
+    /// Where to write results and figures.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Seed of the initializations and splits.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Random splits of the trials into training and test.
+    #[arg(long, default_value_t = 10)]
+    pub splits: usize,
+    /// Fewer iterations, splits and settings (for CI).
+    #[arg(long)]
+    pub quick: bool,
+}
+
 const METHODS: [Method; 4] = [Method::Ours, Method::Mp, Method::MpRefractory, Method::Sc];
 
 pub(super) fn cmd_experiment(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
@@ -42,10 +63,7 @@ pub(super) fn cmd_experiment(o: &ExperimentOptions, out: &mut dyn Write) -> Resu
         "denoise" => denoise(o, out),
         "missing" => missing(o, out),
         "multisubject" => multisubject(o, out),
-        "sensitivity" => Err(Error::new(format!(
-            "experiment {:?} is not implemented yet (issue 4); `primitives` is",
-            o.name
-        ))),
+        "sensitivity" => sensitivity(o, out),
         other => Err(Error::new(format!(
             "experiment {other:?}: expected primitives, denoise, multisubject, missing or sensitivity"
         ))),
@@ -905,5 +923,207 @@ fn multisubject(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     say(
         out,
         format!("results: {}", dir.join("results.json").display()),
+    )
+}
+
+/// Sensitivity (the paper's Fig. 7), for ours: the group-norm weight η over a
+/// log range (P = 2) and the number of primitives P from 1 to 4 (η = 0.05),
+/// walking of subject 35, two trials to train, denoising of the others at
+/// noise variance 100 in 2-D PCA. (The paper's third panel, the soft
+/// diagonal constraint |H_{p,q,t} − H_{p,q+1,t+1}| ≤ α, needs the relaxed
+/// tensor model, which stprim does not have yet: results say so.)
+fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
+    let (splits, iterations, etas, ps, max_test) = if o.quick {
+        (1, 3, vec![0.01, 0.1], vec![1, 2], 1)
+    } else {
+        (
+            o.splits.max(1),
+            20,
+            vec![0.001, 0.005, 0.01, 0.05, 0.1, 0.5, 1.0],
+            vec![1, 2, 3, 4],
+            usize::MAX,
+        )
+    };
+    let asf = crate::mocap::read_asf(&o.data.join("35.asf"))?;
+    let trials: Vec<(String, Vec<f64>)> = (2..=11)
+        .map(|k| format!("35_{k:02}"))
+        .filter_map(|n| {
+            let path = o.data.join(format!("{n}.amc"));
+            path.exists().then(|| {
+                crate::mocap::read_amc(&path, &asf)
+                    .map(|m| (n.clone(), m.without_root_translation().values))
+            })
+        })
+        .collect::<Result<_>>()?;
+    if trials.len() < 3 {
+        return Err(Error::file(
+            &o.data,
+            format!(
+                "{} walking trials of subject 35 (35_02-35_11), need 3",
+                trials.len()
+            ),
+        ));
+    }
+    let dir = o.out.join("sensitivity");
+    std::fs::create_dir_all(&dir).map_err(|e| Error::file(&dir, format!("cannot create: {e}")))?;
+    let (m, dim, noise) = (59, 2, 100.0f64);
+    // (parameter, value, η, P)
+    let mut settings: Vec<(&str, f64, f64, usize)> =
+        etas.iter().map(|&e| ("eta", e, e, 2)).collect();
+    settings.extend(ps.iter().map(|&p| ("primitives", p as f64, 0.05, p)));
+    let mut rows = Vec::new();
+    for split in 0..splits {
+        let mut rng =
+            crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
+        let mut order: Vec<usize> = (0..trials.len()).collect();
+        for i in (1..order.len()).rev() {
+            order.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
+        }
+        let (train_idx, test_idx) = order.split_at(2);
+        let train_raw: Vec<f64> = train_idx
+            .iter()
+            .flat_map(|&i| trials[i].1.iter().copied())
+            .collect();
+        let pre = crate::pca::fit(&train_raw, m, dim);
+        let train_v: Vec<Vec<f64>> = train_idx
+            .iter()
+            .map(|&i| pre.project(&trials[i].1, dim))
+            .collect();
+        let dicts: Vec<Result<crate::Dictionary>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = settings
+                .iter()
+                .map(|&(_, _, eta, p)| {
+                    let train_v = &train_v;
+                    scope.spawn(move || {
+                        let options = TrainOptions {
+                            lengths: parse_lengths("auto", p, &train_v[0], dim)?,
+                            max_iterations: iterations,
+                            seed: o.seed,
+                            eta,
+                            ..Default::default()
+                        };
+                        Ok(train(train_v, dim, &options, |_, _, _| {})?.0)
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|_| Err(Error::new("a training thread panicked")))
+                })
+                .collect()
+        });
+        for (&(parameter, value, _, _), dict) in settings.iter().zip(dicts) {
+            let dict = dict?;
+            for &ti in test_idx.iter().take(max_test) {
+                let clean = pre.project(&trials[ti].1, dim);
+                let mut noisy = clean.clone();
+                for v in noisy.iter_mut() {
+                    *v += noise.sqrt() * rng.normal();
+                }
+                let yhat = reconstruct(&dict, &noisy, None, Method::Ours)?;
+                rows.push(json!({
+                    "split": split, "parameter": parameter, "value": value, "test": trials[ti].0,
+                    "kept": dict.lengths.len(),
+                    "e_pca": rms(&clean, &yhat), "e_orig": rms(&trials[ti].1, &pre.back_project(&yhat, dim)),
+                }));
+            }
+        }
+        say(
+            out,
+            format!("sensitivity: split {} of {splits} done", split + 1),
+        )?;
+    }
+    let mut table = Vec::new();
+    for &(parameter, value, _, _) in &settings {
+        let sel: Vec<&serde_json::Value> = rows
+            .iter()
+            .filter(|r| r["parameter"] == parameter && r["value"] == value)
+            .collect();
+        let pca: Vec<f64> = sel.iter().filter_map(|r| r["e_pca"].as_f64()).collect();
+        let (pm, psd) = mean_std(&pca);
+        say(
+            out,
+            format!("{parameter} = {value}: e_pca {pm:.3} ± {psd:.3}"),
+        )?;
+        table.push(json!({"parameter": parameter, "value": value, "e_pca_mean": pm, "e_pca_std": psd, "n": sel.len()}));
+    }
+    for (parameter, xlabel, log) in [
+        ("eta", "log10 η", true),
+        ("primitives", "primitives P", false),
+    ] {
+        let points = table
+            .iter()
+            .filter(|r| r["parameter"] == parameter)
+            .map(|r| {
+                let v = r["value"].as_f64().unwrap_or(1.0);
+                (
+                    if log { v.log10() } else { v },
+                    r["e_pca_mean"].as_f64().unwrap_or(0.0),
+                )
+            })
+            .collect();
+        write_file(
+            &dir.join(format!("{parameter}.svg")),
+            plot(
+                &format!(
+                    "Sensitivity to {parameter}: denoising error (PCA space, noise variance 100)"
+                ),
+                xlabel,
+                &[Series {
+                    label: "ours".into(),
+                    points,
+                    stems: false,
+                }],
+            )
+            .as_bytes(),
+        )?;
+    }
+    let results = json!({"experiment": "sensitivity", "splits": splits, "iterations": iterations,
+        "noise_variance": noise, "seed": o.seed, "summary": table, "runs": rows,
+        "alpha": "not implemented: needs the relaxed diagonal (tensor) model"});
+    write_file(&dir.join("results.json"), results.to_string().as_bytes())?;
+    say(
+        out,
+        format!("results: {}", dir.join("results.json").display()),
+    )
+}
+
+/// `stprim reproduce`: every experiment, in turn.
+pub(super) fn cmd_reproduce(o: &ReproduceOptions, out: &mut dyn Write) -> Result<()> {
+    let start = std::time::Instant::now();
+    for name in [
+        "primitives",
+        "denoise",
+        "multisubject",
+        "missing",
+        "sensitivity",
+    ] {
+        let step = std::time::Instant::now();
+        let one = ExperimentOptions {
+            name: name.to_string(),
+            data: o.data.clone(),
+            out: o.out.clone(),
+            seed: o.seed,
+            splits: o.splits,
+            quick: o.quick,
+        };
+        cmd_experiment(&one, out)?;
+        say(
+            out,
+            format!(
+                "reproduce: {name} took {:.1} s",
+                step.elapsed().as_secs_f64()
+            ),
+        )?;
+    }
+    say(
+        out,
+        format!(
+            "reproduce: all experiments in {:.1} s; results under {}",
+            start.elapsed().as_secs_f64(),
+            o.out.display()
+        ),
     )
 }

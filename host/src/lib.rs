@@ -1,6 +1,9 @@
-//! `stprim`, the host side: dictionary formats, CSV input and output, batch
-//! encoding with the exact solver of `stprim-core`, streaming through its
-//! streaming encoder, the serial tools that talk to a device, synthetic ground truth, and the `stprim` command line.
+//! `stprim`, the host side: dictionary formats; CSV, AMC and BVH input;
+//! batch encoding with the exact solver of `stprim-core` and streaming
+//! through its streaming encoder; PCA and training (ours and the paper's
+//! baselines, [`baselines`], [`mp`], [`sc`]); the serial tools that talk to
+//! a device ([`serial`]); synthetic ground truth; and the `stprim` command
+//! line with the paper's experiments.
 
 pub mod baselines;
 pub mod bvh;

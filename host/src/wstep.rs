@@ -15,6 +15,10 @@
 //! the objective never increases from one iteration to the next. The stopping
 //! test is the norm of the proximal-gradient step (zero exactly at the
 //! optimum).
+//!
+//! The paper's unsquared form ([`Loss::Paper`]) is [`solve_paper`]: a
+//! sequence of such squared problems that majorize it, stopped by a duality
+//! gap.
 
 use stprim_core::model::{masked_half_sq_error, Primitives};
 

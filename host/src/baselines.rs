@@ -254,13 +254,14 @@ pub fn train_baseline(
                 a.iter_mut().for_each(|v| *v *= c / n);
             }
             let all: Vec<f64> = scaled.iter().flatten().copied().collect();
+            let mut multipliers = vec![0.0; k];
             for iteration in 0..options.max_iterations {
                 let coder = crate::sc::SparseCoder::new(&atoms, d);
                 let codes: Vec<f64> = all
                     .chunks_exact(d)
                     .flat_map(|y| coder.code(y, SC_BETA))
                     .collect();
-                atoms = crate::sc::dictionary_dual(&all, d, &codes, k, c)?;
+                atoms = crate::sc::dictionary_dual_from(&all, d, &codes, k, c, &mut multipliers)?;
                 let mut f = SC_BETA * codes.iter().map(|v| v.abs()).sum::<f64>();
                 for (y, x) in all.chunks_exact(d).zip(codes.chunks_exact(k)) {
                     for ch in 0..d {

@@ -170,7 +170,22 @@ pub fn dictionary_dual(
     k: usize,
     c: f64,
 ) -> Result<Vec<f64>> {
+    dictionary_dual_from(frames, d, codes, k, c, &mut vec![0.0; k])
+}
+
+/// [`dictionary_dual`] started from the multipliers `lambda` (those of the
+/// previous training iteration, say: the dual changes little from one to
+/// the next), which it leaves at the optimum.
+pub fn dictionary_dual_from(
+    frames: &[f64],
+    d: usize,
+    codes: &[f64],
+    k: usize,
+    c: f64,
+    lambda_io: &mut Vec<f64>,
+) -> Result<Vec<f64>> {
     let l = frames.len() / d.max(1);
+    lambda_io.resize(k, 0.0);
     if codes.len() != l * k {
         return Err(Error::new("dictionary_dual: codes and frames disagree"));
     }
@@ -198,14 +213,23 @@ pub fn dictionary_dual(
         // −½ tr(B XYᵀ) − ½ c² Σλ (+ ½||Y||², a constant, left out)
         Some(-0.5 * (b.component_mul(&yxt)).sum() - 0.5 * c2 * lambda.sum())
     };
-    let mut lambda = DVector::<f64>::zeros(k);
     // Without constraints the least-squares atoms may already fit.
-    if let Some(b) = atoms_for(&lambda) {
+    let zero = DVector::<f64>::zeros(k);
+    if let Some(b) = atoms_for(&zero) {
         if (0..k).all(|j| b.column(j).norm() <= c * (1.0 + 1e-12)) {
+            lambda_io.iter_mut().for_each(|v| *v = 0.0);
             return Ok(b.as_slice().to_vec());
         }
     }
+    let mut lambda = DVector::from_iterator(k, lambda_io.iter().map(|v| v.max(0.0)));
     let mut value = dual(&lambda).ok_or_else(|| Error::new("dictionary_dual: singular"))?;
+    if let Some(v0) = dual(&zero) {
+        // A stale start worse than zero is dropped.
+        if v0 > value {
+            lambda = zero.clone();
+            value = v0;
+        }
+    }
     for _ in 0..200 {
         let mut m = xxt.clone();
         for j in 0..k {
@@ -250,6 +274,7 @@ pub fn dictionary_dual(
             break;
         }
     }
+    lambda_io.copy_from_slice(lambda.as_slice());
     let mut b = atoms_for(&lambda).ok_or_else(|| Error::new("dictionary_dual: singular"))?;
     // The dual's atoms meet the bound up to its accuracy: scale the few that
     // exceed it back onto it, so the result is feasible.

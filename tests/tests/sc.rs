@@ -211,5 +211,14 @@ fn the_lagrange_dual_dictionary_matches_clarabel() {
             rel.abs() <= 1e-7,
             "case {case} (c {c}): {ours} vs {orc} ({rel:.2e})"
         );
+        // Started from stale multipliers, the same optimum.
+        let mut stale: Vec<f64> = (0..k).map(|_| rng.random::<f64>() * 10.0).collect();
+        let warm = stprim::sc::dictionary_dual_from(&frames, d, &codes, k, c, &mut stale).unwrap();
+        for (a, b) in warm.iter().zip(&atoms) {
+            assert!(
+                (a - b).abs() <= 1e-6 * (1.0 + b.abs()),
+                "case {case}: warm {a} vs cold {b}"
+            );
+        }
     }
 }

@@ -165,3 +165,65 @@ fn the_firmware_survives_a_line_corrupting_one_byte_in_a_hundred() {
     assert_eq!(again, expect);
     assert!(q.child.try_wait().unwrap().is_none(), "QEMU exited");
 }
+
+/// A dictionary uploaded over the protocol replaces the built-in one in the
+/// firmware, and the events are then that dictionary's, as the host streams
+/// them.
+#[test]
+fn the_firmware_takes_a_dictionary_over_the_line() {
+    let Some(mut q) = boot() else { return };
+    let dir = stprim_tests::temp_dir("qemu-upload");
+    let seed = stprim_tests::seed_base(21).to_string();
+    let (code, _, err) = run_cli(&[
+        "synth",
+        "--out-dir",
+        dir.to_str().unwrap(),
+        "--channels",
+        "8",
+        "--lengths",
+        "64,40,25",
+        "--frames",
+        "500",
+        "--seed",
+        &seed,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let dict = dir.join("dict.json");
+    let frames = dir.join("frames.csv");
+    let (code, out, err) = run_cli(&[
+        "replay",
+        "--port",
+        &q.pty,
+        "--input",
+        frames.to_str().unwrap(),
+        "--dict",
+        dict.to_str().unwrap(),
+        "--upload",
+        "--threshold",
+        "0",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.contains("uploaded"), "{err}");
+    assert!(
+        err.contains("3 primitives"),
+        "the device reports the new dictionary: {err}"
+    );
+    let (code, expect, err2) = run_cli(&[
+        "stream",
+        "--dict",
+        dict.to_str().unwrap(),
+        "--input",
+        frames.to_str().unwrap(),
+        "--window",
+        "128",
+        "--threshold",
+        "0",
+        "--no-batch",
+    ]);
+    assert_eq!(code, 0, "{err2}");
+    let got = event_lines(&out);
+    assert!(got.len() > 20, "{}", got.len());
+    assert_eq!(got, event_lines(&expect));
+    assert!(q.child.try_wait().unwrap().is_none(), "QEMU exited");
+}

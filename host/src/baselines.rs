@@ -11,7 +11,7 @@ use crate::csv::Activation;
 use crate::dictionary::Dictionary;
 use crate::error::{Error, Result};
 use crate::train::{TrainOptions, TrainReport};
-use crate::wstep::{self, GroupNorm, Sequence, WProblem};
+use crate::wstep::{GroupNorm, Sequence, WProblem};
 use serde_json::json;
 
 /// How a dictionary is trained and how it encodes.
@@ -199,6 +199,13 @@ pub fn train_baseline(
                         )
                     })
                     .collect();
+                // W by least squares (normal equations).
+                let pairs: Vec<(&[f64], &[f64])> = scaled
+                    .iter()
+                    .zip(&acts)
+                    .map(|(f, a)| (f.as_slice(), a.as_slice()))
+                    .collect();
+                crate::mp::least_squares_w(&lengths, d, &pairs, &mut w);
                 let seqs: Vec<Sequence> = scaled
                     .iter()
                     .zip(&acts)
@@ -208,8 +215,6 @@ pub fn train_baseline(
                         activations: a,
                     })
                     .collect();
-                // W by least squares: the W-step with no smoothness and no
-                // group norm.
                 let problem = WProblem {
                     channels: d,
                     lengths: &lengths,
@@ -219,7 +224,6 @@ pub fn train_baseline(
                     eta: 0.0,
                     norm: GroupNorm::L211,
                 };
-                wstep::solve(&problem, &mut w, 1e-8, 5000);
                 let f = problem.smooth(&w);
                 history.push(f);
                 let used = acts.iter().flatten().filter(|&&a| a != 0.0).count();

@@ -120,3 +120,81 @@ pub fn pursuit(
     }
     acts
 }
+
+/// MP's W-step: `W = argmin Σ_seq ½||Y − Ŷ(W)||²` for fixed activations,
+/// by the normal equations, one right-hand side per channel (the same
+/// matrix `Σ AᵀA` of size `Σ_p Q_p` for all). Entries no activation reaches
+/// keep their value in `w` (a tiny pull towards it makes the system
+/// definite and leaves the least-squares fit otherwise unchanged).
+pub fn least_squares_w(lengths: &[usize], d: usize, sequences: &[(&[f64], &[f64])], w: &mut [f64]) {
+    let stride = lengths.iter().copied().max().unwrap_or(0) * d;
+    let offsets: Vec<usize> = lengths
+        .iter()
+        .scan(0, |acc, &q| {
+            let o = *acc;
+            *acc += q;
+            Some(o)
+        })
+        .collect();
+    let n: usize = lengths.iter().sum();
+    let mut g = nalgebra::DMatrix::<f64>::zeros(n, n);
+    let mut b = nalgebra::DMatrix::<f64>::zeros(n, d);
+    for &(frames, acts) in sequences {
+        let l = frames.len() / d.max(1);
+        // Nonzero activations: (primitive, onset, strength).
+        let mut nonzero = Vec::new();
+        let mut k = 0;
+        for (p, &q) in lengths.iter().enumerate() {
+            for j in 0..l + q - 1 {
+                let a = acts[k + j];
+                if a != 0.0 {
+                    nonzero.push((p, j as isize - (q as isize - 1), a));
+                }
+            }
+            k += l + q - 1;
+        }
+        for &(p, s, a) in &nonzero {
+            for q in 0..lengths[p] {
+                let t = s + q as isize;
+                if t < 0 || t as usize >= l {
+                    continue;
+                }
+                let row = offsets[p] + q;
+                for c in 0..d {
+                    b[(row, c)] += a * frames[t as usize * d + c];
+                }
+            }
+            for &(pp, ss, aa) in &nonzero {
+                for q in 0..lengths[p] {
+                    let t = s + q as isize;
+                    let qq = t - ss;
+                    if t < 0 || t as usize >= l || qq < 0 || qq as usize >= lengths[pp] {
+                        continue;
+                    }
+                    g[(offsets[p] + q, offsets[pp] + qq as usize)] += a * aa;
+                }
+            }
+        }
+    }
+    let scale = (0..n).map(|i| g[(i, i)]).fold(0.0f64, f64::max).max(1e-300);
+    let eps = 1e-10 * scale;
+    for (p, &q_len) in lengths.iter().enumerate() {
+        for q in 0..q_len {
+            let i = offsets[p] + q;
+            g[(i, i)] += eps;
+            for c in 0..d {
+                b[(i, c)] += eps * w[p * stride + q * d + c];
+            }
+        }
+    }
+    if let Some(ch) = g.cholesky() {
+        let x = ch.solve(&b);
+        for (p, &q_len) in lengths.iter().enumerate() {
+            for q in 0..q_len {
+                for c in 0..d {
+                    w[p * stride + q * d + c] = x[(offsets[p] + q, c)];
+                }
+            }
+        }
+    }
+}

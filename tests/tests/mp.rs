@@ -119,3 +119,72 @@ fn pursuit_matches_a_naive_reference() {
         }
     }
 }
+
+/// MP's least-squares W-step (normal equations) reaches the objective of the
+/// W-step solver with no smoothness and no group norm, an independent
+/// method (proximal gradient), and its gradient vanishes.
+#[test]
+fn the_least_squares_w_step_is_optimal() {
+    use stprim::wstep::{solve, GroupNorm, Sequence, WProblem};
+    let base = stprim_tests::seed_base(1200);
+    for case in 0..8u64 {
+        let mut rng = ChaCha8Rng::seed_from_u64(base + case);
+        let d = 1 + (case % 3) as usize;
+        let lengths = vec![4 + (case % 3) as usize, 6];
+        let stride = 6 * d;
+        let l = 40;
+        let seqs_data: Vec<(Vec<f64>, Vec<f64>)> = (0..2)
+            .map(|_| {
+                let n: usize = lengths.iter().map(|q| l + q - 1).sum();
+                let acts = (0..n)
+                    .map(|_| {
+                        if rng.random::<f64>() < 0.2 {
+                            rng.random::<f64>()
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
+                let frames = (0..l * d)
+                    .map(|_| rng.random::<f64>() * 2.0 - 1.0)
+                    .collect();
+                (frames, acts)
+            })
+            .collect();
+        let pairs: Vec<(&[f64], &[f64])> = seqs_data
+            .iter()
+            .map(|(f, a)| (f.as_slice(), a.as_slice()))
+            .collect();
+        let mut w = vec![0.1; 2 * stride];
+        stprim::mp::least_squares_w(&lengths, d, &pairs, &mut w);
+        let seqs: Vec<Sequence> = seqs_data
+            .iter()
+            .map(|(f, a)| Sequence {
+                frames: f,
+                mask: None,
+                activations: a,
+            })
+            .collect();
+        let problem = WProblem {
+            channels: d,
+            lengths: &lengths,
+            sequences: &seqs,
+            lambda: 0.0,
+            lambda_per_primitive: None,
+            eta: 0.0,
+            norm: GroupNorm::L211,
+        };
+        let ours = problem.smooth(&w);
+        let mut v = vec![0.1; 2 * stride];
+        let report = solve(&problem, &mut v, 1e-10, 200_000);
+        assert!(
+            ours <= report.objective * (1.0 + 1e-8) + 1e-12,
+            "case {case}: {ours} vs {}",
+            report.objective
+        );
+        let mut g = vec![0.0; w.len()];
+        problem.gradient(&w, &mut g);
+        let gn = g.iter().map(|x| x * x).sum::<f64>().sqrt();
+        assert!(gn <= 1e-6 * (1.0 + ours), "case {case}: gradient {gn}");
+    }
+}

@@ -285,6 +285,34 @@ fn primitives(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     )
 }
 
+/// The trials among `names` present in `data` (59 channels, root
+/// translation dropped), read with `asf`.
+fn load_trials(
+    data: &std::path::Path,
+    asf: &crate::mocap::Skeleton,
+    names: &[String],
+) -> Result<Vec<(String, Vec<f64>)>> {
+    names
+        .iter()
+        .filter_map(|n| {
+            let path = data.join(format!("{n}.amc"));
+            path.exists().then(|| {
+                crate::mocap::read_amc(&path, asf)
+                    .map(|m| (n.clone(), m.without_root_translation().values))
+            })
+        })
+        .collect()
+}
+
+/// `0..n` in a random order (Fisher–Yates with `rng`).
+fn shuffled(n: usize, rng: &mut crate::synth::SplitMix) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
+    for i in (1..order.len()).rev() {
+        order.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
+    }
+    order
+}
+
 /// Trains `method` on `train` (PCA frames, `d` channels): P = 2 of a cycle
 /// and 1.5 cycles.
 fn fit_method(
@@ -383,16 +411,7 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     std::fs::create_dir_all(&dir).map_err(|e| Error::file(&dir, format!("cannot create: {e}")))?;
     let mut rows = Vec::new();
     for (activity, names) in [("walk", walk), ("run", run)] {
-        let trials: Vec<(String, Vec<f64>)> = names
-            .iter()
-            .filter_map(|n| {
-                let path = o.data.join(format!("{n}.amc"));
-                path.exists().then(|| {
-                    crate::mocap::read_amc(&path, &asf)
-                        .map(|m| (n.clone(), m.without_root_translation().values))
-                })
-            })
-            .collect::<Result<_>>()?;
+        let trials = load_trials(&o.data, &asf, &names)?;
         if trials.len() < 3 {
             say(
                 out,
@@ -409,10 +428,7 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             // Two training trials, drawn with the split's seed.
             let mut rng =
                 crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
-            let mut order: Vec<usize> = (0..trials.len()).collect();
-            for i in (1..order.len()).rev() {
-                order.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
-            }
+            let order = shuffled(trials.len(), &mut rng);
             let (train_idx, test_idx) = order.split_at(2);
             let test_idx: Vec<usize> = test_idx.iter().copied().take(max_test).collect();
             for &dim in &dims {
@@ -597,16 +613,7 @@ fn missing(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         (o.splits.max(1), 20, usize::MAX)
     };
     let asf = crate::mocap::read_asf(&o.data.join("35.asf"))?;
-    let trials: Vec<(String, Vec<f64>)> = names
-        .iter()
-        .filter_map(|n| {
-            let path = o.data.join(format!("{n}.amc"));
-            path.exists().then(|| {
-                crate::mocap::read_amc(&path, &asf)
-                    .map(|m| (n.clone(), m.without_root_translation().values))
-            })
-        })
-        .collect::<Result<_>>()?;
+    let trials = load_trials(&o.data, &asf, &names)?;
     if trials.len() < 3 {
         return Err(Error::file(
             &o.data,
@@ -636,10 +643,7 @@ fn missing(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     for split in 0..splits {
         let mut rng =
             crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
-        let mut order: Vec<usize> = (0..trials.len()).collect();
-        for i in (1..order.len()).rev() {
-            order.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
-        }
+        let order = shuffled(trials.len(), &mut rng);
         let (train_idx, test_idx) = order.split_at(2);
         let train_raw: Vec<f64> = train_idx
             .iter()
@@ -777,16 +781,8 @@ fn multisubject(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         ("35", vec!["35_21", "35_22", "35_23"]),
     ] {
         let asf = crate::mocap::read_asf(&o.data.join(format!("{subject}.asf")))?;
-        let trials: Vec<(String, Vec<f64>)> = names
-            .iter()
-            .filter_map(|n| {
-                let path = o.data.join(format!("{n}.amc"));
-                path.exists().then(|| {
-                    crate::mocap::read_amc(&path, &asf)
-                        .map(|m| (n.to_string(), m.without_root_translation().values))
-                })
-            })
-            .collect::<Result<_>>()?;
+        let names: Vec<String> = names.iter().map(|n| n.to_string()).collect();
+        let trials = load_trials(&o.data, &asf, &names)?;
         if trials.len() < 2 {
             return Err(Error::file(
                 &o.data,
@@ -945,16 +941,8 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         )
     };
     let asf = crate::mocap::read_asf(&o.data.join("35.asf"))?;
-    let trials: Vec<(String, Vec<f64>)> = (2..=11)
-        .map(|k| format!("35_{k:02}"))
-        .filter_map(|n| {
-            let path = o.data.join(format!("{n}.amc"));
-            path.exists().then(|| {
-                crate::mocap::read_amc(&path, &asf)
-                    .map(|m| (n.clone(), m.without_root_translation().values))
-            })
-        })
-        .collect::<Result<_>>()?;
+    let names: Vec<String> = (2..=11).map(|k| format!("35_{k:02}")).collect();
+    let trials = load_trials(&o.data, &asf, &names)?;
     if trials.len() < 3 {
         return Err(Error::file(
             &o.data,
@@ -975,10 +963,7 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     for split in 0..splits {
         let mut rng =
             crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
-        let mut order: Vec<usize> = (0..trials.len()).collect();
-        for i in (1..order.len()).rev() {
-            order.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
-        }
+        let order = shuffled(trials.len(), &mut rng);
         let (train_idx, test_idx) = order.split_at(2);
         let train_raw: Vec<f64> = train_idx
             .iter()

@@ -436,3 +436,30 @@ impl Instance {
         a
     }
 }
+
+/// A compressed-sparse-column matrix for Clarabel from `(row, column,
+/// value)` triplets (duplicates summed).
+pub fn csc(m: usize, n: usize, trip: &[(usize, usize, f64)]) -> clarabel::algebra::CscMatrix<f64> {
+    let mut cols: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
+    for &(r, c, v) in trip {
+        cols[c].push((r, v));
+    }
+    let mut colptr = vec![0];
+    let (mut rowval, mut nzval) = (Vec::new(), Vec::new());
+    for col in cols.iter_mut() {
+        col.sort_by_key(|e| e.0);
+        let mut merged: Vec<(usize, f64)> = Vec::new();
+        for &(r, v) in col.iter() {
+            match merged.last_mut() {
+                Some(last) if last.0 == r => last.1 += v,
+                _ => merged.push((r, v)),
+            }
+        }
+        for (r, v) in merged {
+            rowval.push(r);
+            nzval.push(v);
+        }
+        colptr.push(rowval.len());
+    }
+    clarabel::algebra::CscMatrix::new(m, n, colptr, rowval, nzval)
+}

@@ -3,7 +3,6 @@
 //! search) as a QP in split variables, and the dictionary under the column
 //! norm bound (the Lagrange dual) as a second-order cone program.
 
-use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SecondOrderConeT,
     SupportedConeT, ZeroConeT,
@@ -11,31 +10,7 @@ use clarabel::solver::{
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use stprim::sc::{dictionary_dual, feature_sign};
-
-fn csc(m: usize, n: usize, trip: &[(usize, usize, f64)]) -> CscMatrix<f64> {
-    let mut cols: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
-    for &(r, c, v) in trip {
-        cols[c].push((r, v));
-    }
-    let mut colptr = vec![0];
-    let (mut rowval, mut nzval) = (Vec::new(), Vec::new());
-    for col in cols.iter_mut() {
-        col.sort_by_key(|e| e.0);
-        let mut merged: Vec<(usize, f64)> = Vec::new();
-        for &(r, v) in col.iter() {
-            match merged.last_mut() {
-                Some(last) if last.0 == r => last.1 += v,
-                _ => merged.push((r, v)),
-            }
-        }
-        for (r, v) in merged {
-            rowval.push(r);
-            nzval.push(v);
-        }
-        colptr.push(rowval.len());
-    }
-    CscMatrix::new(m, n, colptr, rowval, nzval)
-}
+use stprim_tests::csc;
 
 fn settings() -> clarabel::solver::DefaultSettings<f64> {
     DefaultSettingsBuilder::default()

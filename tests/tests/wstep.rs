@@ -2,13 +2,13 @@
 //! as a second-order cone program, written independently: explicit forward
 //! map, explicit second differences, one cone per group.
 
-use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, SecondOrderConeT, SupportedConeT, ZeroConeT,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use stprim::wstep::{solve, GroupNorm, Sequence, WProblem};
+use stprim_tests::csc;
 
 struct Data {
     d: usize,
@@ -187,32 +187,6 @@ fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm, paper: bool) -> f
     let mut solver = DefaultSolver::new(&pm, &q, &a, &b, &cones, settings).unwrap();
     solver.solve();
     solver.solution.obj_val
-}
-
-fn csc(m: usize, n: usize, trip: &[(usize, usize, f64)]) -> CscMatrix<f64> {
-    let mut cols: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
-    for &(r, c, v) in trip {
-        cols[c].push((r, v));
-    }
-    let mut colptr = vec![0];
-    let (mut rowval, mut nzval) = (Vec::new(), Vec::new());
-    for col in cols.iter_mut() {
-        col.sort_by_key(|e| e.0);
-        // Merge duplicates.
-        let mut merged: Vec<(usize, f64)> = Vec::new();
-        for &(r, v) in col.iter() {
-            match merged.last_mut() {
-                Some(last) if last.0 == r => last.1 += v,
-                _ => merged.push((r, v)),
-            }
-        }
-        for (r, v) in merged {
-            rowval.push(r);
-            nzval.push(v);
-        }
-        colptr.push(rowval.len());
-    }
-    CscMatrix::new(m, n, colptr, rowval, nzval)
 }
 
 #[test]

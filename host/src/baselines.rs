@@ -163,18 +163,10 @@ pub fn train_baseline(
 ) -> Result<(Dictionary, TrainReport)> {
     let start = std::time::Instant::now();
     let d = channels;
-    let count: usize = sequences.iter().map(Vec::len).sum();
-    let scale =
-        (sequences.iter().flatten().map(|v| v * v).sum::<f64>() / count.max(1) as f64).sqrt();
-    if !(scale > 0.0 && scale.is_finite()) || options.lengths.is_empty() {
-        return Err(Error::new(
-            "training data is all zero or not finite, or no lengths",
-        ));
+    if options.lengths.is_empty() {
+        return Err(Error::new("training needs at least one primitive length"));
     }
-    let scaled: Vec<Vec<f64>> = sequences
-        .iter()
-        .map(|s| s.iter().map(|v| v / scale).collect())
-        .collect();
+    let (scale, scaled) = crate::train::unit_rms(sequences)?;
     let mut history = Vec::new();
     let (frames, params) = match method {
         Method::Ours => return Err(Error::new("train_baseline: ours is `train::train`")),

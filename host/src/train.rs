@@ -124,6 +124,22 @@ pub fn principal_period(x: &[f64], lo: usize, hi: usize) -> usize {
         .unwrap_or(lo)
 }
 
+/// The sequences scaled to unit RMS (over all of them), and the scale, so
+/// that λ, η and thresholds mean the same for any data.
+pub(crate) fn unit_rms(sequences: &[Vec<f64>]) -> Result<(f64, Vec<Vec<f64>>)> {
+    let count: usize = sequences.iter().map(Vec::len).sum();
+    let scale =
+        (sequences.iter().flatten().map(|v| v * v).sum::<f64>() / count.max(1) as f64).sqrt();
+    if !(scale > 0.0 && scale.is_finite()) {
+        return Err(Error::new("training data is all zero or not finite"));
+    }
+    let scaled = sequences
+        .iter()
+        .map(|s| s.iter().map(|v| v / scale).collect())
+        .collect();
+    Ok((scale, scaled))
+}
+
 /// Relative duality gap the W-step of the paper's loss is solved to.
 pub const PAPER_GAP: f64 = 1e-4;
 
@@ -146,16 +162,7 @@ pub fn train(
             "training needs at least one sequence and primitive lengths ≥ 1",
         ));
     }
-    let count: usize = sequences.iter().map(Vec::len).sum();
-    let scale =
-        (sequences.iter().flatten().map(|v| v * v).sum::<f64>() / count.max(1) as f64).sqrt();
-    if !(scale > 0.0 && scale.is_finite()) {
-        return Err(Error::new("training data is all zero or not finite"));
-    }
-    let scaled: Vec<Vec<f64>> = sequences
-        .iter()
-        .map(|s| s.iter().map(|v| v / scale).collect())
-        .collect();
+    let (scale, scaled) = unit_rms(sequences)?;
     let d = channels;
     let lengths = options.lengths.clone();
     let stride = lengths.iter().copied().max().unwrap_or(1) * d;

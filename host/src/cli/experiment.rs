@@ -124,36 +124,20 @@ fn primitives(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     let iterations = if o.quick { 3 } else { 30 };
     // The four methods in parallel (each trains alone).
     let results: Vec<Result<(Method, crate::Dictionary, crate::train::TrainReport)>> =
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = METHODS
-                .iter()
-                .map(|&m| {
-                    let seqs = &seqs;
-                    let lengths = lengths.clone();
-                    scope.spawn(move || {
-                        let options = TrainOptions {
-                            lengths,
-                            max_iterations: iterations,
-                            seed: o.seed,
-                            tolerance: 0.0,
-                            ..Default::default()
-                        };
-                        let (dict, report) = if m == Method::Ours {
-                            train(seqs, channels, &options, |_, _, _| {})?
-                        } else {
-                            train_baseline(seqs, channels, &options, m, |_, _, _| {})?
-                        };
-                        Ok((m, dict, report))
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| {
-                    h.join()
-                        .unwrap_or_else(|_| Err(Error::new("a training thread panicked")))
-                })
-                .collect()
+        in_parallel(&METHODS, |&m| {
+            let options = TrainOptions {
+                lengths: lengths.clone(),
+                max_iterations: iterations,
+                seed: o.seed,
+                tolerance: 0.0,
+                ..Default::default()
+            };
+            let (dict, report) = if m == Method::Ours {
+                train(&seqs, channels, &options, |_, _, _| {})?
+            } else {
+                train_baseline(&seqs, channels, &options, m, |_, _, _| {})?
+            };
+            Ok((m, dict, report))
         });
     let mut summary = Vec::new();
     let mut curves = Vec::new();
@@ -283,6 +267,27 @@ fn primitives(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             dir.join("index.html").display()
         ),
     )
+}
+
+/// `f` of every job, each on its own thread (the methods of an experiment
+/// train independently).
+fn in_parallel<J: Sync, T: Send>(jobs: &[J], f: impl Fn(&J) -> Result<T> + Sync) -> Vec<Result<T>> {
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = jobs.iter().map(|j| scope.spawn(|| f(j))).collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(Error::new("a training thread panicked")))
+            })
+            .collect()
+    })
+}
+
+/// `clean` plus i.i.d. Gaussian noise of `variance`.
+fn with_noise(clean: &[f64], variance: f64, rng: &mut crate::synth::SplitMix) -> Vec<f64> {
+    let sigma = variance.sqrt();
+    clean.iter().map(|v| v + sigma * rng.normal()).collect()
 }
 
 /// The trials among `names` present in `data` (59 channels, root
@@ -442,41 +447,22 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
                     .map(|&i| pre.project(&trials[i].1, dim))
                     .collect();
                 // The four methods in parallel.
-                let dicts: Vec<Result<crate::Dictionary>> = std::thread::scope(|scope| {
-                    let handles: Vec<_> = METHODS
-                        .iter()
-                        .map(|&method| {
-                            let train_v = &train_v;
-                            scope.spawn(move || {
-                                fit_method(
-                                    method,
-                                    train_v,
-                                    dim,
-                                    iterations,
-                                    o.seed,
-                                    crate::train::Init::Sines,
-                                )
-                            })
-                        })
-                        .collect();
-                    handles
-                        .into_iter()
-                        .map(|h| {
-                            h.join()
-                                .unwrap_or_else(|_| Err(Error::new("a training thread panicked")))
-                        })
-                        .collect()
+                let dicts: Vec<Result<crate::Dictionary>> = in_parallel(&METHODS, |&method| {
+                    fit_method(
+                        method,
+                        &train_v,
+                        dim,
+                        iterations,
+                        o.seed,
+                        crate::train::Init::Sines,
+                    )
                 });
                 for (method, dict) in METHODS.iter().zip(dicts) {
                     let dict = dict?;
                     for &noise in &noises {
                         for &ti in &test_idx {
                             let clean = pre.project(&trials[ti].1, dim);
-                            let mut noisy = clean.clone();
-                            let sigma = f64::sqrt(noise);
-                            for v in noisy.iter_mut() {
-                                *v += sigma * rng.normal();
-                            }
+                            let noisy = with_noise(&clean, noise, &mut rng);
                             let yhat = reconstruct(&dict, &noisy, None, *method)?;
                             let e_pca = rms(&clean, &yhat);
                             let e_orig = rms(&trials[ti].1, &pre.back_project(&yhat, dim));
@@ -655,21 +641,8 @@ fn missing(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             .map(|&i| pre.project(&trials[i].1, dim))
             .collect();
         let cycle = parse_lengths("auto", 1, &train_v[0], dim)?[0];
-        let dicts: Vec<Result<crate::Dictionary>> = std::thread::scope(|scope| {
-            let handles: Vec<_> = variants
-                .iter()
-                .map(|&(_, method, init)| {
-                    let train_v = &train_v;
-                    scope.spawn(move || fit_method(method, train_v, dim, iterations, o.seed, init))
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| {
-                    h.join()
-                        .unwrap_or_else(|_| Err(Error::new("a training thread panicked")))
-                })
-                .collect()
+        let dicts: Vec<Result<crate::Dictionary>> = in_parallel(&variants, |&(_, method, init)| {
+            fit_method(method, &train_v, dim, iterations, o.seed, init)
         });
         for ((label, method, _), dict) in variants.iter().zip(dicts) {
             let dict = dict?;
@@ -816,40 +789,22 @@ fn multisubject(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         let pre = crate::pca::fit(&train_raw, m, dim);
         let train_v: Vec<Vec<f64>> = train_sets.iter().map(|t| pre.project(t, dim)).collect();
         for &p in &ps {
-            let dicts: Vec<Result<crate::Dictionary>> = std::thread::scope(|scope| {
-                let handles: Vec<_> = METHODS
-                    .iter()
-                    .map(|&method| {
-                        let train_v = &train_v;
-                        scope.spawn(move || {
-                            fit_method_p(
-                                method,
-                                train_v,
-                                dim,
-                                iterations,
-                                o.seed,
-                                crate::train::Init::Sines,
-                                p,
-                            )
-                        })
-                    })
-                    .collect();
-                handles
-                    .into_iter()
-                    .map(|h| {
-                        h.join()
-                            .unwrap_or_else(|_| Err(Error::new("a training thread panicked")))
-                    })
-                    .collect()
+            let dicts: Vec<Result<crate::Dictionary>> = in_parallel(&METHODS, |&method| {
+                fit_method_p(
+                    method,
+                    &train_v,
+                    dim,
+                    iterations,
+                    o.seed,
+                    crate::train::Init::Sines,
+                    p,
+                )
             });
             for (method, dict) in METHODS.iter().zip(dicts) {
                 let dict = dict?;
                 for (name, raw) in &tests {
                     let clean = pre.project(raw, dim);
-                    let mut noisy = clean.clone();
-                    for v in noisy.iter_mut() {
-                        *v += noise.sqrt() * rng.normal();
-                    }
+                    let noisy = with_noise(&clean, noise, &mut rng);
                     let yhat = reconstruct(&dict, &noisy, None, *method)?;
                     rows.push(json!({
                         "split": split, "primitives": p, "method": method.name(), "test": name,
@@ -974,39 +929,21 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             .iter()
             .map(|&i| pre.project(&trials[i].1, dim))
             .collect();
-        let dicts: Vec<Result<crate::Dictionary>> = std::thread::scope(|scope| {
-            let handles: Vec<_> = settings
-                .iter()
-                .map(|&(_, _, eta, p)| {
-                    let train_v = &train_v;
-                    scope.spawn(move || {
-                        let options = TrainOptions {
-                            lengths: parse_lengths("auto", p, &train_v[0], dim)?,
-                            max_iterations: iterations,
-                            seed: o.seed,
-                            eta,
-                            ..Default::default()
-                        };
-                        Ok(train(train_v, dim, &options, |_, _, _| {})?.0)
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| {
-                    h.join()
-                        .unwrap_or_else(|_| Err(Error::new("a training thread panicked")))
-                })
-                .collect()
+        let dicts: Vec<Result<crate::Dictionary>> = in_parallel(&settings, |&(_, _, eta, p)| {
+            let options = TrainOptions {
+                lengths: parse_lengths("auto", p, &train_v[0], dim)?,
+                max_iterations: iterations,
+                seed: o.seed,
+                eta,
+                ..Default::default()
+            };
+            Ok(train(&train_v, dim, &options, |_, _, _| {})?.0)
         });
         for (&(parameter, value, _, _), dict) in settings.iter().zip(dicts) {
             let dict = dict?;
             for &ti in test_idx.iter().take(max_test) {
                 let clean = pre.project(&trials[ti].1, dim);
-                let mut noisy = clean.clone();
-                for v in noisy.iter_mut() {
-                    *v += noise.sqrt() * rng.normal();
-                }
+                let noisy = with_noise(&clean, noise, &mut rng);
                 let yhat = reconstruct(&dict, &noisy, None, Method::Ours)?;
                 rows.push(json!({
                     "split": split, "parameter": parameter, "value": value, "test": trials[ti].0,

@@ -18,6 +18,7 @@ fn reference() -> stprim::synth::Synthetic {
         frames: 2000,
         noise: 0.05,
         seed: 1,
+        ..Default::default()
     })
 }
 

@@ -38,6 +38,7 @@ fn benches(c: &mut Criterion) {
         frames: 2000,
         noise: 0.05,
         seed: 1,
+        ..Default::default()
     });
     let blob = s.dictionary.to_blob().expect("blob");
     let mut dict = Box::new(Dictionary::<8, 4, 64, 0>::new());

@@ -46,6 +46,7 @@ fn main() {
         frames: 2000,
         noise: 0.05,
         seed: 1,
+        ..Default::default()
     });
     let blob = s.dictionary.to_blob().expect("blob");
     let frames: Vec<f32> = s.frames.iter().map(|&v| v as f32).collect();

@@ -285,6 +285,8 @@ pub fn train_baseline(
     let report = TrainReport {
         objective: history,
         kept: lengths.len(),
+        selections: Vec::new(),
+        restarts: Vec::new(),
         lengths,
         scale,
         seconds: start.elapsed().as_secs_f64(),

@@ -144,6 +144,15 @@ enum Command {
         /// Cap on alternating iterations.
         #[arg(long, default_value_t = 50)]
         max_iters: usize,
+        /// Train from this many seeds (seed, seed+1, …; in parallel) and
+        /// keep the lowest objective.
+        #[arg(long, default_value_t = 1)]
+        restarts: usize,
+        /// Selection: remove a primitive whose removal raises the objective
+        /// by at most this fraction (after the others took over); 0 only on
+        /// a decrease, negative never.
+        #[arg(long, default_value_t = crate::train::DEFAULT_PRUNE, allow_negative_numbers = true)]
+        prune: f64,
         /// Output dictionary (JSON).
         #[arg(long, value_name = "D.json")]
         out: PathBuf,
@@ -322,6 +331,8 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             init,
             seed,
             max_iters,
+            restarts,
+            prune,
             out: path,
             report: report_dir,
             json,
@@ -365,6 +376,8 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                 init,
                 seed,
                 max_iterations: max_iters,
+                restarts,
+                prune,
                 ..Default::default()
             };
             let method = crate::baselines::Method::parse(&method)?;
@@ -391,10 +404,20 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                     format!("{} atoms (sparse coding)", report.kept)
                 } else {
                     format!(
-                        "{} primitive(s) kept of {}, lengths {:?} frames",
+                        "{} primitive(s) kept of {}, lengths {:?} frames ({} removed by selection{})",
                         report.kept,
                         options.lengths.len(),
-                        report.lengths
+                        report.lengths,
+                        report.selections.len(),
+                        if report.restarts.is_empty() {
+                            String::new()
+                        } else {
+                            format!(
+                                "; best of {} restarts, objectives {:.4?}",
+                                report.restarts.len(),
+                                report.restarts
+                            )
+                        }
                     )
                 };
                 say(
@@ -455,6 +478,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                 frames,
                 noise,
                 seed,
+                ..Default::default()
             });
             std::fs::create_dir_all(&out_dir)
                 .map_err(|e| Error::file(&out_dir, format!("cannot create: {e}")))?;
@@ -710,11 +734,15 @@ fn cmd_demo(out_dir: &Path, out: &mut dyn Write, err: &mut dyn Write) -> Result<
     write_file(&acts_path, format_activations(&acts).as_bytes())?;
     let frames = v.len() / dict.channels;
     for p in 0..dict.lengths.len() {
-        let strong: Vec<isize> = acts
-            .iter()
-            .filter(|a| a.primitive == p && a.strength >= 0.5)
-            .map(|a| a.onset)
-            .collect();
+        // Smeared activations grouped into occurrences (within a tenth of
+        // the primitive's length).
+        let mine: Vec<_> = acts.iter().filter(|a| a.primitive == p).cloned().collect();
+        let strong: Vec<String> =
+            crate::encode::occurrences(&mine, (dict.lengths[p] / 10).max(1) as isize)
+                .iter()
+                .filter(|a| a.strength >= 0.5)
+                .map(|a| format!("{} ({:.2})", a.onset, a.strength))
+                .collect();
         let total: f64 = acts
             .iter()
             .filter(|a| a.primitive == p)
@@ -723,8 +751,9 @@ fn cmd_demo(out_dir: &Path, out: &mut dyn Write, err: &mut dyn Write) -> Result<
         let cycles = frames as f64 / dict.lengths[p] as f64;
         s += &format!(
             "held-out 35_02 ({frames} frames, {cycles:.1} cycles of primitive {p}): total activation {total:.2} \
-             ({:.2} per cycle), onsets with strength ≥ 0.5: {strong:?}\n",
-            total / cycles
+             ({:.2} per cycle); occurrences of strength ≥ 0.5 at frames {}\n",
+            total / cycles,
+            strong.join(", ")
         );
     }
     s += &format!(

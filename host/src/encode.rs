@@ -102,3 +102,41 @@ pub fn encode_with(
         frames: problem.frame_count(),
     })
 }
+
+/// Groups each primitive's nonzero activations into occurrences (the
+/// convex problem may smear one occurrence over neighbouring onsets): the
+/// strongest activation not yet taken starts an occurrence and takes every
+/// other of the same primitive within `radius` onsets of it, so that two
+/// occurrences back to back stay two. An occurrence is reported at its
+/// members' strength-weighted mean onset, rounded, with their total
+/// strength. Sorted by primitive, then onset.
+pub fn occurrences(acts: &[Activation], radius: isize) -> Vec<Activation> {
+    let mut order: Vec<&Activation> = acts.iter().filter(|a| a.strength != 0.0).collect();
+    order.sort_by(|a, b| b.strength.abs().total_cmp(&a.strength.abs()));
+    // (centre, primitive, Σ strength, Σ |strength| · onset, Σ |strength|)
+    let mut groups: Vec<(isize, usize, f64, f64, f64)> = Vec::new();
+    for a in order {
+        let w = a.strength.abs();
+        match groups
+            .iter_mut()
+            .find(|g| g.1 == a.primitive && (g.0 - a.onset).abs() <= radius)
+        {
+            Some(g) => {
+                g.2 += a.strength;
+                g.3 += w * a.onset as f64;
+                g.4 += w;
+            }
+            None => groups.push((a.onset, a.primitive, a.strength, w * a.onset as f64, w)),
+        }
+    }
+    let mut out: Vec<Activation> = groups
+        .into_iter()
+        .map(|(_, primitive, strength, moment, mass)| Activation {
+            primitive,
+            onset: (moment / mass).round() as isize,
+            strength,
+        })
+        .collect();
+    out.sort_by_key(|a| (a.primitive, a.onset));
+    out
+}

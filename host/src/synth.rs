@@ -54,6 +54,39 @@ pub struct SynthSpec {
     pub noise: f64,
     /// Seed.
     pub seed: u64,
+    /// Fraction of a primitive's length in each of its two cosine ramps
+    /// from and to rest: 0.5 is a raised-cosine (Hann) window over the whole
+    /// primitive, 0.1 a plateau with short ramps (a Tukey window).
+    pub taper: f64,
+}
+
+impl Default for SynthSpec {
+    fn default() -> Self {
+        SynthSpec {
+            channels: 3,
+            lengths: vec![30],
+            frames: 600,
+            noise: 0.05,
+            seed: 1,
+            taper: 0.5,
+        }
+    }
+}
+
+/// The window of [`SynthSpec::taper`] at `x ∈ [0, 1]` along a primitive.
+fn window(x: f64, taper: f64) -> f64 {
+    let ramp = |u: f64| 0.5 - 0.5 * (std::f64::consts::PI * u / taper).cos();
+    if taper >= 0.5 {
+        0.5 - 0.5 * (std::f64::consts::TAU * x).cos()
+    } else if taper <= 0.0 {
+        1.0
+    } else if x < taper {
+        ramp(x)
+    } else if x > 1.0 - taper {
+        ramp(1.0 - x)
+    } else {
+        1.0
+    }
 }
 
 /// A generated sequence with its truth.
@@ -67,8 +100,8 @@ pub struct Synthetic {
     pub truth: Vec<Activation>,
 }
 
-/// Generates smooth primitives (sums of three sinusoids under a raised-cosine
-/// window) and a sequence of back-to-back occurrences with random gaps and
+/// Generates smooth primitives (sums of three sinusoids under the window of
+/// [`SynthSpec::taper`]) and a sequence of back-to-back occurrences with random gaps and
 /// strengths in `[0.6, 1]`, so that coverage never exceeds 1.
 pub fn generate(spec: &SynthSpec) -> Synthetic {
     let mut rng = SplitMix::new(spec.seed);
@@ -85,8 +118,8 @@ pub fn generate(spec: &SynthSpec) -> Synthetic {
                     let a = rng.range(0.3, 1.0);
                     for (k, col) in cols.iter_mut().enumerate() {
                         let x = (k as f64 + 0.5) / q as f64;
-                        let window = 0.5 - 0.5 * (std::f64::consts::TAU * x).cos();
-                        col[c] += a * window * (std::f64::consts::TAU * f * x + ph).sin();
+                        col[c] +=
+                            a * window(x, spec.taper) * (std::f64::consts::TAU * f * x + ph).sin();
                     }
                 }
             }
@@ -127,4 +160,66 @@ pub fn generate(spec: &SynthSpec) -> Synthetic {
         frames,
         truth,
     }
+}
+
+/// Best alignment of a learned primitive to a true one (columns `Q × D`
+/// each): the lag `ℓ` and normalized cross-correlation
+/// `⟨truth_{j+ℓ}, learned_j⟩ / (‖truth‖ ‖learned‖)` summed over the columns
+/// that overlap, maximized over `ℓ`. A learned onset `s` then corresponds to
+/// the true onset `s − ℓ`.
+pub fn align(truth: &[Vec<f64>], learned: &[Vec<f64>]) -> (f64, isize) {
+    let norm = |w: &[Vec<f64>]| w.iter().flatten().map(|v| v * v).sum::<f64>().sqrt();
+    let scale = norm(truth) * norm(learned);
+    if scale == 0.0 {
+        return (0.0, 0);
+    }
+    let (qt, ql) = (truth.len() as isize, learned.len() as isize);
+    (-(ql - 1)..qt)
+        .map(|lag| {
+            let dot: f64 = (0..ql)
+                .filter(|j| (0..qt).contains(&(j + lag)))
+                .map(|j| {
+                    let (a, b) = (&truth[(j + lag) as usize], &learned[j as usize]);
+                    a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>()
+                })
+                .sum();
+            (dot / scale, lag)
+        })
+        .fold(
+            (f64::NEG_INFINITY, 0),
+            |best, c| if c.0 > best.0 { c } else { best },
+        )
+}
+
+/// Matches of `found` onsets `(primitive, onset)` to `truth` ones of the same
+/// primitive within `tolerance` frames, one to one and greedily in order:
+/// (matched, extra, missed).
+pub fn match_onsets(
+    truth: &[(usize, isize)],
+    found: &[(usize, isize)],
+    tolerance: isize,
+) -> (usize, usize, usize) {
+    let mut used = vec![false; truth.len()];
+    let (mut matched, mut extra) = (0, 0);
+    for &(p, s) in found {
+        let hit = (0..truth.len())
+            .filter(|&i| !used[i] && truth[i].0 == p && (truth[i].1 - s).abs() <= tolerance)
+            .min_by_key(|&i| (truth[i].1 - s).abs());
+        match hit {
+            Some(i) => {
+                used[i] = true;
+                matched += 1;
+            }
+            None => extra += 1,
+        }
+    }
+    (matched, extra, used.iter().filter(|u| !**u).count())
+}
+
+/// F1 score of a `(matched, extra, missed)` count (1 when both are empty).
+pub fn f1((matched, extra, missed): (usize, usize, usize)) -> f64 {
+    if matched + extra + missed == 0 {
+        return 1.0;
+    }
+    2.0 * matched as f64 / (2 * matched + extra + missed) as f64
 }

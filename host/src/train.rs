@@ -1,9 +1,29 @@
 //! Training (SPEC §4): alternating minimization of the paper's objective
 //! over the activations of every sequence (the exact solver of
 //! `stprim-core`, δ_train) and the shared dictionary ([`crate::wstep`]),
-//! then trimming of low-energy leading and trailing frames and removal of
-//! vanished primitives, so that the number and the lengths of the
-//! primitives are outputs.
+//! with selection of the number and lengths of the primitives.
+//!
+//! Each iteration is an exact H-step, a W-step, and two exact moves that
+//! cannot raise the objective: columns the group norm zeroed at either end
+//! of a primitive are dropped (a zero tail would still use up coverage), and
+//! each primitive is scaled down with its activations scaled up as far as
+//! the constraints allow. So the objective never increases from one
+//! iteration to the next.
+//!
+//! Selection, once alternation settles: the objective alone does not pick
+//! the number of primitives, since a short primitive can always fit some of
+//! what the others leave (the noise, their shrinkage) in the coverage they
+//! leave free, and the ℓ₂,₁,₁ norm does not charge for splitting a primitive
+//! in two. A primitive is therefore removed when doing without it — dropped,
+//! merged back into the primitive it occurs with, or dropped with room for
+//! the others to grow — costs at most [`TrainOptions::prune`] of the
+//! objective after a few alternations, or when it is shorter than
+//! [`TrainOptions::min_length`] of the longest; alternation then goes on.
+//! Every removal is recorded ([`Selection`]), with its cost. Last, the ends
+//! below `trim` of a primitive's largest column are trimmed.
+//!
+//! Alternation finds local minima: [`TrainOptions::restarts`] trains from
+//! several seeds and keeps the lowest objective.
 //!
 //! Frames are expected preprocessed (PCA, for instance); training scales them
 //! to unit RMS internally, so that λ and η mean the same for any data, and
@@ -52,6 +72,25 @@ pub struct TrainOptions {
     /// Frames whose column norm is below `trim · (largest column norm)` are
     /// trimmed from either end; primitives left empty are removed.
     pub trim: f64,
+    /// Selection also removes every primitive shorter than this fraction of
+    /// the longest, whatever it costs: a primitive of a few frames patches
+    /// what the others miss, frame by frame, rather than describing a
+    /// motion (0 keeps them).
+    pub min_length: f64,
+    /// Training runs from this many seeds and keeps the lowest objective
+    /// (alternation finds local minima).
+    pub restarts: usize,
+    /// Start from these primitives (in the data's units) instead of
+    /// `lengths` and `init`: to continue training, or to compare with a
+    /// known solution.
+    pub start: Option<Dictionary>,
+    /// Selection of the number of primitives: once alternation settles, the
+    /// primitive whose removal costs least is removed (and alternation goes
+    /// on) if the objective after a few alternating iterations without it
+    /// is at most `1 + prune` times the objective with it. `0` removes only
+    /// on a decrease; a negative value never removes (the group norm and
+    /// the trimming still can).
+    pub prune: f64,
 }
 
 impl Default for TrainOptions {
@@ -68,6 +107,10 @@ impl Default for TrainOptions {
             max_iterations: 50,
             tolerance: 1e-4,
             trim: 0.05,
+            prune: DEFAULT_PRUNE,
+            restarts: 1,
+            min_length: DEFAULT_MIN_LENGTH,
+            start: None,
         }
     }
 }
@@ -82,6 +125,11 @@ pub struct TrainReport {
     pub lengths: Vec<usize>,
     /// Primitives kept out of those started with.
     pub kept: usize,
+    /// Final objective of every restart (empty without restarts).
+    pub restarts: Vec<f64>,
+    /// Primitives removed by selection ([`TrainOptions::prune`]), in order;
+    /// the others that vanished were zeroed by the group norm.
+    pub selections: Vec<Selection>,
     /// RMS the data was scaled by.
     pub scale: f64,
     /// Seconds.
@@ -99,12 +147,40 @@ impl TrainReport {
             "objective": self.objective,
             "iterations": self.objective.len(),
             "primitives": self.kept,
+            "selections": self
+                .selections
+                .iter()
+                .map(|s| {
+                    json!({
+                        "iteration": s.iteration,
+                        "before": s.before,
+                        "after": s.after,
+                        "short": s.short,
+                    })
+                })
+                .collect::<Vec<_>>(),
             "lengths": self.lengths,
             "scale": self.scale,
             "seconds": self.seconds,
             "wstep_gap": self.wstep_gap,
+            "restarts": self.restarts,
         })
     }
+}
+
+/// One removal by selection.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Selection {
+    /// Index in [`TrainReport::objective`] of the first objective without
+    /// the primitive.
+    pub iteration: usize,
+    /// Objective with it.
+    pub before: f64,
+    /// Objective without it, after the trial's alternations.
+    pub after: f64,
+    /// Removed for being short ([`TrainOptions::min_length`]), whatever
+    /// the cost; otherwise `after ≤ (1 + prune) · before`.
+    pub short: bool,
 }
 
 /// Principal period of a signal (frames): the lag in `lo..hi` of the largest
@@ -140,6 +216,20 @@ pub(crate) fn unit_rms(sequences: &[Vec<f64>]) -> Result<(f64, Vec<Vec<f64>>)> {
     Ok((scale, scaled))
 }
 
+/// Default of [`TrainOptions::prune`]: a primitive must lower the
+/// objective by more than 5% to be kept. Removing a primitive that carries
+/// real structure costs far more (on synthetic ground truth, the objective
+/// doubles or more; a piece that only fits noise in the coverage other
+/// primitives leave free saves well under 1%).
+pub const DEFAULT_PRUNE: f64 = 0.05;
+
+/// Default of [`TrainOptions::min_length`].
+pub const DEFAULT_MIN_LENGTH: f64 = 0.25;
+
+/// Alternating iterations a pruning trial gets before its objective is
+/// compared.
+const PRUNE_ALTERNATIONS: usize = 4;
+
 /// Relative duality gap the W-step of the paper's loss is solved to.
 pub const PAPER_GAP: f64 = 1e-4;
 
@@ -150,7 +240,92 @@ pub const PAPER_ROUNDS: usize = 20;
 /// Trains a dictionary on `sequences` (`L_i · D` values each); `progress`
 /// is called after every iteration with (iteration, objective, primitives
 /// alive).
+///
+/// With [`TrainOptions::restarts`] > 1, training runs from that many seeds
+/// (`seed`, `seed + 1`, ...; in parallel, one thread a core) and the run of
+/// the lowest final objective is returned; `progress` follows the runs made
+/// on the calling thread.
 pub fn train(
+    sequences: &[Vec<f64>],
+    channels: usize,
+    options: &TrainOptions,
+    mut progress: impl FnMut(usize, f64, usize),
+) -> Result<(Dictionary, TrainReport)> {
+    let runs = if options.start.is_some() {
+        1
+    } else {
+        options.restarts.max(1)
+    };
+    if runs == 1 {
+        return train_once(sequences, channels, options, progress);
+    }
+    let start = std::time::Instant::now();
+    let with_seed = |k: usize| TrainOptions {
+        seed: options.seed.wrapping_add(k as u64),
+        restarts: 1,
+        ..options.clone()
+    };
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(runs);
+    let next = std::sync::atomic::AtomicUsize::new(1);
+    let take = || next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let mut results: Vec<(usize, Result<(Dictionary, TrainReport)>)> = Vec::new();
+    std::thread::scope(|scope| {
+        let workers: Vec<_> = (1..threads)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut mine = Vec::new();
+                    loop {
+                        let k = take();
+                        if k >= runs {
+                            break mine;
+                        }
+                        mine.push((
+                            k,
+                            train_once(sequences, channels, &with_seed(k), |_, _, _| {}),
+                        ));
+                    }
+                })
+            })
+            .collect();
+        let mut k = 0;
+        while k < runs {
+            results.push((
+                k,
+                train_once(sequences, channels, &with_seed(k), &mut progress),
+            ));
+            k = take();
+        }
+        for w in workers {
+            results.extend(w.join().unwrap_or_default());
+        }
+    });
+    results.sort_by_key(|r| r.0);
+    let finals: Vec<f64> = results
+        .iter()
+        .map(|(_, r)| {
+            r.as_ref()
+                .ok()
+                .and_then(|(_, rep)| rep.objective.last().copied())
+                .unwrap_or(f64::INFINITY)
+        })
+        .collect();
+    let best = (0..runs)
+        .min_by(|&a, &b| finals[a].total_cmp(&finals[b]))
+        .unwrap_or(0);
+    let (_, chosen) = results.swap_remove(best);
+    let (mut dict, mut report) = chosen?;
+    report.restarts = finals;
+    report.seconds = start.elapsed().as_secs_f64();
+    if let Some(t) = dict.training.as_mut() {
+        t["restarts"] = json!(report.restarts);
+        t["report"] = report.to_json();
+    }
+    Ok((dict, report))
+}
+
+fn train_once(
     sequences: &[Vec<f64>],
     channels: usize,
     options: &TrainOptions,
@@ -164,81 +339,133 @@ pub fn train(
     }
     let (scale, scaled) = unit_rms(sequences)?;
     let d = channels;
-    let lengths = options.lengths.clone();
-    let stride = lengths.iter().copied().max().unwrap_or(1) * d;
-    let mut w = initial_weights(&scaled, d, &lengths, options);
-    let mut acts: Vec<Vec<f64>> = scaled
-        .iter()
-        .map(|s| vec![0.0; lengths.iter().map(|q| s.len() / d + q - 1).sum()])
-        .collect();
+    let (lengths, w) = match &options.start {
+        Some(dict) if dict.channels == d && !dict.lengths.is_empty() => {
+            let unscale = 1.0 / scale;
+            (
+                dict.lengths.clone(),
+                dict.weights.iter().map(|v| v * unscale).collect(),
+            )
+        }
+        Some(dict) => {
+            let message = format!(
+                "the starting dictionary has {} channels; the data has {d}",
+                dict.channels
+            );
+            return Err(Error::new(message));
+        }
+        None => (
+            options.lengths.clone(),
+            initial_weights(&scaled, d, &options.lengths, options),
+        ),
+    };
+    let mut state = State {
+        w,
+        acts: scaled
+            .iter()
+            .map(|s| vec![0.0; lengths.iter().map(|q| s.len() / d + q - 1).sum()])
+            .collect(),
+        lengths,
+    };
     let mut history = Vec::new();
+    let mut selections = Vec::new();
     let mut previous = f64::INFINITY;
     let mut worst_gap = 0.0f64;
     for iteration in 0..options.max_iterations {
-        // H-step: exact, per sequence; keep the old activations if the new
-        // ones are not better (solver tolerance), so nothing ever increases.
-        let dict = Dictionary {
-            channels: d,
-            lengths: lengths.clone(),
-            weights: w.clone(),
-            names: vec![None; lengths.len()],
-            channel_names: None,
-            delta: None,
-            scale: None,
-            preprocessing: None,
-            training: None,
-        };
-        for (k, s) in scaled.iter().enumerate() {
-            let enc = encode(&dict, s, None, options.delta)?;
-            let old = data_objective(&dict, s, &acts[k]);
-            if enc.certificate.objective <= old {
-                acts[k] = enc.activations;
+        let mut f = state.alternate(&scaled, d, options, &mut worst_gap)?;
+        state.drop_zero_ends(d, &scaled);
+        state.rescale(d, &scaled, options.delta);
+        let converged =
+            previous.is_finite() && (previous - f) <= options.tolerance * previous.abs();
+        // Selection, once the alternation has settled and while the
+        // cheapest removal costs at most `prune` of the objective (after
+        // the others had room and time to take over what it covered): a
+        // duplicate, a short piece that fits noise in the coverage left
+        // free, or one half of a split primitive.
+        let mut removed = false;
+        if options.prune >= 0.0 && (converged || iteration + 1 == options.max_iterations) {
+            while state.lengths.len() > 1 {
+                let mut best: Option<(f64, State, bool)> = None;
+                let longest = state.lengths.iter().copied().max().unwrap_or(0);
+                for p in 0..state.lengths.len() {
+                    // Three ways to do without p: drop it and keep the
+                    // others as they are (a short primitive patching
+                    // others); merge it back into the primitive it occurs
+                    // with (a piece of a split primitive); or drop it and
+                    // give the others room to take over what it covered
+                    // (its length, or a quarter of the longest, at either
+                    // end).
+                    let pad = state.lengths[p].max(longest.div_ceil(4));
+                    let mut trials = vec![state.without(p, &scaled, d)];
+                    trials.push(match state.partner(p, &scaled, d) {
+                        Some((other, placed)) => state.merged(p, other, &placed, &scaled, d),
+                        None => state.without(p, &scaled, d).padded(d, &scaled, pad),
+                    });
+                    for mut trial in trials {
+                        let mut g = f64::INFINITY;
+                        for _ in 0..PRUNE_ALTERNATIONS {
+                            g = trial.alternate(&scaled, d, options, &mut worst_gap)?;
+                            trial.drop_zero_ends(d, &scaled);
+                        }
+                        // Too short to be a motion primitive (a patch that
+                        // fits what the others miss frame by frame), or
+                        // not worth its cost.
+                        let short = (state.lengths[p] as f64) < options.min_length * longest as f64;
+                        let acceptable = short || g <= f * (1.0 + options.prune);
+                        if acceptable && g < best.as_ref().map_or(f64::INFINITY, |b| b.0) {
+                            best = Some((g, trial, short));
+                        }
+                    }
+                }
+                match best {
+                    Some((g, trial, short)) => {
+                        selections.push(Selection {
+                            iteration: history.len(),
+                            before: f,
+                            after: g,
+                            short,
+                        });
+                        state = trial;
+                        f = g;
+                        removed = true;
+                    }
+                    _ => break,
+                }
+            }
+            // Growth: the zero ends dropped along the way cannot come back
+            // by themselves, so every primitive gets a tenth of the longest
+            // length back at either end, kept if the objective falls.
+            if !removed {
+                let longest = state.lengths.iter().copied().max().unwrap_or(0);
+                let mut trial = state.padded(d, &scaled, longest.div_ceil(10).max(2));
+                let mut g = f64::INFINITY;
+                for _ in 0..PRUNE_ALTERNATIONS {
+                    g = trial.alternate(&scaled, d, options, &mut worst_gap)?;
+                    trial.drop_zero_ends(d, &scaled);
+                }
+                if g < f {
+                    state = trial;
+                    f = g;
+                    removed = true;
+                }
             }
         }
-        // W-step.
-        let seqs: Vec<Sequence> = scaled
-            .iter()
-            .zip(&acts)
-            .map(|(f, a)| Sequence {
-                frames: f,
-                mask: None,
-                activations: a,
-            })
-            .collect();
-        let problem = WProblem {
-            channels: d,
-            lengths: &lengths,
-            sequences: &seqs,
-            lambda: options.lambda,
-            lambda_per_primitive: None,
-            eta: options.eta,
-            norm: options.norm,
-        };
-        let f = match options.loss {
-            Loss::Squared => {
-                wstep::solve(&problem, &mut w, 1e-6, 2000);
-                problem.objective(&w)
-            }
-            Loss::Paper => {
-                let r = wstep::solve_paper(&problem, &mut w, PAPER_GAP, PAPER_ROUNDS);
-                worst_gap = worst_gap.max(r.step);
-                problem.paper_objective(&w)
-            }
-        };
         history.push(f);
-        let alive = (0..lengths.len())
-            .filter(|&p| {
-                w[p * stride..p * stride + lengths[p] * d]
-                    .iter()
-                    .any(|&v| v != 0.0)
-            })
-            .count();
-        progress(iteration + 1, f, alive);
-        if previous.is_finite() && (previous - f) <= options.tolerance * previous.abs() {
+        progress(iteration + 1, f, state.lengths.len());
+        if state.lengths.is_empty() {
+            return Err(Error::new(format!(
+                "every primitive vanished after {} iteration(s): η = {} is too large for this data",
+                iteration + 1,
+                options.eta
+            )));
+        }
+        if converged && !removed {
             break;
         }
-        previous = f;
+        previous = if removed { f64::INFINITY } else { f };
     }
+    let State { lengths, w, .. } = state;
+    let stride = lengths.iter().copied().max().unwrap_or(1) * d;
     // Select: trim low-energy ends, drop vanished primitives.
     let mut frames = Vec::new();
     let mut kept_lengths = Vec::new();
@@ -272,6 +499,8 @@ pub fn train(
         objective: history,
         kept: kept_lengths.len(),
         lengths: kept_lengths,
+        selections,
+        restarts: Vec::new(),
         scale,
         seconds: start.elapsed().as_secs_f64(),
         wstep_gap: worst_gap,
@@ -289,6 +518,411 @@ pub fn train(
         "report": report.to_json(),
     }));
     Ok((dict, report))
+}
+
+/// What alternation works on: the primitives' lengths, their weights in the
+/// stride layout (`stride = max Q · D`), and every sequence's activations.
+struct State {
+    lengths: Vec<usize>,
+    w: Vec<f64>,
+    acts: Vec<Vec<f64>>,
+}
+
+impl State {
+    /// One alternating iteration: the exact H-step for every sequence (the
+    /// old activations kept where the new ones are not better, so nothing
+    /// increases at solver tolerance), then the W-step. Returns the
+    /// objective.
+    fn alternate(
+        &mut self,
+        scaled: &[Vec<f64>],
+        d: usize,
+        options: &TrainOptions,
+        worst_gap: &mut f64,
+    ) -> Result<f64> {
+        let dict = Dictionary {
+            channels: d,
+            lengths: self.lengths.clone(),
+            weights: self.w.clone(),
+            names: vec![None; self.lengths.len()],
+            channel_names: None,
+            delta: None,
+            scale: None,
+            preprocessing: None,
+            training: None,
+        };
+        for (acts, s) in self.acts.iter_mut().zip(scaled) {
+            let enc = encode(&dict, s, None, options.delta)?;
+            if enc.certificate.objective <= data_objective(&dict, s, acts) {
+                *acts = enc.activations;
+            }
+        }
+        let seqs: Vec<Sequence> = scaled
+            .iter()
+            .zip(&self.acts)
+            .map(|(f, a)| Sequence {
+                frames: f,
+                mask: None,
+                activations: a,
+            })
+            .collect();
+        let problem = WProblem {
+            channels: d,
+            lengths: &self.lengths,
+            sequences: &seqs,
+            lambda: options.lambda,
+            lambda_per_primitive: None,
+            eta: options.eta,
+            norm: options.norm,
+        };
+        Ok(match options.loss {
+            Loss::Squared => {
+                wstep::solve(&problem, &mut self.w, 1e-6, 2000);
+                problem.objective(&self.w)
+            }
+            Loss::Paper => {
+                let r = wstep::solve_paper(&problem, &mut self.w, PAPER_GAP, PAPER_ROUNDS);
+                *worst_gap = worst_gap.max(r.step);
+                problem.paper_objective(&self.w)
+            }
+        })
+    }
+
+    /// Scales each primitive down and its activations up by the same
+    /// factor, as far as the box and coverage constraints allow. The
+    /// reconstruction is unchanged and both the smoothness and the group
+    /// norm shrink with the primitive, so this is an exact step along a
+    /// direction alternation crawls: a primitive learned too large, used at
+    /// low strength, would otherwise pay the group norm on its excess for
+    /// many iterations.
+    fn rescale(&mut self, d: usize, sequences: &[Vec<f64>], delta: f64) {
+        let stride = self.stride(d);
+        for p in 0..self.lengths.len() {
+            // The smallest factor c ≤ 1 with a_p / c feasible everywhere.
+            let mut c = 0.0f64;
+            for (a, s) in self.acts.iter().zip(sequences) {
+                let frames = s.len() / d;
+                let offsets: Vec<usize> = self
+                    .lengths
+                    .iter()
+                    .scan(0, |o, &q| {
+                        let at = *o;
+                        *o += frames + q - 1;
+                        Some(at)
+                    })
+                    .collect();
+                let coverage = |k: usize, t: usize| -> f64 {
+                    // Σ_q a_k(t − q): onsets t − Q_k + 1 ..= t, indices t ..= t + Q_k − 1.
+                    let q = self.lengths[k];
+                    a[offsets[k] + t..offsets[k] + t + q].iter().sum()
+                };
+                let own = &a[offsets[p]..offsets[p] + frames + self.lengths[p] - 1];
+                c = c.max(own.iter().copied().fold(0.0, f64::max));
+                for t in 0..frames {
+                    let mine = coverage(p, t);
+                    if mine > 0.0 {
+                        let others: f64 = (0..self.lengths.len())
+                            .filter(|&k| k != p)
+                            .map(|k| coverage(k, t))
+                            .sum();
+                        let room = delta - others;
+                        c = c.max(if room > 0.0 { mine / room } else { 1.0 });
+                    }
+                }
+            }
+            // Below 1 by a margin only: a factor of 1 − ε buys nothing and
+            // would let rounding push an activation past its bound.
+            if c > 0.0 && c < 1.0 - 1e-9 {
+                for v in &mut self.w[p * stride..p * stride + self.lengths[p] * d] {
+                    *v *= c;
+                }
+                for (a, s) in self.acts.iter_mut().zip(sequences) {
+                    let frames = s.len() / d;
+                    let offset: usize = self.lengths[..p].iter().map(|q| frames + q - 1).sum();
+                    for v in &mut a[offset..offset + frames + self.lengths[p] - 1] {
+                        *v = (*v / c).min(1.0);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The primitive `p` occurs with, if any, and where: the other primitive
+    /// whose occurrences hold at least half of `p`'s activation mass, and
+    /// for each onset offset (`p`'s onset minus the other's) the share of
+    /// the other's mass that `p` adds there. Co-occurrence is counted as
+    /// `min(a_p(s), a_other(s − offset))` over onsets whose occurrences
+    /// overlap or touch; a piece of a split primitive sits at one offset, a
+    /// short primitive patching a longer one at several.
+    fn partner(
+        &self,
+        p: usize,
+        sequences: &[Vec<f64>],
+        d: usize,
+    ) -> Option<(usize, Vec<(isize, f64)>)> {
+        let count = self.lengths.len();
+        let mut mass = vec![0.0; count];
+        let mut histograms: Vec<std::collections::BTreeMap<isize, f64>> =
+            vec![Default::default(); count];
+        for (a, s) in self.acts.iter().zip(sequences) {
+            let frames = s.len() / d;
+            let offsets: Vec<usize> = self
+                .lengths
+                .iter()
+                .scan(0, |o, &q| {
+                    let at = *o;
+                    *o += frames + q - 1;
+                    Some(at)
+                })
+                .collect();
+            let onsets = |k: usize| {
+                let q = self.lengths[k];
+                a[offsets[k]..offsets[k] + frames + q - 1]
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, v)| **v > 0.0)
+                    .map(move |(i, v)| (i as isize - (q as isize - 1), *v))
+            };
+            for (k, m) in mass.iter_mut().enumerate() {
+                *m += onsets(k).map(|(_, v)| v).sum::<f64>();
+            }
+            for (sp, ap) in onsets(p) {
+                for other in (0..count).filter(|&k| k != p) {
+                    let reach = (self.lengths[other] + self.lengths[p]) as isize;
+                    for (so, ao) in onsets(other) {
+                        if (sp - so).abs() <= reach {
+                            *histograms[other].entry(sp - so).or_default() += ap.min(ao);
+                        }
+                    }
+                }
+            }
+        }
+        let (other, h) = histograms
+            .into_iter()
+            .enumerate()
+            .filter(|(k, _)| *k != p)
+            .max_by(|a, b| {
+                a.1.values()
+                    .sum::<f64>()
+                    .total_cmp(&b.1.values().sum::<f64>())
+            })?;
+        let shared: f64 = h.values().sum();
+        if !(mass[p] > 0.0 && shared >= 0.5 * mass[p] && mass[other] > 0.0) {
+            return None;
+        }
+        // Around the strongest offset only (not the overlaps with the
+        // neighbouring occurrences), where the share is real.
+        let (&centre, _) = h.iter().max_by(|a, b| a.1.total_cmp(b.1))?;
+        let reach = self.lengths[p].max(self.lengths[other].div_ceil(4)) as isize;
+        let near: Vec<(isize, f64)> = h
+            .into_iter()
+            .filter(|&(offset, _)| (offset - centre).abs() <= reach)
+            .collect();
+        let total: f64 = near.iter().map(|o| o.1).sum();
+        let placed = near
+            .into_iter()
+            .filter(|&(_, m)| m >= 0.05 * total)
+            .map(|(offset, m)| (offset, m / mass[other]))
+            .collect();
+        Some((other, placed))
+    }
+
+    /// This state with `p` merged into `other`: one primitive whose columns
+    /// are `other`'s plus, at each offset of `placed`, `p`'s times its
+    /// share (a tenth of the longer one's length of zeros at either end, as
+    /// the pieces may have lost theirs), and no activations (the longer
+    /// primitive's coverage may not admit the old ones).
+    fn merged(
+        &self,
+        p: usize,
+        other: usize,
+        placed: &[(isize, f64)],
+        sequences: &[Vec<f64>],
+        d: usize,
+    ) -> State {
+        let mut out = self.without(p, sequences, d);
+        let at = if other > p { other - 1 } else { other };
+        let pad = self.lengths[other].max(self.lengths[p]).div_ceil(10) as isize;
+        let lowest = placed.iter().map(|o| o.0).min().unwrap_or(0);
+        let highest = placed.iter().map(|o| o.0).max().unwrap_or(0);
+        let start = lowest.min(0) - pad;
+        let end = (self.lengths[other] as isize).max(highest + self.lengths[p] as isize) + pad;
+        let spans: Vec<Span> = (0..out.lengths.len())
+            .map(|k| Span {
+                primitive: k,
+                first: if k == at { start } else { 0 },
+                length: if k == at {
+                    (end - start) as usize
+                } else {
+                    out.lengths[k]
+                },
+            })
+            .collect();
+        out.respan(d, sequences, &spans);
+        let (old_stride, new_stride) = (self.stride(d), out.stride(d));
+        for &(offset, share) in placed {
+            for q in 0..self.lengths[p] {
+                let j = (offset - start) as usize + q;
+                for c in 0..d {
+                    out.w[at * new_stride + j * d + c] +=
+                        share * self.w[p * old_stride + q * d + c];
+                }
+            }
+        }
+        out.acts.iter_mut().flatten().for_each(|a| *a = 0.0);
+        out
+    }
+
+    /// This state without primitive `p` (its weights and activations).
+    fn without(&self, p: usize, sequences: &[Vec<f64>], d: usize) -> State {
+        let mut lengths = self.lengths.clone();
+        lengths.remove(p);
+        let stride = self.lengths.iter().copied().max().unwrap_or(1) * d;
+        let new_stride = lengths.iter().copied().max().unwrap_or(1) * d;
+        let mut w = vec![0.0; new_stride * lengths.len()];
+        for (n, k) in (0..self.lengths.len()).filter(|&k| k != p).enumerate() {
+            let q = self.lengths[k] * d;
+            w[n * new_stride..n * new_stride + q]
+                .copy_from_slice(&self.w[k * stride..k * stride + q]);
+        }
+        let acts = self
+            .acts
+            .iter()
+            .zip(sequences)
+            .map(|(a, s)| {
+                let frames = s.len() / d;
+                let offset: usize = self.lengths[..p].iter().map(|q| frames + q - 1).sum();
+                let count = frames + self.lengths[p] - 1;
+                let mut kept = a[..offset].to_vec();
+                kept.extend_from_slice(&a[offset + count..]);
+                kept
+            })
+            .collect();
+        State { lengths, w, acts }
+    }
+
+    /// Drops the all-zero leading and trailing columns of every primitive,
+    /// and the primitives that are zero throughout: the weights are
+    /// restrided to the new longest length and each sequence's activations
+    /// moved to the onsets that give the same reconstruction (an onset whose
+    /// visible part falls outside the sequence is dropped with its zero
+    /// contribution).
+    ///
+    /// Why during training and not only at the end: a zero tail still counts
+    /// against the coverage bound and would block the next occurrence.
+    /// Dropping it changes no reconstruction, removes smoothness terms and
+    /// loosens the coverage constraints, so the objective cannot increase.
+    fn drop_zero_ends(&mut self, d: usize, sequences: &[Vec<f64>]) {
+        let stride = self.stride(d);
+        let column = |p: usize, k: usize| &self.w[p * stride + k * d..p * stride + (k + 1) * d];
+        let spans: Vec<Span> = self
+            .lengths
+            .iter()
+            .enumerate()
+            .filter_map(|(p, &q)| {
+                let nonzero = |k: &usize| column(p, *k).iter().any(|&v| v != 0.0);
+                let first = (0..q).find(nonzero)?;
+                let last = (0..q).rev().find(nonzero)?;
+                Some(Span {
+                    primitive: p,
+                    first: first as isize,
+                    length: last - first + 1,
+                })
+            })
+            .collect();
+        let unchanged = spans.len() == self.lengths.len()
+            && spans
+                .iter()
+                .all(|s| s.first == 0 && s.length == self.lengths[s.primitive]);
+        if !unchanged {
+            self.respan(d, sequences, &spans);
+        }
+    }
+
+    /// Every primitive with `pad` zero columns added at either end (room to
+    /// grow back into, for a trial move) and no activations: the padded
+    /// coverage constraints are tighter, so the old ones might not be
+    /// feasible.
+    fn padded(&self, d: usize, sequences: &[Vec<f64>], pad: usize) -> State {
+        let spans: Vec<Span> = (0..self.lengths.len())
+            .map(|p| Span {
+                primitive: p,
+                first: -(pad as isize),
+                length: self.lengths[p] + 2 * pad,
+            })
+            .collect();
+        let mut out = State {
+            lengths: self.lengths.clone(),
+            w: self.w.clone(),
+            acts: self.acts.clone(),
+        };
+        out.respan(d, sequences, &spans);
+        // Zero activations are feasible, so the next H-step replaces them.
+        out.acts.iter_mut().flatten().for_each(|a| *a = 0.0);
+        out
+    }
+
+    fn stride(&self, d: usize) -> usize {
+        self.lengths.iter().copied().max().unwrap_or(1) * d
+    }
+
+    /// Keeps the primitives of `spans` (in order), each as the old columns
+    /// `first .. first + length` (zero where outside the old primitive),
+    /// and moves every activation to the onset that keeps its
+    /// reconstruction: old onset `s` becomes `s + first`.
+    fn respan(&mut self, d: usize, sequences: &[Vec<f64>], spans: &[Span]) {
+        let stride = self.stride(d);
+        let new_lengths: Vec<usize> = spans.iter().map(|s| s.length).collect();
+        let new_stride = new_lengths.iter().copied().max().unwrap_or(1) * d;
+        let mut new_w = vec![0.0; new_stride * new_lengths.len()];
+        for (n, span) in spans.iter().enumerate() {
+            let q_old = self.lengths[span.primitive] as isize;
+            for j in 0..span.length {
+                let k = j as isize + span.first;
+                if (0..q_old).contains(&k) {
+                    let from = span.primitive * stride + k as usize * d;
+                    let to = n * new_stride + j * d;
+                    new_w[to..to + d].copy_from_slice(&self.w[from..from + d]);
+                }
+            }
+        }
+        for (a, s) in self.acts.iter_mut().zip(sequences) {
+            let frames = s.len() / d;
+            let offsets: Vec<usize> = self
+                .lengths
+                .iter()
+                .scan(0, |o, &q| {
+                    let at = *o;
+                    *o += frames + q - 1;
+                    Some(at)
+                })
+                .collect();
+            let mut moved = Vec::with_capacity(new_lengths.iter().map(|q| frames + q - 1).sum());
+            for span in spans {
+                let q_old = self.lengths[span.primitive];
+                let count = (frames + q_old - 1) as isize;
+                for s_new in -(span.length as isize - 1)..frames as isize {
+                    // Index of old onset s_new − first (index = onset + Q − 1).
+                    let i_old = s_new - span.first + q_old as isize - 1;
+                    moved.push(if (0..count).contains(&i_old) {
+                        a[offsets[span.primitive] + i_old as usize]
+                    } else {
+                        0.0
+                    });
+                }
+            }
+            *a = moved;
+        }
+        self.lengths = new_lengths;
+        self.w = new_w;
+    }
+}
+
+/// Which columns of a primitive a [`State::respan`] keeps.
+struct Span {
+    primitive: usize,
+    first: isize,
+    length: usize,
 }
 
 fn data_objective(dict: &Dictionary, frames: &[f64], acts: &[f64]) -> f64 {

@@ -13,6 +13,7 @@ fn sample(seed: u64, preprocessing: bool) -> Dictionary {
         frames: 10,
         noise: 0.0,
         seed,
+        ..Default::default()
     })
     .dictionary;
     d.delta = Some(1.25);

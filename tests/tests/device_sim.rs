@@ -233,6 +233,7 @@ fn the_firmware_data_files_are_reproducible() {
         frames: 2000,
         noise: 0.05,
         seed: 1,
+        ..Default::default()
     });
     assert_eq!(
         s.dictionary.to_blob().unwrap(),

@@ -15,6 +15,7 @@ fn spec(seed: u64) -> SynthSpec {
         frames: 400,
         noise: 0.05,
         seed,
+        ..Default::default()
     }
 }
 
@@ -58,6 +59,7 @@ fn clean_separated_occurrences_become_events_at_their_onsets() {
         frames: 300,
         noise: 0.0,
         seed: 3,
+        ..Default::default()
     };
     let s = generate(&spec);
     let run = run_default(&s, 2);
@@ -277,6 +279,7 @@ fn default_streaming_is_within_one_percent_of_batch() {
             frames,
             noise: 0.05,
             seed: base + k,
+            ..Default::default()
         };
         let (streamed, batch, ..) = streamed_and_batch(&spec, &StreamOptions::default());
         ratios.push(streamed / batch);
@@ -302,6 +305,7 @@ fn ratio_falls_as_window_latency_and_budget_grow() {
             frames: 800,
             noise: 0.05,
             seed: base + k,
+            ..Default::default()
         };
         for (i, &(window, budget)) in settings.iter().enumerate() {
             let options = StreamOptions {
@@ -332,6 +336,7 @@ fn events_agree_with_batch_onsets() {
             frames: 1200,
             noise: 0.05,
             seed: base + k,
+            ..Default::default()
         };
         let (_, _, run, enc, dict) = streamed_and_batch(&spec, &StreamOptions::default());
         let batch: Vec<(usize, isize)> = enc
@@ -342,21 +347,12 @@ fn events_agree_with_batch_onsets() {
             .collect();
         let stream: Vec<(usize, isize)> =
             run.events.iter().map(|a| (a.primitive, a.onset)).collect();
-        let mut used = vec![false; batch.len()];
-        for &(p, s) in &stream {
-            match (0..batch.len())
-                .find(|&i| !used[i] && batch[i].0 == p && (batch[i].1 - s).abs() <= 2)
-            {
-                Some(i) => {
-                    used[i] = true;
-                    tp += 1;
-                }
-                None => fp += 1,
-            }
-        }
-        fneg += used.iter().filter(|u| !**u).count();
+        let (m, e, missed) = stprim::synth::match_onsets(&batch, &stream, 2);
+        tp += m;
+        fp += e;
+        fneg += missed;
     }
-    let f1 = 2.0 * tp as f64 / (2 * tp + fp + fneg) as f64;
+    let f1 = stprim::synth::f1((tp, fp, fneg));
     println!("events: {tp} matched, {fp} extra, {fneg} missed, F1 {f1:.3}");
     assert!(f1 >= 0.9, "F1 {f1}");
 }
@@ -375,6 +371,7 @@ fn soak_million_frames() {
         frames: 2000,
         noise: 0.05,
         seed: 5,
+        ..Default::default()
     });
     let fixed = fixed_dictionary(&s.dictionary).unwrap();
     let config = StreamConfig::for_dictionary(&*fixed, 128);
@@ -415,6 +412,7 @@ fn dictionary_over_capacity_is_an_error() {
             frames,
             noise: 0.0,
             seed: 1,
+            ..Default::default()
         });
         stream_frames(
             &s.dictionary,
@@ -451,6 +449,7 @@ fn capacities_do_not_change_a_single_bit() {
             frames: 700,
             noise: 0.05,
             seed,
+            ..Default::default()
         });
         let blob = s.dictionary.to_blob().unwrap();
         let mut small = Box::new(Fixed::<8, 4, 64, 0>::new());

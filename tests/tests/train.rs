@@ -14,6 +14,7 @@ fn objective_never_increases() {
             frames: 300,
             noise: 0.05,
             seed: base + k,
+            ..Default::default()
         });
         let paper = k % 2 == 1;
         let options = TrainOptions {
@@ -33,63 +34,132 @@ fn objective_never_increases() {
         };
         let (_, report) =
             train(std::slice::from_ref(&s.frames), 2, &options, |_, _, _| {}).unwrap();
-        println!("k {k}: {:?}", report.objective);
-        for w in report.objective.windows(2) {
+        println!(
+            "k {k}: {:?}, selections {:?}",
+            report.objective, report.selections
+        );
+        // Alternation never increases it; a selection may, by at most the
+        // pruning tolerance unless it removed a too-short primitive.
+        for (i, w) in report.objective.windows(2).enumerate() {
+            if report.selections.iter().any(|s| s.iteration == i + 1) {
+                continue;
+            }
             assert!(w[1] <= w[0] * (1.0 + 1e-12), "increase: {w:?}");
+        }
+        for s in &report.selections {
+            assert!(
+                s.short || s.after <= s.before * (1.0 + options.prune),
+                "{s:?}"
+            );
         }
     }
 }
 
-/// Exploration of synthetic recovery (issue 3's acceptance), not yet a
-/// claim: `cargo test --release -p stprim-tests --test train -- --ignored --nocapture`.
+/// Issue 3's acceptance: synthetic ground truth (two smooth primitives of
+/// 30 and 45 frames, non-overlapping occurrences at random gaps and
+/// strengths, 5 % noise). Training starts with three primitives of 60 frames
+/// and must keep exactly two, each within 10 % of a true length, shaped like
+/// it (normalized cross-correlation ≥ 0.95 at the best lag), and find the
+/// held-out onsets (F1 ≥ 0.95 at ±3 frames, after the lag). Every one of 10
+/// seeds; `STPRIM_TEST_SEED` moves them. About 6 minutes on 2 cores.
+///
+/// Not met yet (issue 3): 8 of 10 pass at the default seeds (1-10), 9 of 10
+/// at `STPRIM_TEST_SEED=1` (2-11); data seeds 1 and 2
+/// end in a local minimum (one true primitive split in two, or learned
+/// shifted) in all four restarts. Run it with
+/// `cargo test --release -p stprim-tests --test train -- --ignored recovers --nocapture`.
 #[test]
-#[ignore]
-fn explore_recovery_untapered() {
-    use stprim::synth::SplitMix;
-    for eta in [0.5f64, 1.0, 2.0] {
-        for seed in 1..4u64 {
-            let mut rng = SplitMix::new(seed);
-            let (d, q, l) = (3usize, 30usize, 600usize);
-            // An untapered smooth primitive.
-            let mut w = vec![vec![0.0; d]; q];
-            for c in 0..d {
-                for _ in 0..2 {
-                    let f = rng.range(0.5, 1.5);
-                    let ph = rng.range(0.0, std::f64::consts::TAU);
-                    for (k, col) in w.iter_mut().enumerate() {
-                        col[c] += (std::f64::consts::TAU * f * k as f64 / q as f64 + ph).sin();
-                    }
-                }
-            }
-            let mut frames = vec![0.0; l * d];
-            let mut t = 3usize;
-            while t + q < l {
-                let a = rng.range(0.7, 1.0);
-                for (k, col) in w.iter().enumerate() {
-                    for c in 0..d {
-                        frames[(t + k) * d + c] += a * col[c];
-                    }
-                }
-                t += q + (rng.uniform() * 10.0) as usize;
-            }
-            for v in frames.iter_mut() {
-                *v += 0.05 * rng.normal();
-            }
-            let options = TrainOptions {
-                lengths: vec![36, 45],
-                max_iterations: 40,
-                seed,
-                eta,
-                ..Default::default()
-            };
-            let (_, report) =
-                train(std::slice::from_ref(&frames), d, &options, |_, _, _| {}).unwrap();
-            println!(
-                "eta {eta} seed {seed}: kept {} lengths {:?} (truth 1 × {q}) iterations {}",
-                report.kept,
-                report.lengths,
-                report.objective.len()
-            );
+#[ignore = "issue 3 acceptance, not met yet: 8 of 10 seeds"]
+fn recovers_synthetic_primitives() {
+    use stprim::synth::{align, f1, match_onsets};
+    let truth_lengths = [30usize, 45];
+    let (d, half) = (3usize, 900usize);
+    let base = stprim_tests::seed_base(0);
+    let mut failures = Vec::new();
+    // `STPRIM_RECOVERY_SEEDS=4,5` runs only those (to look into one).
+    let only: Option<Vec<u64>> = std::env::var("STPRIM_RECOVERY_SEEDS")
+        .ok()
+        .map(|v| v.split(',').filter_map(|x| x.trim().parse().ok()).collect());
+    for seed in base + 1..=base + 10 {
+        if only.as_ref().is_some_and(|o| !o.contains(&seed)) {
+            continue;
+        }
+        let s = generate(&SynthSpec {
+            channels: d,
+            lengths: truth_lengths.to_vec(),
+            frames: 2 * half,
+            noise: 0.05,
+            seed,
+            taper: 0.1,
+        });
+        let (train_frames, test_frames) = s.frames.split_at(half * d);
+        let options = TrainOptions {
+            lengths: vec![60; truth_lengths.len() + 1],
+            max_iterations: 60,
+            seed: seed * 7919,
+            eta: 1.0,
+            restarts: 4,
+            ..Default::default()
+        };
+        let (dict, report) = train(&[train_frames.to_vec()], d, &options, |_, _, _| {}).unwrap();
+        let columns = |dict: &stprim::dictionary::Dictionary, p: usize| -> Vec<Vec<f64>> {
+            let prims = dict.primitives();
+            (0..prims.length(p))
+                .map(|q| prims.column(p, q).to_vec())
+                .collect()
+        };
+        // Each learned primitive to the true one it correlates with best.
+        let matches: Vec<(usize, f64, isize)> = (0..dict.lengths.len())
+            .map(|p| {
+                (0..truth_lengths.len())
+                    .map(|t| {
+                        let (c, lag) = align(&columns(&s.dictionary, t), &columns(&dict, p));
+                        (t, c, lag)
+                    })
+                    .fold(
+                        (0, f64::NEG_INFINITY, 0),
+                        |b, c| if c.1 > b.1 { c } else { b },
+                    )
+            })
+            .collect();
+        let enc = stprim::encode::encode(&dict, test_frames, None, 1.0).unwrap();
+        let found: Vec<(usize, isize)> = stprim::encode::occurrences(&enc.nonzero(&dict), 2)
+            .iter()
+            .filter(|a| a.strength >= 0.3)
+            .map(|a| (matches[a.primitive].0, a.onset - matches[a.primitive].2))
+            .collect();
+        // True occurrences of the held-out half, but for those mostly before it.
+        let truth: Vec<(usize, isize)> = s
+            .truth
+            .iter()
+            .map(|a| (a.primitive, a.onset - half as isize))
+            .filter(|&(p, o)| o > 3 - truth_lengths[p] as isize)
+            .collect();
+        let onsets = f1(match_onsets(&truth, &found, 3));
+        let line = format!(
+            "seed {seed}: kept {:?} of lengths {:?} (selections {}, restarts {:.1?}); \
+             matches (truth, correlation, lag) {:.3?}; onset F1 {onsets:.3}",
+            dict.lengths.len(),
+            dict.lengths,
+            report.selections.len(),
+            report.restarts,
+            matches,
+        );
+        println!("{line}");
+        let mut covered = vec![false; truth_lengths.len()];
+        let mut ok = dict.lengths.len() == truth_lengths.len() && onsets >= 0.95;
+        for (p, &(t, c, _)) in matches.iter().enumerate() {
+            let q = truth_lengths[t] as f64;
+            ok &= !covered[t] && c >= 0.95 && (dict.lengths[p] as f64 - q).abs() <= 0.1 * q;
+            covered[t] = true;
+        }
+        if !ok {
+            failures.push(line);
         }
     }
+    assert!(
+        failures.is_empty(),
+        "not recovered:\n{}",
+        failures.join("\n")
+    );
 }

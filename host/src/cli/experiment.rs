@@ -70,33 +70,17 @@ pub(super) fn cmd_experiment(o: &ExperimentOptions, out: &mut dyn Write) -> Resu
     }
 }
 
-/// Onsets of a primitive's activations at least half as strong as its
-/// strongest, after merging onsets closer than a tenth of its length (a
-/// smeared activation counts once).
+/// Occurrences of a primitive ([`crate::encode::occurrences`], onsets
+/// merged within a tenth of its length) at least half as strong as its
+/// strongest.
 fn occurrences(acts: &[crate::csv::Activation], p: usize, q: usize) -> usize {
-    let mut onsets: Vec<(isize, f64)> = acts
+    let mine: Vec<crate::csv::Activation> =
+        acts.iter().filter(|a| a.primitive == p).cloned().collect();
+    let found = crate::encode::occurrences(&mine, (q / 10).max(1) as isize);
+    let top = found.iter().map(|a| a.strength.abs()).fold(0.0, f64::max);
+    found
         .iter()
-        .filter(|a| a.primitive == p)
-        .map(|a| (a.onset, a.strength))
-        .collect();
-    onsets.sort_by_key(|a| a.0);
-    // Mass per cluster of nearby onsets.
-    let gap = (q / 10).max(1) as isize;
-    let mut clusters: Vec<f64> = Vec::new();
-    let mut last = isize::MIN / 2;
-    for (s, a) in onsets {
-        if s - last > gap || clusters.is_empty() {
-            clusters.push(0.0);
-        }
-        if let Some(c) = clusters.last_mut() {
-            *c += a.abs();
-        }
-        last = s;
-    }
-    let top = clusters.iter().copied().fold(0.0, f64::max);
-    clusters
-        .iter()
-        .filter(|&&c| c >= 0.5 * top && c > 0.0)
+        .filter(|a| a.strength.abs() >= 0.5 * top && top > 0.0)
         .count()
 }
 

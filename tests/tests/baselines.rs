@@ -104,6 +104,49 @@ fn every_method_trains_encodes_and_means_the_same_by_its_csv() {
     }
 }
 
+/// Issue 3's CMU acceptance, through the paper's Fig. 1-2 experiment (full
+/// iterations): on 35_01 walking, 2-D PCA, P = 2 started a cycle and 1.5
+/// cycles long, ours keeps one primitive, within 15% of the gait cycle,
+/// and its occurrences on the trial are one a cycle apart (within 15%).
+/// Two seeds (`STPRIM_TEST_SEED` moves them); measured on seeds 1-4.
+#[test]
+fn one_cycle_long_primitive_survives_on_cmu_walking() {
+    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cmu");
+    let base = stprim_tests::seed_base(1);
+    for seed in [base, base + 1] {
+        let dir = temp_dir("primitives-full");
+        let seed = seed.to_string();
+        let (code, out, err) = run_cli(&[
+            "experiment",
+            "primitives",
+            "--data",
+            data,
+            "--out",
+            dir.to_str().unwrap(),
+            "--seed",
+            &seed,
+        ]);
+        assert_eq!(code, 0, "{err}");
+        let results: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("primitives/results.json")).unwrap(),
+        )
+        .unwrap();
+        let ours = &results["methods"][0];
+        assert_eq!(ours["method"], "ours");
+        assert_eq!(ours["kept"], 1, "seed {seed}: {out}");
+        assert_eq!(
+            ours["cycle_long_primitives"],
+            serde_json::json!([0]),
+            "{out}"
+        );
+        assert_eq!(
+            ours["one_occurrence_per_cycle"],
+            serde_json::json!([true]),
+            "{out}"
+        );
+    }
+}
+
 #[test]
 fn the_primitives_experiment_writes_results_and_figures() {
     let dir = temp_dir("experiment");

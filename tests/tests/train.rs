@@ -98,7 +98,10 @@ fn recovers_synthetic_primitives() {
             max_iterations: 60,
             seed: seed * 7919,
             eta: 1.0,
-            restarts: 4,
+            restarts: std::env::var("STPRIM_RECOVERY_RESTARTS")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(4),
             ..Default::default()
         };
         let (dict, report) = train(&[train_frames.to_vec()], d, &options, |_, _, _| {}).unwrap();

@@ -70,10 +70,10 @@ pub(super) fn cmd_experiment(o: &ExperimentOptions, out: &mut dyn Write) -> Resu
     }
 }
 
-/// Occurrences of a primitive ([`crate::encode::occurrences`], onsets
-/// merged within a tenth of its length) at least half as strong as its
-/// strongest.
-fn occurrences(acts: &[crate::csv::Activation], p: usize, q: usize) -> usize {
+/// Onsets of a primitive's occurrences ([`crate::encode::occurrences`],
+/// onsets merged within a tenth of its length) at least half as strong as
+/// its strongest, in order.
+fn occurrences(acts: &[crate::csv::Activation], p: usize, q: usize) -> Vec<isize> {
     let mine: Vec<crate::csv::Activation> =
         acts.iter().filter(|a| a.primitive == p).cloned().collect();
     let found = crate::encode::occurrences(&mine, (q / 10).max(1) as isize);
@@ -81,7 +81,8 @@ fn occurrences(acts: &[crate::csv::Activation], p: usize, q: usize) -> usize {
     found
         .iter()
         .filter(|a| a.strength.abs() >= 0.5 * top && top > 0.0)
-        .count()
+        .map(|a| a.onset)
+        .collect()
 }
 
 fn primitives(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
@@ -139,8 +140,23 @@ fn primitives(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         let cycle_long: Vec<usize> = (0..dict.lengths.len())
             .filter(|&p| (dict.lengths[p] as f64 - cycle as f64).abs() <= 0.15 * cycle as f64)
             .collect();
-        let per_cycle: Vec<f64> = (0..dict.lengths.len())
-            .map(|p| occurrences(&acts, p, dict.lengths[p]) as f64 / cycles)
+        let onsets: Vec<Vec<isize>> = (0..dict.lengths.len())
+            .map(|p| occurrences(&acts, p, dict.lengths[p]))
+            .collect();
+        let per_cycle: Vec<f64> = onsets.iter().map(|o| o.len() as f64 / cycles).collect();
+        // One activation a cycle: consecutive occurrences a cycle apart
+        // (within 15%), however many partial cycles the ends hold.
+        let spacings: Vec<Vec<isize>> = onsets
+            .iter()
+            .map(|o| o.windows(2).map(|w| w[1] - w[0]).collect())
+            .collect();
+        let once_per_cycle: Vec<bool> = spacings
+            .iter()
+            .map(|s| {
+                !s.is_empty()
+                    && s.iter()
+                        .all(|&g| (g as f64 - cycle as f64).abs() <= 0.15 * cycle as f64)
+            })
             .collect();
         let method_dir = dir.join(name);
         if method == Method::Ours {
@@ -186,11 +202,10 @@ fn primitives(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             )
         } else {
             format!(
-                "{name:>14}: kept {} of lengths {:?}; cycle-long primitives {:?}; occurrences per cycle {:?}; data error {data_error:.4e}; {:.1} s",
+                "{name:>14}: kept {} of lengths {:?}; cycle-long primitives {:?}; occurrences at {onsets:?} (spacings {spacings:?}, one a cycle: {once_per_cycle:?}); data error {data_error:.4e}; {:.1} s",
                 report.kept,
                 report.lengths,
                 cycle_long,
-                per_cycle.iter().map(|v| (v * 100.0).round() / 100.0).collect::<Vec<_>>(),
                 report.seconds
             )
         };
@@ -201,6 +216,9 @@ fn primitives(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             "lengths": report.lengths,
             "cycle_long_primitives": cycle_long,
             "occurrences_per_cycle": per_cycle,
+            "occurrence_onsets": onsets,
+            "occurrence_spacings": spacings,
+            "one_occurrence_per_cycle": once_per_cycle,
             "data_error": data_error,
             "objective": report.objective,
             "seconds": report.seconds,

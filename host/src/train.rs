@@ -602,15 +602,7 @@ impl State {
             let mut c = 0.0f64;
             for (a, s) in self.acts.iter().zip(sequences) {
                 let frames = s.len() / d;
-                let offsets: Vec<usize> = self
-                    .lengths
-                    .iter()
-                    .scan(0, |o, &q| {
-                        let at = *o;
-                        *o += frames + q - 1;
-                        Some(at)
-                    })
-                    .collect();
+                let offsets = activation_offsets(&self.lengths, frames);
                 let coverage = |k: usize, t: usize| -> f64 {
                     // Σ_q a_k(t − q): onsets t − Q_k + 1 ..= t, indices t ..= t + Q_k − 1.
                     let q = self.lengths[k];
@@ -638,7 +630,7 @@ impl State {
                 }
                 for (a, s) in self.acts.iter_mut().zip(sequences) {
                     let frames = s.len() / d;
-                    let offset: usize = self.lengths[..p].iter().map(|q| frames + q - 1).sum();
+                    let offset = activation_offsets(&self.lengths, frames)[p];
                     for v in &mut a[offset..offset + frames + self.lengths[p] - 1] {
                         *v = (*v / c).min(1.0);
                     }
@@ -666,15 +658,7 @@ impl State {
             vec![Default::default(); count];
         for (a, s) in self.acts.iter().zip(sequences) {
             let frames = s.len() / d;
-            let offsets: Vec<usize> = self
-                .lengths
-                .iter()
-                .scan(0, |o, &q| {
-                    let at = *o;
-                    *o += frames + q - 1;
-                    Some(at)
-                })
-                .collect();
+            let offsets = activation_offsets(&self.lengths, frames);
             let onsets = |k: usize| {
                 let q = self.lengths[k];
                 a[offsets[k]..offsets[k] + frames + q - 1]
@@ -791,7 +775,7 @@ impl State {
             .zip(sequences)
             .map(|(a, s)| {
                 let frames = s.len() / d;
-                let offset: usize = self.lengths[..p].iter().map(|q| frames + q - 1).sum();
+                let offset = activation_offsets(&self.lengths, frames)[p];
                 let count = frames + self.lengths[p] - 1;
                 let mut kept = a[..offset].to_vec();
                 kept.extend_from_slice(&a[offset + count..]);
@@ -888,15 +872,7 @@ impl State {
         }
         for (a, s) in self.acts.iter_mut().zip(sequences) {
             let frames = s.len() / d;
-            let offsets: Vec<usize> = self
-                .lengths
-                .iter()
-                .scan(0, |o, &q| {
-                    let at = *o;
-                    *o += frames + q - 1;
-                    Some(at)
-                })
-                .collect();
+            let offsets = activation_offsets(&self.lengths, frames);
             let mut moved = Vec::with_capacity(new_lengths.iter().map(|q| frames + q - 1).sum());
             for span in spans {
                 let q_old = self.lengths[span.primitive];
@@ -916,6 +892,19 @@ impl State {
         self.lengths = new_lengths;
         self.w = new_w;
     }
+}
+
+/// Index of each primitive's first activation in a sequence of `frames`
+/// (the layout of `Primitives::activation_index`).
+fn activation_offsets(lengths: &[usize], frames: usize) -> Vec<usize> {
+    lengths
+        .iter()
+        .scan(0, |o, &q| {
+            let at = *o;
+            *o += frames + q - 1;
+            Some(at)
+        })
+        .collect()
 }
 
 /// Which columns of a primitive a [`State::respan`] keeps.

@@ -228,7 +228,7 @@ pub const DEFAULT_MIN_LENGTH: f64 = 0.25;
 
 /// Alternating iterations a pruning trial gets before its objective is
 /// compared.
-const PRUNE_ALTERNATIONS: usize = 4;
+const PRUNE_ALTERNATIONS: usize = 8;
 
 /// Relative duality gap the W-step of the paper's loss is solved to.
 pub const PAPER_GAP: f64 = 1e-4;

@@ -61,15 +61,17 @@ fn objective_never_increases() {
 /// and must keep exactly two, each within 10 % of a true length, shaped like
 /// it (normalized cross-correlation ≥ 0.95 at the best lag), and find the
 /// held-out onsets (F1 ≥ 0.95 at ±3 frames, after the lag). Every one of 10
-/// seeds; `STPRIM_TEST_SEED` moves them. About 6 minutes on 2 cores.
+/// seeds; `STPRIM_TEST_SEED` moves them. About 8 minutes on 2 cores.
 ///
-/// Not met yet (issue 3): 8 of 10 pass at the default seeds (1-10), 9 of 10
-/// at `STPRIM_TEST_SEED=1` (2-11); data seeds 1 and 2
-/// end in a local minimum (one true primitive split in two, or learned
-/// shifted) in all four restarts. Run it with
-/// `cargo test --release -p stprim-tests --test train -- --ignored recovers --nocapture`.
+/// Not met yet (issue 3): 9 of 10 pass at the default seeds (1-10), 10 of
+/// 10 at `STPRIM_TEST_SEED=1` (2-11); data
+/// seed 1 ends with one true primitive split in two in all four restarts.
+/// Run it with
+/// `cargo test --release -p stprim-tests --test train -- --ignored recovers --nocapture`
+/// (`STPRIM_RECOVERY_SEEDS=1,2` runs only those, `STPRIM_RECOVERY_RESTARTS`
+/// changes the restarts).
 #[test]
-#[ignore = "issue 3 acceptance, not met yet: 8 of 10 seeds"]
+#[ignore = "issue 3 acceptance, not met yet: 9 of 10 seeds"]
 fn recovers_synthetic_primitives() {
     use stprim::synth::{align, f1, match_onsets};
     let truth_lengths = [30usize, 45];
@@ -126,17 +128,21 @@ fn recovers_synthetic_primitives() {
             })
             .collect();
         let enc = stprim::encode::encode(&dict, test_frames, None, 1.0).unwrap();
+        // Occurrences with at least 3 frames inside the held-out half, true
+        // and found alike (fewer cannot be told from noise).
+        let visible =
+            |&(p, o): &(usize, isize)| o > 3 - truth_lengths[p] as isize && o < half as isize - 3;
         let found: Vec<(usize, isize)> = stprim::encode::occurrences(&enc.nonzero(&dict), 2)
             .iter()
             .filter(|a| a.strength >= 0.3)
             .map(|a| (matches[a.primitive].0, a.onset - matches[a.primitive].2))
+            .filter(visible)
             .collect();
-        // True occurrences of the held-out half, but for those mostly before it.
         let truth: Vec<(usize, isize)> = s
             .truth
             .iter()
             .map(|a| (a.primitive, a.onset - half as isize))
-            .filter(|&(p, o)| o > 3 - truth_lengths[p] as isize)
+            .filter(visible)
             .collect();
         let onsets = f1(match_onsets(&truth, &found, 3));
         let line = format!(

@@ -11,7 +11,7 @@ use crate::csv::Activation;
 use crate::dictionary::Dictionary;
 use crate::error::{Error, Result};
 use crate::train::{TrainOptions, TrainReport};
-use crate::wstep::{GroupNorm, Sequence, WProblem};
+use crate::wstep::{GroupNorm, WProblem};
 use serde_json::json;
 
 /// How a dictionary is trained and how it encodes.
@@ -198,15 +198,7 @@ pub fn train_baseline(
                     .map(|(f, a)| (f.as_slice(), a.as_slice()))
                     .collect();
                 crate::mp::least_squares_w(&lengths, d, &pairs, &mut w);
-                let seqs: Vec<Sequence> = scaled
-                    .iter()
-                    .zip(&acts)
-                    .map(|(f, a)| Sequence {
-                        frames: f,
-                        mask: None,
-                        activations: a,
-                    })
-                    .collect();
+                let seqs = crate::wstep::unmasked(&scaled, &acts);
                 let problem = WProblem {
                     channels: d,
                     lengths: &lengths,

@@ -33,7 +33,7 @@ use crate::dictionary::Dictionary;
 use crate::encode::encode;
 use crate::error::{Error, Result};
 use crate::synth::SplitMix;
-use crate::wstep::{self, GroupNorm, Loss, Sequence, WProblem};
+use crate::wstep::{self, GroupNorm, Loss, WProblem};
 use serde_json::json;
 
 /// How primitives start.
@@ -557,15 +557,7 @@ impl State {
                 *acts = enc.activations;
             }
         }
-        let seqs: Vec<Sequence> = scaled
-            .iter()
-            .zip(&self.acts)
-            .map(|(f, a)| Sequence {
-                frames: f,
-                mask: None,
-                activations: a,
-            })
-            .collect();
+        let seqs = wstep::unmasked(scaled, &self.acts);
         let problem = WProblem {
             channels: d,
             lengths: &self.lengths,

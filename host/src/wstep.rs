@@ -42,6 +42,19 @@ pub struct Sequence<'a> {
     pub activations: &'a [f64],
 }
 
+/// Fully observed sequences, each with its activations.
+pub fn unmasked<'a>(frames: &'a [Vec<f64>], activations: &'a [Vec<f64>]) -> Vec<Sequence<'a>> {
+    frames
+        .iter()
+        .zip(activations)
+        .map(|(f, a)| Sequence {
+            frames: f,
+            mask: None,
+            activations: a,
+        })
+        .collect()
+}
+
 /// The W-step problem.
 #[derive(Debug, Clone, Copy)]
 pub struct WProblem<'a> {

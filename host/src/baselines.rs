@@ -118,14 +118,15 @@ pub fn encode_with_method(
                 .collect();
             let beta = param(dict, "beta", SC_BETA) * scale * scale;
             let mut dense = vec![0.0; prims.activation_len(l)];
+            let coder = crate::sc::SparseCoder::new(&atoms, d);
+            // Each frame's search starts from the previous frame's codes.
+            let mut previous = vec![0.0; atoms.len() / d.max(1)];
             for (t, y) in frames.chunks_exact(d).enumerate() {
                 if mask.is_some_and(|m| !m[t]) {
                     continue;
                 }
-                for (j, x) in crate::sc::feature_sign(&atoms, d, y, beta)
-                    .into_iter()
-                    .enumerate()
-                {
+                previous = coder.code_from(y, beta, &previous);
+                for (j, &x) in previous.iter().enumerate() {
                     dense[prims.activation_index(j, t as isize, l)] = x;
                 }
             }
@@ -243,12 +244,22 @@ pub fn train_baseline(
             }
             let all: Vec<f64> = scaled.iter().flatten().copied().collect();
             let mut multipliers = vec![0.0; k];
+            let mut codes = vec![0.0; all.len() / d.max(1) * k];
             for iteration in 0..options.max_iterations {
                 let coder = crate::sc::SparseCoder::new(&atoms, d);
-                let codes: Vec<f64> = all
-                    .chunks_exact(d)
-                    .flat_map(|y| coder.code(y, SC_BETA))
-                    .collect();
+                // Warm starts: a frame's codes under the previous atoms, or
+                // in the first iteration the previous frame's.
+                let mut previous = vec![0.0; k];
+                for (y, x) in all.chunks_exact(d).zip(codes.chunks_exact_mut(k)) {
+                    let start = if iteration == 0 {
+                        &previous[..]
+                    } else {
+                        &x[..]
+                    };
+                    let new = coder.code_from(y, SC_BETA, start);
+                    x.copy_from_slice(&new);
+                    previous = new;
+                }
                 atoms = crate::sc::dictionary_dual_from(&all, d, &codes, k, c, &mut multipliers)?;
                 let mut f = SC_BETA * codes.iter().map(|v| v.abs()).sum::<f64>();
                 for (y, x) in all.chunks_exact(d).zip(codes.chunks_exact(k)) {

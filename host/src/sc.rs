@@ -51,49 +51,69 @@ impl<'a> SparseCoder<'a> {
 
     /// Codes of frame `y` (see [`feature_sign`]).
     pub fn code(&self, y: &[f64], beta: f64) -> Vec<f64> {
-        self.search(y, beta)
+        self.code_from(y, beta, &vec![0.0; self.k])
     }
 
-    fn search(&self, y: &[f64], beta: f64) -> Vec<f64> {
+    /// Codes of frame `y`, the search started from `start` (`K` codes,
+    /// their signs the first guess): the codes of a neighbouring frame, or
+    /// of the same frame under the previous atoms. The result is the same
+    /// optimum (up to its tolerance, and the choice among equal optima);
+    /// a start near it saves most of the sign changes on the way, which with
+    /// many nearly collinear atoms are thousands a frame from zero.
+    pub fn code_from(&self, y: &[f64], beta: f64, start: &[f64]) -> Vec<f64> {
+        self.search(y, beta, start)
+    }
+
+    fn search(&self, y: &[f64], beta: f64, start: &[f64]) -> Vec<f64> {
         let (atoms, d, k, gram) = (self.atoms, self.d, self.k, &self.gram);
         let col = |j: usize| &atoms[j * d..(j + 1) * d];
         let by: Vec<f64> = (0..k).map(|j| dot(col(j), y)).collect();
-        // ∂/∂x_j ½||y − Bx||² = (BᵀB x − Bᵀy)_j
-        let grad = |x: &[f64], j: usize| -> f64 {
-            (0..k).map(|i| gram[j * k + i] * x[i]).sum::<f64>() - by[j]
+        // The gradient of the smooth part, ∂/∂x_j ½||y − Bx||² = (BᵀB x − Bᵀy)_j,
+        // kept for every atom and updated by the columns of what moved: a
+        // step touches the active atoms only, so it costs K per active atom
+        // rather than K² for the whole vector.
+        let mut grad: Vec<f64> = by.iter().map(|v| -v).collect();
+        let mut x: Vec<f64> = (0..k)
+            .map(|j| {
+                start
+                    .get(j)
+                    .copied()
+                    .filter(|v| v.is_finite())
+                    .unwrap_or(0.0)
+            })
+            .collect();
+        let mut theta: Vec<f64> = x
+            .iter()
+            .map(|v| v.signum() * f64::from(u8::from(*v != 0.0)))
+            .collect();
+        let tol = 1e-12 * (1.0 + by.iter().fold(0.0f64, |m, v| m.max(v.abs())));
+        let optimal_nonzero = |x: &[f64], grad: &[f64]| {
+            (0..k).all(|j| x[j] == 0.0 || (grad[j] + beta * x[j].signum()).abs() <= tol)
         };
-        let objective = |x: &[f64]| -> f64 {
-            let mut r = y.to_vec();
-            for (j, &xj) in x.iter().enumerate() {
-                if xj != 0.0 {
-                    for (rv, &b) in r.iter_mut().zip(col(j)) {
-                        *rv -= xj * b;
+        for _ in 0..10 * k + 10 {
+            // Afresh from the nonzeros, so that rounding in the updates
+            // cannot accumulate across the search.
+            for (j, g) in grad.iter_mut().enumerate() {
+                let row = &gram[j * k..(j + 1) * k];
+                *g = -by[j];
+                for (i, &xi) in x.iter().enumerate() {
+                    if xi != 0.0 {
+                        *g += row[i] * xi;
                     }
                 }
             }
-            0.5 * dot(&r, &r) + beta * x.iter().map(|v| v.abs()).sum::<f64>()
-        };
-        let mut x = vec![0.0; k];
-        let mut theta = vec![0.0f64; k];
-        let tol = 1e-12 * (1.0 + by.iter().fold(0.0f64, |m, v| m.max(v.abs())));
-        for _ in 0..10 * k + 10 {
             // Step 2: activate the zero coefficient that violates optimality most.
             let mut pick = None;
             let mut worst = beta + tol;
             for j in 0..k {
-                if x[j] == 0.0 {
-                    let g = grad(&x, j);
-                    if g.abs() > worst {
-                        worst = g.abs();
-                        pick = Some((j, g));
-                    }
+                if x[j] == 0.0 && grad[j].abs() > worst {
+                    worst = grad[j].abs();
+                    pick = Some((j, grad[j]));
                 }
             }
             if let Some((j, g)) = pick {
                 theta[j] = -g.signum();
-            } else if (0..k)
-                .all(|j| x[j] == 0.0 || (grad(&x, j) + beta * x[j].signum()).abs() <= tol)
-            {
+            } else if optimal_nonzero(&x, &grad) {
                 // Step 4 (b): every condition holds.
                 break;
             }
@@ -118,38 +138,68 @@ impl<'a> SparseCoder<'a> {
                 let Some(ch) = a.cholesky() else { break };
                 let solved = ch.solve(&b);
                 // Discrete line search from x_A to the new point: the end and
-                // every point where a coefficient crosses zero.
+                // every point where a coefficient crosses zero. Along
+                // x(t) = old + t·Δ the smooth part is the quadratic
+                // f(old) + t·gᵀΔ + ½t²·ΔᵀGΔ, so each point costs n.
                 let old: Vec<f64> = active.iter().map(|&j| x[j]).collect();
-                let mut best = solved.iter().copied().collect::<Vec<f64>>();
-                let mut trial = x.clone();
-                for (i, &j) in active.iter().enumerate() {
-                    trial[j] = best[i];
+                let delta: Vec<f64> = (0..n).map(|m| solved[m] - old[m]).collect();
+                let slope: f64 = (0..n).map(|m| grad[active[m]] * delta[m]).sum();
+                let mut curvature = 0.0;
+                for r in 0..n {
+                    let row = &gram[active[r] * k..(active[r] + 1) * k];
+                    let mut gd = 0.0;
+                    for c in 0..n {
+                        gd += row[active[c]] * delta[c];
+                    }
+                    curvature += delta[r] * gd;
                 }
-                let mut best_f = objective(&trial);
+                // Relative to the value at x: only differences matter.
+                let value_at = |t: f64, zero: Option<usize>| -> f64 {
+                    let l1: f64 = (0..n)
+                        .map(|m| {
+                            if Some(m) == zero {
+                                0.0
+                            } else {
+                                (old[m] + t * delta[m]).abs()
+                            }
+                        })
+                        .sum();
+                    t * slope + 0.5 * t * t * curvature + beta * l1
+                };
+                let mut best_t = 1.0;
+                let mut best_zero = None;
+                let mut best_f = value_at(1.0, None);
                 for i in 0..n {
                     let (o, s) = (old[i], solved[i]);
                     if o != 0.0 && o.signum() != s.signum() {
                         let t = o / (o - s);
-                        let point: Vec<f64> =
-                            (0..n).map(|m| old[m] + t * (solved[m] - old[m])).collect();
-                        let mut tx = x.clone();
-                        for (m, &j) in active.iter().enumerate() {
-                            tx[j] = if m == i { 0.0 } else { point[m] };
-                        }
-                        let f = objective(&tx);
+                        let f = value_at(t, Some(i));
                         if f < best_f {
                             best_f = f;
-                            best = (0..n).map(|m| tx[active[m]]).collect();
+                            best_t = t;
+                            best_zero = Some(i);
                         }
                     }
                 }
-                for (i, &j) in active.iter().enumerate() {
-                    x[j] = if best[i].abs() <= 1e-15 { 0.0 } else { best[i] };
+                for (m, &j) in active.iter().enumerate() {
+                    let v = if Some(m) == best_zero {
+                        0.0
+                    } else {
+                        old[m] + best_t * delta[m]
+                    };
+                    let v = if v.abs() <= 1e-15 { 0.0 } else { v };
+                    let change = v - x[j];
+                    if change != 0.0 {
+                        let column = &gram[j * k..(j + 1) * k];
+                        for (g, &gij) in grad.iter_mut().zip(column) {
+                            *g += gij * change;
+                        }
+                    }
+                    x[j] = v;
                     theta[j] = x[j].signum() * f64::from(u8::from(x[j] != 0.0));
                 }
                 // Step 4 (a): optimality of the nonzero coefficients.
-                if (0..k).all(|j| x[j] == 0.0 || (grad(&x, j) + beta * x[j].signum()).abs() <= tol)
-                {
+                if optimal_nonzero(&x, &grad) {
                     break;
                 }
             }

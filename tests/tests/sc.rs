@@ -97,6 +97,45 @@ fn feature_sign_matches_clarabel() {
     }
 }
 
+/// Warm starts (`code_from`) reach the same optimum from anywhere: random
+/// starts with wrong signs, and the many-atom, few-channel shape of the
+/// experiments (K ≫ D, tiny β) where the start matters most.
+#[test]
+fn feature_sign_from_any_start_matches_clarabel() {
+    let base = stprim_tests::seed_base(950);
+    for case in 0..120u64 {
+        let mut rng = ChaCha8Rng::seed_from_u64(base + case);
+        let d = 2 + (case % 5) as usize;
+        let k = if case % 2 == 0 {
+            3 + (case % 9) as usize
+        } else {
+            20 + (case % 30) as usize
+        };
+        let atoms: Vec<f64> = (0..d * k)
+            .map(|_| rng.random::<f64>() * 2.0 - 1.0)
+            .collect();
+        let y: Vec<f64> = (0..d).map(|_| rng.random::<f64>() * 4.0 - 2.0).collect();
+        let beta = [0.01, 0.1, 0.5][(case % 3) as usize];
+        let start: Vec<f64> = (0..k)
+            .map(|_| {
+                if rng.random::<f64>() < 0.5 {
+                    0.0
+                } else {
+                    rng.random::<f64>() * 4.0 - 2.0
+                }
+            })
+            .collect();
+        let coder = stprim::sc::SparseCoder::new(&atoms, d);
+        let x = coder.code_from(&y, beta, &start);
+        let ours = lasso_objective(&atoms, d, &y, beta, &x);
+        let orc = lasso_oracle(&atoms, d, &y, beta);
+        assert!(
+            (ours - orc).abs() <= 1e-7 * (1.0 + orc.abs()),
+            "case {case} (D {d}, K {k}, β {beta}): {ours} vs {orc}"
+        );
+    }
+}
+
 /// min ½||Y − BX||²_F s.t. ||b_j|| ≤ c; variables B (D·K, column-major) and E = Y − BX.
 fn dictionary_oracle(frames: &[f64], d: usize, codes: &[f64], k: usize, c: f64) -> f64 {
     let l = frames.len() / d;

@@ -120,11 +120,15 @@ impl WProblem<'_> {
             prims.reconstruct(seq.activations, &mut yhat);
             f += masked_half_sq_error(seq.frames, &yhat, seq.mask, self.channels);
         }
+        f + self.smoothness(w)
+    }
+
+    /// `(λ/2) Σ_p ||∇²W_p||²_F`.
+    fn smoothness(&self, w: &[f64]) -> f64 {
         let curvature = self.curvature_sq(w);
-        f + 0.5
-            * (0..self.lengths.len())
-                .map(|p| self.lambda_of(p) * curvature[p])
-                .sum::<f64>()
+        0.5 * (0..self.lengths.len())
+            .map(|p| self.lambda_of(p) * curvature[p])
+            .sum::<f64>()
     }
 
     /// λ of primitive `p`.
@@ -408,6 +412,17 @@ impl WProblem<'_> {
 
     /// Gradient of the smooth part into `g` (same layout as `w`).
     pub fn gradient(&self, w: &[f64], g: &mut [f64]) {
+        self.data_gradient(w, g);
+        self.add_smoothness_gradient(w, g);
+    }
+
+    /// `½ Σ_seq Σ_t m_t ||y_t − ŷ_t||²`.
+    fn data_term(&self, w: &[f64]) -> f64 {
+        0.5 * self.residual_sq(w)
+    }
+
+    /// Gradient of the data term into `g`.
+    fn data_gradient(&self, w: &[f64], g: &mut [f64]) {
         let d = self.channels;
         let stride = self.stride();
         g.iter_mut().for_each(|v| *v = 0.0);
@@ -447,7 +462,12 @@ impl WProblem<'_> {
                 }
             }
         }
-        // λ ∇²ᵀ ∇² W.
+    }
+
+    /// `g += λ ∇²ᵀ∇² W`, the smoothness term's gradient.
+    fn add_smoothness_gradient(&self, w: &[f64], g: &mut [f64]) {
+        let d = self.channels;
+        let stride = self.stride();
         for (p, &q_len) in self.lengths.iter().enumerate() {
             let lambda = self.lambda_of(p);
             if lambda > 0.0 {
@@ -494,18 +514,172 @@ fn shrink(v: &mut [f64], kappa: f64) {
     v.iter_mut().for_each(|x| *x *= f);
 }
 
+/// The data term as a quadratic in `W`, for the many evaluations of one
+/// W-step: about a reference point `W₀` where value `f₀` and gradient
+/// `g₀` are computed exactly (from the reconstruction),
+///
+/// ```text
+/// ½ Σ_seq Σ_t m_t ||y_t − ŷ_t||² = f₀ + <g₀, Δ> + ½ Σ_{r,r'} C_{rr'} <Δ_r, Δ_{r'}>,   Δ = W − W₀,
+/// ```
+///
+/// over the rows `r = (p, q)` of the stride layout (`w_r` at `r·D`), with
+/// `C_{(p,q),(p',q')} = Σ_t m_t a_p(t−q) a_{p'}(t−q')`. A gradient is then
+/// one product with `C` (`(ΣQ_p)²·D`) instead of a reconstruction and a
+/// correlation over every frame and activation (`2·nnz(a)·Q·D`, several
+/// times more with the smeared activations of training), and `C` itself
+/// costs about as much as one of those: per pair of primitives and lag, a
+/// prefix sum of `a_p(u)·a_{p'}(u + lag)` gives every entry of that lag;
+/// masked frames are then taken out one by one. Expanding about a recent
+/// `W₀` rather than zero keeps the value exact where the fit is close (the
+/// form `½WᵀCW − <B, W> + c₀` would cancel to noise); the solver moves
+/// `W₀` to its iterate at every optimality check.
+struct DataQuadratic {
+    used: Vec<usize>,
+    c: nalgebra::DMatrix<f64>,
+    origin: Vec<f64>,
+    value: f64,
+    gradient: Vec<f64>,
+}
+
+impl DataQuadratic {
+    fn new(problem: &WProblem<'_>, origin: &[f64]) -> Self {
+        let d = problem.channels;
+        let lengths = problem.lengths;
+        let qmax = lengths.iter().copied().max().unwrap_or(0);
+        let np = lengths.len();
+        let rows = np * qmax;
+        let used: Vec<usize> = (0..np)
+            .flat_map(|p| (0..lengths[p]).map(move |q| p * qmax + q))
+            .collect();
+        let mut c = vec![0.0; rows * rows];
+        for seq in problem.sequences {
+            let l = seq.frames.len() / d.max(1);
+            let li = l as isize;
+            let mut offsets = Vec::with_capacity(np);
+            let mut at = 0;
+            for &q in lengths {
+                offsets.push(at);
+                at += l + q - 1;
+            }
+            let act = |p: usize, s: isize| -> f64 {
+                let first = 1 - lengths[p] as isize;
+                if s < first || s >= li {
+                    0.0
+                } else {
+                    seq.activations[offsets[p] + (s - first) as usize]
+                }
+            };
+            // Every frame first: Σ_{t=0}^{L−1} a_p(t−q) a_{p'}(t−q') is a
+            // window of the lag q − q' products, u = t − q in [−q, L−1−q].
+            let mut prefix = Vec::new();
+            for (p, &qp) in lengths.iter().enumerate() {
+                let lo = 1 - qp as isize;
+                for (pp, &qpp) in lengths.iter().enumerate() {
+                    for lag in -(qpp as isize - 1)..qp as isize {
+                        prefix.clear();
+                        prefix.push(0.0);
+                        let mut sum = 0.0;
+                        for u in lo..li {
+                            sum += act(p, u) * act(pp, u + lag);
+                            prefix.push(sum);
+                        }
+                        for q in lag.max(0)..(qp as isize).min(qpp as isize + lag) {
+                            let qq = q - lag;
+                            let from = (-q - lo) as usize;
+                            let to = (li - q - lo) as usize;
+                            let r = p * qmax + q as usize;
+                            let rr = pp * qmax + qq as usize;
+                            c[r * rows + rr] += prefix[to] - prefix[from];
+                        }
+                    }
+                }
+            }
+            // Then the masked frames out.
+            let mut covering = Vec::new();
+            for t in (0..l).filter(|&t| seq.mask.is_some_and(|m| !m[t])) {
+                covering.clear();
+                for (p, &q_len) in lengths.iter().enumerate() {
+                    for q in 0..q_len {
+                        let a = act(p, t as isize - q as isize);
+                        if a != 0.0 {
+                            covering.push((p * qmax + q, a));
+                        }
+                    }
+                }
+                for &(r, a) in &covering {
+                    for &(rr, aa) in &covering {
+                        c[r * rows + rr] -= a * aa;
+                    }
+                }
+            }
+        }
+        let index: Vec<usize> = used.clone();
+        let c = nalgebra::DMatrix::from_fn(index.len(), index.len(), |i, j| {
+            c[index[i] * rows + index[j]]
+        });
+        let mut quad = DataQuadratic {
+            used,
+            c,
+            origin: Vec::new(),
+            value: 0.0,
+            gradient: vec![0.0; origin.len()],
+        };
+        quad.rebase(problem, origin);
+        quad
+    }
+
+    /// Moves the reference point to `origin`: value and gradient exactly.
+    fn rebase(&mut self, problem: &WProblem<'_>, origin: &[f64]) {
+        self.origin = origin.to_vec();
+        self.value = problem.data_term(origin);
+        problem.data_gradient(origin, &mut self.gradient);
+    }
+
+    /// The smooth part of `problem` at `w`, and its gradient into `g`.
+    fn smooth_and_gradient(&self, problem: &WProblem<'_>, w: &[f64], g: &mut [f64]) -> f64 {
+        let d = problem.channels;
+        let k = self.used.len();
+        // Δ as a K × D matrix (row i: frame `used[i]`), then CΔ in one
+        // matrix product.
+        let delta = nalgebra::DMatrix::from_fn(k, d, |i, c| {
+            let at = self.used[i] * d + c;
+            w[at] - self.origin[at]
+        });
+        let curved = &self.c * &delta;
+        g.copy_from_slice(&self.gradient);
+        // g = g₀ + CΔ, f = f₀ + <g₀ + ½CΔ, Δ>.
+        let mut f = self.value;
+        for (i, &r) in self.used.iter().enumerate() {
+            for c in 0..d {
+                let at = r * d + c;
+                let (dv, cv) = (delta[(i, c)], curved[(i, c)]);
+                f += dv * (self.gradient[at] + 0.5 * cv);
+                g[at] += cv;
+            }
+        }
+        problem.add_smoothness_gradient(w, g);
+        f + problem.smoothness(w)
+    }
+
+    /// The smooth part of `problem` at `w` (`scratch`: room for a gradient).
+    fn smooth(&self, problem: &WProblem<'_>, w: &[f64], scratch: &mut [f64]) -> f64 {
+        self.smooth_and_gradient(problem, w, scratch)
+    }
+}
+
 /// Iterations between optimality checks (each costs a gradient).
 const CHECK_EVERY: usize = 10;
 
 /// `||x − prox(x − ∇f(x)/L)|| / ||x||`.
 fn gradient_mapping(
     problem: &WProblem<'_>,
+    quad: &DataQuadratic,
     x: &[f64],
     lipschitz: f64,
     g: &mut [f64],
     z: &mut [f64],
 ) -> f64 {
-    problem.gradient(x, g);
+    quad.smooth_and_gradient(problem, x, g);
     for i in 0..x.len() {
         z[i] = x[i] - g[i] / lipschitz;
     }
@@ -529,6 +703,8 @@ pub fn solve(
 ) -> WReport {
     let n = w.len();
     let initial = problem.objective(w);
+    let mut quad = DataQuadratic::new(problem, w);
+    let mut scratch = vec![0.0; n];
     let mut best = initial;
     let mut x = w.to_vec(); // x_k: the monotone iterate
     let mut y = w.to_vec(); // the extrapolated point
@@ -539,10 +715,10 @@ pub fn solve(
     let mut lipschitz = 1.0f64;
     let mut step = f64::INFINITY;
     let mut iterations = 0;
+    let mut fz_smooth;
     while iterations < max_iterations {
         iterations += 1;
-        problem.gradient(&y, &mut g);
-        let fy = problem.smooth(&y);
+        let fy = quad.smooth_and_gradient(problem, &y, &mut g);
         // Backtracking: the quadratic model must majorize the smooth part.
         loop {
             for i in 0..n {
@@ -557,12 +733,13 @@ pub fn solve(
                 dist += dz * dz;
             }
             model += 0.5 * lipschitz * dist;
-            if problem.smooth(&z) <= model * (1.0 + 1e-12) + 1e-300 {
+            fz_smooth = quad.smooth(problem, &z, &mut scratch);
+            if fz_smooth <= model * (1.0 + 1e-12) + 1e-300 {
                 break;
             }
             lipschitz *= 2.0;
         }
-        let fz = problem.objective(&z);
+        let fz = fz_smooth + problem.eta * problem.group_norm(&z);
         let t_next = (1.0 + (1.0 + 4.0 * t_k * t_k).sqrt()) / 2.0;
         // MFISTA: keep the better of z and x; extrapolate from both.
         let x_old = x.clone();
@@ -578,7 +755,8 @@ pub fn solve(
         // Optimality: the proximal-gradient step at the monotone iterate
         // (zero exactly at the optimum), checked every few iterations.
         if iterations % CHECK_EVERY == 0 || iterations == max_iterations {
-            step = gradient_mapping(problem, &x, lipschitz, &mut g, &mut z);
+            quad.rebase(problem, &x);
+            step = gradient_mapping(problem, &quad, &x, lipschitz, &mut g, &mut z);
             if step <= tolerance {
                 break;
             }

@@ -18,6 +18,7 @@ pub mod pca;
 pub mod report;
 pub mod sc;
 pub mod serial;
+pub mod soft;
 pub mod stream;
 pub mod synth;
 pub mod train;

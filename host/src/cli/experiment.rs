@@ -286,6 +286,77 @@ fn in_parallel<J: Sync, T: Send>(jobs: &[J], f: impl Fn(&J) -> Result<T> + Sync)
     })
 }
 
+/// Alternating iterations of every training in a full run (the paper: ours
+/// "converges after only a few iterations"; the selection of primitives
+/// then adds its trial alternations).
+const FULL_ITERATIONS: usize = 10;
+
+/// Splits of the sensitivity experiment at most.
+const SENSITIVITY_SPLITS: usize = 3;
+
+/// `f` of every job in turn (inside a split: the splits are the parallel
+/// unit).
+fn sequentially<J, T>(jobs: &[J], f: impl Fn(&J) -> Result<T>) -> Vec<Result<T>> {
+    jobs.iter().map(f).collect()
+}
+
+/// Runs `job` for every split on a pool of as many threads as the machine
+/// has cores (splits are independent, each seeded by its index), saying
+/// when each is done; the rows come back in split order, so results do not
+/// depend on the number of threads.
+fn over_splits(
+    splits: usize,
+    name: &str,
+    out: &mut dyn Write,
+    job: impl Fn(usize) -> Result<Vec<serde_json::Value>> + Sync,
+) -> Result<Vec<serde_json::Value>> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .clamp(1, splits.max(1));
+    let next = AtomicUsize::new(0);
+    let started = std::time::Instant::now();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let mut results: Vec<Option<Result<Vec<serde_json::Value>>>> =
+        (0..splits).map(|_| None).collect();
+    std::thread::scope(|scope| -> Result<()> {
+        for _ in 0..threads {
+            let tx = tx.clone();
+            let (next, job) = (&next, &job);
+            scope.spawn(move || loop {
+                let split = next.fetch_add(1, Ordering::Relaxed);
+                if split >= splits {
+                    break;
+                }
+                let rows = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| job(split)))
+                    .unwrap_or_else(|_| Err(Error::new(format!("{split}: a training panicked"))));
+                if tx.send((split, rows)).is_err() {
+                    break;
+                }
+            });
+        }
+        drop(tx);
+        for (done, (split, rows)) in rx.into_iter().enumerate() {
+            say(
+                out,
+                format!(
+                    "{name}: split {} done ({} of {splits}, {:.0} s)",
+                    split + 1,
+                    done + 1,
+                    started.elapsed().as_secs_f64()
+                ),
+            )?;
+            results[split] = Some(rows);
+        }
+        Ok(())
+    })?;
+    let mut rows = Vec::new();
+    for r in results.into_iter().flatten() {
+        rows.extend(r?);
+    }
+    Ok(rows)
+}
+
 /// `clean` plus i.i.d. Gaussian noise of `variance`.
 fn with_noise(clean: &[f64], variance: f64, rng: &mut crate::synth::SplitMix) -> Vec<f64> {
     let sigma = variance.sqrt();
@@ -408,8 +479,11 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         (
             o.splits.max(1),
             vec![0.0, 25.0, 50.0, 75.0, 100.0],
-            vec![2, 4, 6, 8, 10],
-            20,
+            // The paper's Fig. 4 is at 4-D and 10-D; 2-D is its §3.1 and
+            // Fig. 3's first point (every dimension costs 10 trainings a
+            // method: the full grid would not fit the run's half hour).
+            vec![2, 4, 10],
+            FULL_ITERATIONS,
             usize::MAX,
         )
     };
@@ -431,7 +505,8 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             continue;
         }
         let m = 59;
-        for split in 0..splits {
+        let done = over_splits(splits, &format!("denoise: {activity}"), out, |split| {
+            let mut rows = Vec::new();
             // Two training trials, drawn with the split's seed.
             let mut rng =
                 crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
@@ -449,7 +524,7 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
                     .map(|&i| pre.project(&trials[i].1, dim))
                     .collect();
                 // The four methods in parallel.
-                let dicts: Vec<Result<crate::Dictionary>> = in_parallel(&METHODS, |&method| {
+                let dicts: Vec<Result<crate::Dictionary>> = sequentially(&METHODS, |&method| {
                     fit_method(
                         method,
                         &train_v,
@@ -477,11 +552,9 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
                     }
                 }
             }
-            say(
-                out,
-                format!("denoise: {activity}: split {} of {splits} done", split + 1),
-            )?;
-        }
+            Ok(rows)
+        })?;
+        rows.extend(done);
     }
     // Means and spreads per setting.
     let mut table = Vec::new();
@@ -598,7 +671,7 @@ fn missing(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     let (splits, iterations, max_test) = if o.quick {
         (1, 3, 2)
     } else {
-        (o.splits.max(1), 20, usize::MAX)
+        (o.splits.max(1), FULL_ITERATIONS, usize::MAX)
     };
     let asf = crate::mocap::read_asf(&o.data.join("35.asf"))?;
     let trials = load_trials(&o.data, &asf, &names)?;
@@ -628,7 +701,8 @@ fn missing(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         ("sc", Method::Sc, crate::train::Init::Sines),
     ];
     let mut rows = Vec::new();
-    for split in 0..splits {
+    let done = over_splits(splits, "missing", out, |split| {
+        let mut rows = Vec::new();
         let mut rng =
             crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
         let order = shuffled(trials.len(), &mut rng);
@@ -643,9 +717,10 @@ fn missing(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             .map(|&i| pre.project(&trials[i].1, dim))
             .collect();
         let cycle = parse_lengths("auto", 1, &train_v[0], dim)?[0];
-        let dicts: Vec<Result<crate::Dictionary>> = in_parallel(&variants, |&(_, method, init)| {
-            fit_method(method, &train_v, dim, iterations, o.seed, init)
-        });
+        let dicts: Vec<Result<crate::Dictionary>> =
+            sequentially(&variants, |&(_, method, init)| {
+                fit_method(method, &train_v, dim, iterations, o.seed, init)
+            });
         for ((label, method, _), dict) in variants.iter().zip(dicts) {
             let dict = dict?;
             for (gap_name, gap) in [("Q/2", cycle / 2), ("2Q/3", 2 * cycle / 3)] {
@@ -680,11 +755,9 @@ fn missing(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
                 }
             }
         }
-        say(
-            out,
-            format!("missing: split {} of {splits} done", split + 1),
-        )?;
-    }
+        Ok(rows)
+    })?;
+    rows.extend(done);
     let mut table = Vec::new();
     for (label, _, _) in variants {
         for gap in ["Q/2", "2Q/3"] {
@@ -748,7 +821,7 @@ fn multisubject(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     let (splits, iterations, ps) = if o.quick {
         (1, 3, vec![1, 2])
     } else {
-        (o.splits.max(1), 20, vec![1, 2, 3])
+        (o.splits.max(1), FULL_ITERATIONS, vec![1, 2, 3])
     };
     let mut subjects = Vec::new();
     for (subject, names) in [
@@ -770,7 +843,8 @@ fn multisubject(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     std::fs::create_dir_all(&dir).map_err(|e| Error::file(&dir, format!("cannot create: {e}")))?;
     let (m, dim, noise) = (59, 2, 100.0f64);
     let mut rows = Vec::new();
-    for split in 0..splits {
+    let done = over_splits(splits, "multisubject", out, |split| {
+        let mut rows = Vec::new();
         let mut rng =
             crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
         // One training trial per subject, the rest to test.
@@ -791,7 +865,7 @@ fn multisubject(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         let pre = crate::pca::fit(&train_raw, m, dim);
         let train_v: Vec<Vec<f64>> = train_sets.iter().map(|t| pre.project(t, dim)).collect();
         for &p in &ps {
-            let dicts: Vec<Result<crate::Dictionary>> = in_parallel(&METHODS, |&method| {
+            let dicts: Vec<Result<crate::Dictionary>> = sequentially(&METHODS, |&method| {
                 fit_method_p(
                     method,
                     &train_v,
@@ -815,11 +889,9 @@ fn multisubject(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
                 }
             }
         }
-        say(
-            out,
-            format!("multisubject: split {} of {splits} done", split + 1),
-        )?;
-    }
+        Ok(rows)
+    })?;
+    rows.extend(done);
     let mut table = Vec::new();
     for &p in &ps {
         for method in METHODS {
@@ -890,9 +962,11 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         (1, 3, vec![0.01, 0.1], vec![1, 2], 1)
     } else {
         (
-            o.splits.max(1),
-            20,
-            vec![0.001, 0.005, 0.01, 0.05, 0.1, 0.5, 1.0],
+            // Nine trainings a split: three splits keep the run in its
+            // half hour (the paper's claims here are about trends).
+            o.splits.clamp(1, SENSITIVITY_SPLITS),
+            FULL_ITERATIONS,
+            vec![0.001, 0.01, 0.05, 0.5, 5.0],
             vec![1, 2, 3, 4],
             usize::MAX,
         )
@@ -917,7 +991,8 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         etas.iter().map(|&e| ("eta", e, e, 2)).collect();
     settings.extend(ps.iter().map(|&p| ("primitives", p as f64, 0.05, p)));
     let mut rows = Vec::new();
-    for split in 0..splits {
+    let done = over_splits(splits, "sensitivity", out, |split| {
+        let mut rows = Vec::new();
         let mut rng =
             crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
         let order = shuffled(trials.len(), &mut rng);
@@ -931,7 +1006,7 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             .iter()
             .map(|&i| pre.project(&trials[i].1, dim))
             .collect();
-        let dicts: Vec<Result<crate::Dictionary>> = in_parallel(&settings, |&(_, _, eta, p)| {
+        let dicts: Vec<Result<crate::Dictionary>> = sequentially(&settings, |&(_, _, eta, p)| {
             let options = TrainOptions {
                 lengths: parse_lengths("auto", p, &train_v[0], dim)?,
                 max_iterations: iterations,
@@ -954,11 +1029,9 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
                 }));
             }
         }
-        say(
-            out,
-            format!("sensitivity: split {} of {splits} done", split + 1),
-        )?;
-    }
+        Ok(rows)
+    })?;
+    rows.extend(done);
     let mut table = Vec::new();
     for &(parameter, value, _, _) in &settings {
         let sel: Vec<&serde_json::Value> = rows

@@ -954,10 +954,18 @@ fn multisubject(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
 /// Sensitivity (the paper's Fig. 7), for ours: the group-norm weight η over a
 /// log range (P = 2) and the number of primitives P from 1 to 4 (η = 0.05),
 /// walking of subject 35, two trials to train, denoising of the others at
-/// noise variance 100 in 2-D PCA. (The paper's third panel, the soft
-/// diagonal constraint |H_{p,q,t} − H_{p,q+1,t+1}| ≤ α, needs the relaxed
-/// tensor model, which stprim does not have yet: results say so.)
+/// noise variance 100 in 2-D PCA; and the paper's third panel, the soft
+/// diagonal constraint |H_{p,q,t} − H_{p,q+1,t+1}| ≤ α, as a relaxation at
+/// inference of the dictionary trained with the hard one ([`crate::soft`]),
+/// on the first frames of a test trial.
 fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
+    // The soft-diagonal panel: α values, and the frames of the test trial
+    // it encodes (the relaxed model has ΣQ_p variables a frame).
+    let (alphas, alpha_frames) = if o.quick {
+        (vec![0.0, 0.1], 40)
+    } else {
+        (vec![0.0, 0.01, 0.05, 0.2, 1.0], 200)
+    };
     let (splits, iterations, etas, ps, max_test) = if o.quick {
         (1, 3, vec![0.01, 0.1], vec![1, 2], 1)
     } else {
@@ -1016,8 +1024,8 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             };
             Ok(train(&train_v, dim, &options, |_, _, _| {})?.0)
         });
-        for (&(parameter, value, _, _), dict) in settings.iter().zip(dicts) {
-            let dict = dict?;
+        let dicts: Vec<crate::Dictionary> = dicts.into_iter().collect::<Result<_>>()?;
+        for (&(parameter, value, _, _), dict) in settings.iter().zip(&dicts) {
             for &ti in test_idx.iter().take(max_test) {
                 let clean = pre.project(&trials[ti].1, dim);
                 let noisy = with_noise(&clean, noise, &mut rng);
@@ -1029,11 +1037,41 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
                 }));
             }
         }
+        // The soft diagonal: the dictionary of the default setting (P = 2,
+        // the default η) on the start of the first test trial, relaxed by α
+        // at inference (stprim trains with the hard model only).
+        let hard = settings
+            .iter()
+            .position(|s| s.0 == "primitives" && s.3 == 2)
+            .map(|i| &dicts[i]);
+        if let (Some(dict), Some(&ti)) = (hard, test_idx.first()) {
+            let clean = pre.project(&trials[ti].1, dim);
+            let clean = &clean[..clean.len().min(alpha_frames * dim)];
+            let noisy = with_noise(clean, noise, &mut rng);
+            for &alpha in &alphas {
+                let soft = crate::soft::encode_soft(
+                    dict,
+                    &noisy,
+                    None,
+                    crate::dictionary::DEFAULT_DELTA,
+                    alpha,
+                )?;
+                let yhat = &soft.reconstruction;
+                rows.push(json!({
+                    "split": split, "parameter": "alpha", "value": alpha, "test": trials[ti].0,
+                    "frames": clean.len() / dim, "kept": dict.lengths.len(),
+                    "largest_slip": soft.largest_slip,
+                    "e_pca": rms(clean, yhat),
+                }));
+            }
+        }
         Ok(rows)
     })?;
     rows.extend(done);
     let mut table = Vec::new();
-    for &(parameter, value, _, _) in &settings {
+    let alpha_settings: Vec<(&str, f64, f64, usize)> =
+        alphas.iter().map(|&a| ("alpha", a, 0.0, 2)).collect();
+    for &(parameter, value, _, _) in settings.iter().chain(&alpha_settings) {
         let sel: Vec<&serde_json::Value> = rows
             .iter()
             .filter(|r| r["parameter"] == parameter && r["value"] == value)
@@ -1049,6 +1087,7 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     for (parameter, xlabel, log) in [
         ("eta", "log10 η", true),
         ("primitives", "primitives P", false),
+        ("alpha", "α (0: the hard diagonal)", false),
     ] {
         let points = table
             .iter()
@@ -1079,7 +1118,8 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     }
     let results = json!({"experiment": "sensitivity", "splits": splits, "iterations": iterations,
         "noise_variance": noise, "seed": o.seed, "summary": table, "runs": rows,
-        "alpha": "not implemented: needs the relaxed diagonal (tensor) model"});
+        "alpha": {"frames": alpha_frames, "values": alphas,
+            "model": "inference only: the dictionary trained with the hard diagonal (P = 2, default η), relaxed by α when encoding (stprim::soft)"}});
     write_file(&dir.join("results.json"), results.to_string().as_bytes())?;
     say(
         out,

@@ -1,6 +1,7 @@
 //! The `stprim` command line.
 
 mod experiment;
+mod reproduction;
 mod serial;
 
 use crate::csv::{format_activations, read_frames, read_mask};

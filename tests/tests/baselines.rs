@@ -283,3 +283,53 @@ fn the_multisubject_experiment_runs_on_both_subjects() {
         .collect();
     assert_eq!(tests.into_iter().collect::<Vec<_>>(), ["09", "35"]);
 }
+
+#[test]
+fn the_sensitivity_experiment_covers_eta_primitives_and_the_soft_diagonal() {
+    let dir = temp_dir("sensitivity");
+    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cmu");
+    let (code, out, err) = run_cli(&[
+        "experiment",
+        "sensitivity",
+        "--data",
+        data,
+        "--out",
+        dir.to_str().unwrap(),
+        "--quick",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let results: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("sensitivity/results.json")).unwrap(),
+    )
+    .unwrap();
+    let summary = results["summary"].as_array().unwrap();
+    for parameter in ["eta", "primitives", "alpha"] {
+        let rows: Vec<_> = summary
+            .iter()
+            .filter(|r| r["parameter"] == parameter)
+            .collect();
+        assert!(rows.len() >= 2, "{parameter}: {out}");
+        for r in &rows {
+            assert!(r["e_test_mean"].as_f64().unwrap() > 0.0, "{r}");
+            assert!(r["e_missing_mean"].as_f64().unwrap().is_finite(), "{r}");
+        }
+        assert!(dir.join(format!("sensitivity/{parameter}.svg")).exists());
+    }
+    // On clean frames the error is the objective's data term: relaxing the
+    // diagonal can only lower it, and α = 0 is the hard model exactly.
+    let runs = results["runs"].as_array().unwrap();
+    let alpha: Vec<_> = runs.iter().filter(|r| r["parameter"] == "alpha").collect();
+    assert!(alpha[0]["value"] == 0.0 && alpha[0]["largest_slip"].as_f64().unwrap() <= 1e-6);
+    for pair in alpha.windows(2) {
+        let (a, b) = (
+            pair[0]["e_test"].as_f64().unwrap(),
+            pair[1]["e_test"].as_f64().unwrap(),
+        );
+        assert!(
+            b <= a * (1.0 + 1e-6),
+            "α {} → {}: {a} → {b}",
+            pair[0]["value"],
+            pair[1]["value"]
+        );
+    }
+}

@@ -15,8 +15,8 @@ use std::path::PathBuf;
 #[derive(Debug, clap::Args)]
 pub(super) struct ExperimentOptions {
     /// primitives (Figs. 1-2), denoise (Figs. 3-4), multisubject (Fig. 5),
-    /// missing (Fig. 6) or sensitivity (Fig. 7: η and P; the soft diagonal
-    /// α is not implemented yet).
+    /// missing (Fig. 6), sensitivity (Fig. 7: η, P and the soft diagonal α),
+    /// or report (REPRODUCTION.md in --out from the results already there).
     pub name: String,
     /// Directory of the CMU trials (`35.asf`, `35_01.amc`, …).
     #[arg(long, value_name = "DIR", default_value = "data/cmu")]
@@ -64,8 +64,13 @@ pub(super) fn cmd_experiment(o: &ExperimentOptions, out: &mut dyn Write) -> Resu
         "missing" => missing(o, out),
         "multisubject" => multisubject(o, out),
         "sensitivity" => sensitivity(o, out),
+        "report" => {
+            let path = o.out.join("REPRODUCTION.md");
+            write_file(&path, super::reproduction::render(&o.out)?.as_bytes())?;
+            say(out, format!("report: {}", path.display()))
+        }
         other => Err(Error::new(format!(
-            "experiment {other:?}: expected primitives, denoise, multisubject, missing or sensitivity"
+            "experiment {other:?}: expected primitives, denoise, multisubject, missing, sensitivity or report"
         ))),
     }
 }
@@ -291,6 +296,9 @@ fn in_parallel<J: Sync, T: Send>(jobs: &[J], f: impl Fn(&J) -> Result<T> + Sync)
 /// then adds its trial alternations).
 const FULL_ITERATIONS: usize = 10;
 
+/// Test trials of a denoising split at most.
+const DENOISE_TESTS: usize = 4;
+
 /// Splits of the sensitivity experiment at most.
 const SENSITIVITY_SPLITS: usize = 3;
 
@@ -478,13 +486,17 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     } else {
         (
             o.splits.max(1),
-            vec![0.0, 25.0, 50.0, 75.0, 100.0],
+            // The paper's noise variances are 50 and 100; 0 is the clean
+            // reference.
+            vec![0.0, 50.0, 100.0],
             // The paper's Fig. 4 is at 4-D and 10-D; 2-D is its §3.1 and
             // Fig. 3's first point (every dimension costs 10 trainings a
             // method: the full grid would not fit the run's half hour).
             vec![2, 4, 10],
             FULL_ITERATIONS,
-            usize::MAX,
+            // Test trials a split (walking has 8, running 4): 10 splits
+            // still encode every trial several times.
+            DENOISE_TESTS,
         )
     };
     let asf = crate::mocap::read_asf(&o.data.join("35.asf"))?;
@@ -693,6 +705,7 @@ fn missing(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         ("ours", Method::Ours, crate::train::Init::Sines),
         ("ours-random-init", Method::Ours, crate::train::Init::Random),
         ("mp", Method::Mp, crate::train::Init::Sines),
+        ("mp-random-init", Method::Mp, crate::train::Init::Random),
         (
             "mp-refractory",
             Method::MpRefractory,
@@ -951,20 +964,22 @@ fn multisubject(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     )
 }
 
-/// Sensitivity (the paper's Fig. 7), for ours: the group-norm weight η over a
-/// log range (P = 2) and the number of primitives P from 1 to 4 (η = 0.05),
-/// walking of subject 35, two trials to train, denoising of the others at
-/// noise variance 100 in 2-D PCA; and the paper's third panel, the soft
-/// diagonal constraint |H_{p,q,t} − H_{p,q+1,t+1}| ≤ α, as a relaxation at
-/// inference of the dictionary trained with the hard one ([`crate::soft`]),
-/// on the first frames of a test trial.
+/// Sensitivity (the paper's Fig. 7), for ours, on walking of subject 35
+/// (two trials to train, the others to test, 2-D PCA): the group-norm weight
+/// η over a log range (P = 2), the number of primitives P from 1 to 4 (the
+/// default η), and the soft diagonal constraint |H_{p,q,t} − H_{p,q+1,t+1}|
+/// ≤ α, as a relaxation at inference of the dictionary trained with the hard
+/// one ([`crate::soft`], on the first frames of a test trial: it has ΣQ_p
+/// variables a frame). As in the paper, errors (RMS, PCA space) on the
+/// training trials, on the clean test trials, and on the frames of a gap of
+/// Q/2 missing frames in the middle of each test trial.
 fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     // The soft-diagonal panel: α values, and the frames of the test trial
-    // it encodes (the relaxed model has ΣQ_p variables a frame).
+    // it encodes.
     let (alphas, alpha_frames) = if o.quick {
         (vec![0.0, 0.1], 40)
     } else {
-        (vec![0.0, 0.01, 0.05, 0.2, 1.0], 200)
+        (vec![0.0, 0.02, 0.1, 1.0], 120)
     };
     let (splits, iterations, etas, ps, max_test) = if o.quick {
         (1, 3, vec![0.01, 0.1], vec![1, 2], 1)
@@ -976,7 +991,7 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             FULL_ITERATIONS,
             vec![0.001, 0.01, 0.05, 0.5, 5.0],
             vec![1, 2, 3, 4],
-            usize::MAX,
+            DENOISE_TESTS,
         )
     };
     let asf = crate::mocap::read_asf(&o.data.join("35.asf"))?;
@@ -993,11 +1008,30 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     }
     let dir = o.out.join("sensitivity");
     std::fs::create_dir_all(&dir).map_err(|e| Error::file(&dir, format!("cannot create: {e}")))?;
-    let (m, dim, noise) = (59, 2, 100.0f64);
+    let (m, dim) = (59, 2);
+    let default_eta = TrainOptions::default().eta;
     // (parameter, value, η, P)
     let mut settings: Vec<(&str, f64, f64, usize)> =
         etas.iter().map(|&e| ("eta", e, e, 2)).collect();
-    settings.extend(ps.iter().map(|&p| ("primitives", p as f64, 0.05, p)));
+    settings.extend(ps.iter().map(|&p| ("primitives", p as f64, default_eta, p)));
+    // A gap of `gap` frames in the middle of `l`: the mask, and the RMS
+    // error of `yhat` against `clean` on the gap's frames.
+    let gap_mask = |l: usize, gap: usize| -> Vec<bool> {
+        let start = l.saturating_sub(gap) / 2;
+        (0..l).map(|t| !(start..start + gap).contains(&t)).collect()
+    };
+    let on_gap = |clean: &[f64], yhat: &[f64], mask: &[bool]| -> f64 {
+        let (mut se, mut n) = (0.0, 0usize);
+        for (t, &keep) in mask.iter().enumerate() {
+            if !keep {
+                for k in t * dim..(t + 1) * dim {
+                    se += (clean[k] - yhat[k]).powi(2);
+                    n += 1;
+                }
+            }
+        }
+        (se / n.max(1) as f64).sqrt()
+    };
     let mut rows = Vec::new();
     let done = over_splits(splits, "sensitivity", out, |split| {
         let mut rows = Vec::new();
@@ -1014,6 +1048,7 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             .iter()
             .map(|&i| pre.project(&trials[i].1, dim))
             .collect();
+        let gap = parse_lengths("auto", 1, &train_v[0], dim)?[0] / 2;
         let dicts: Vec<Result<crate::Dictionary>> = sequentially(&settings, |&(_, _, eta, p)| {
             let options = TrainOptions {
                 lengths: parse_lengths("auto", p, &train_v[0], dim)?,
@@ -1026,20 +1061,25 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         });
         let dicts: Vec<crate::Dictionary> = dicts.into_iter().collect::<Result<_>>()?;
         for (&(parameter, value, _, _), dict) in settings.iter().zip(&dicts) {
+            let mut e_train = Vec::new();
+            for v in &train_v {
+                e_train.push(rms(v, &reconstruct(dict, v, None, Method::Ours)?));
+            }
             for &ti in test_idx.iter().take(max_test) {
                 let clean = pre.project(&trials[ti].1, dim);
-                let noisy = with_noise(&clean, noise, &mut rng);
-                let yhat = reconstruct(&dict, &noisy, None, Method::Ours)?;
+                let mask = gap_mask(clean.len() / dim, gap);
+                let yhat = reconstruct(dict, &clean, None, Method::Ours)?;
+                let filled = reconstruct(dict, &clean, Some(&mask), Method::Ours)?;
                 rows.push(json!({
                     "split": split, "parameter": parameter, "value": value, "test": trials[ti].0,
-                    "kept": dict.lengths.len(),
-                    "e_pca": rms(&clean, &yhat), "e_orig": rms(&trials[ti].1, &pre.back_project(&yhat, dim)),
+                    "kept": dict.lengths.len(), "gap_frames": gap,
+                    "e_train": mean_std(&e_train).0,
+                    "e_test": rms(&clean, &yhat),
+                    "e_missing": on_gap(&clean, &filled, &mask),
                 }));
             }
         }
-        // The soft diagonal: the dictionary of the default setting (P = 2,
-        // the default η) on the start of the first test trial, relaxed by α
-        // at inference (stprim trains with the hard model only).
+        // The soft diagonal, on the default setting's dictionary.
         let hard = settings
             .iter()
             .position(|s| s.0 == "primitives" && s.3 == 2)
@@ -1047,21 +1087,18 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         if let (Some(dict), Some(&ti)) = (hard, test_idx.first()) {
             let clean = pre.project(&trials[ti].1, dim);
             let clean = &clean[..clean.len().min(alpha_frames * dim)];
-            let noisy = with_noise(clean, noise, &mut rng);
+            let l = clean.len() / dim;
+            let mask = gap_mask(l, gap.min(l / 2));
             for &alpha in &alphas {
-                let soft = crate::soft::encode_soft(
-                    dict,
-                    &noisy,
-                    None,
-                    crate::dictionary::DEFAULT_DELTA,
-                    alpha,
-                )?;
-                let yhat = &soft.reconstruction;
+                let delta = crate::dictionary::DEFAULT_DELTA;
+                let soft = crate::soft::encode_soft(dict, clean, None, delta, alpha)?;
+                let filled = crate::soft::encode_soft(dict, clean, Some(&mask), delta, alpha)?;
                 rows.push(json!({
                     "split": split, "parameter": "alpha", "value": alpha, "test": trials[ti].0,
-                    "frames": clean.len() / dim, "kept": dict.lengths.len(),
+                    "frames": l, "kept": dict.lengths.len(), "gap_frames": gap.min(l / 2),
                     "largest_slip": soft.largest_slip,
-                    "e_pca": rms(clean, yhat),
+                    "e_test": rms(clean, &soft.reconstruction),
+                    "e_missing": on_gap(clean, &filled.reconstruction, &mask),
                 }));
             }
         }
@@ -1076,48 +1113,75 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             .iter()
             .filter(|r| r["parameter"] == parameter && r["value"] == value)
             .collect();
-        let pca: Vec<f64> = sel.iter().filter_map(|r| r["e_pca"].as_f64()).collect();
-        let (pm, psd) = mean_std(&pca);
+        let stat = |field: &str| {
+            let v: Vec<f64> = sel.iter().filter_map(|r| r[field].as_f64()).collect();
+            if v.is_empty() {
+                (None, None)
+            } else {
+                let (m, s) = mean_std(&v);
+                (Some(m), Some(s))
+            }
+        };
+        let (train_m, train_s) = stat("e_train");
+        let (test_m, test_s) = stat("e_test");
+        let (miss_m, miss_s) = stat("e_missing");
+        let shown = |m: Option<f64>, s: Option<f64>| match (m, s) {
+            (Some(m), Some(s)) => format!("{m:.3} ± {s:.3}"),
+            _ => "-".to_string(),
+        };
         say(
             out,
-            format!("{parameter} = {value}: e_pca {pm:.3} ± {psd:.3}"),
+            format!(
+                "{parameter} = {value}: train {}, test {}, missing frames {}",
+                shown(train_m, train_s),
+                shown(test_m, test_s),
+                shown(miss_m, miss_s)
+            ),
         )?;
-        table.push(json!({"parameter": parameter, "value": value, "e_pca_mean": pm, "e_pca_std": psd, "n": sel.len()}));
+        table.push(json!({"parameter": parameter, "value": value,
+            "e_train_mean": train_m, "e_train_std": train_s,
+            "e_test_mean": test_m, "e_test_std": test_s,
+            "e_missing_mean": miss_m, "e_missing_std": miss_s, "n": sel.len()}));
     }
     for (parameter, xlabel, log) in [
         ("eta", "log10 η", true),
         ("primitives", "primitives P", false),
         ("alpha", "α (0: the hard diagonal)", false),
     ] {
-        let points = table
-            .iter()
-            .filter(|r| r["parameter"] == parameter)
-            .map(|r| {
-                let v = r["value"].as_f64().unwrap_or(1.0);
-                (
-                    if log { v.log10() } else { v },
-                    r["e_pca_mean"].as_f64().unwrap_or(0.0),
-                )
-            })
-            .collect();
+        let series = |field: &str, label: &str| Series {
+            label: label.into(),
+            points: table
+                .iter()
+                .filter(|r| r["parameter"] == parameter && r[field].is_f64())
+                .map(|r| {
+                    let v = r["value"].as_f64().unwrap_or(1.0);
+                    (
+                        if log { v.log10() } else { v },
+                        r[field].as_f64().unwrap_or(0.0),
+                    )
+                })
+                .collect(),
+            stems: false,
+        };
+        let mut lines = vec![
+            series("e_test_mean", "test"),
+            series("e_missing_mean", "test, missing frames"),
+        ];
+        if parameter != "alpha" {
+            lines.insert(0, series("e_train_mean", "training"));
+        }
         write_file(
             &dir.join(format!("{parameter}.svg")),
             plot(
-                &format!(
-                    "Sensitivity to {parameter}: denoising error (PCA space, noise variance 100)"
-                ),
+                &format!("Sensitivity to {parameter}: RMS error in PCA space (walking, 2-D)"),
                 xlabel,
-                &[Series {
-                    label: "ours".into(),
-                    points,
-                    stems: false,
-                }],
+                &lines,
             )
             .as_bytes(),
         )?;
     }
     let results = json!({"experiment": "sensitivity", "splits": splits, "iterations": iterations,
-        "noise_variance": noise, "seed": o.seed, "summary": table, "runs": rows,
+        "seed": o.seed, "summary": table, "runs": rows,
         "alpha": {"frames": alpha_frames, "values": alphas,
             "model": "inference only: the dictionary trained with the hard diagonal (P = 2, default η), relaxed by α when encoding (stprim::soft)"}});
     write_file(&dir.join("results.json"), results.to_string().as_bytes())?;
@@ -1154,6 +1218,11 @@ pub(super) fn cmd_reproduce(o: &ReproduceOptions, out: &mut dyn Write) -> Result
                 step.elapsed().as_secs_f64()
             ),
         )?;
+    }
+    if !o.quick {
+        let path = o.out.join("REPRODUCTION.md");
+        write_file(&path, super::reproduction::render(&o.out)?.as_bytes())?;
+        say(out, format!("reproduce: {}", path.display()))?;
     }
     say(
         out,

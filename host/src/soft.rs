@@ -81,7 +81,7 @@ pub fn encode_soft(
     }
     let prims = dict.primitives();
     let d = prims.channels();
-    if d == 0 || frames.len() % d != 0 {
+    if d == 0 || !frames.len().is_multiple_of(d) {
         return Err(Error::new(format!(
             "soft encoding: {} values are not frames of {d} channels",
             frames.len()

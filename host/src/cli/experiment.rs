@@ -1059,20 +1059,34 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             };
             Ok(train(&train_v, dim, &options, |_, _, _| {})?.0)
         });
-        let dicts: Vec<crate::Dictionary> = dicts.into_iter().collect::<Result<_>>()?;
+        // A large η can shrink every primitive away: that is a result (too
+        // much regularization), with nothing to reconstruct from.
+        let dicts: Vec<Option<crate::Dictionary>> = dicts
+            .into_iter()
+            .map(|d| match d {
+                Ok(d) => Ok(Some(d)),
+                Err(e) if e.to_string().contains("every primitive vanished") => Ok(None),
+                Err(e) => Err(e),
+            })
+            .collect::<Result<_>>()?;
+        let encoded =
+            |dict: &Option<crate::Dictionary>, v: &[f64], mask: Option<&[bool]>| match dict {
+                Some(dict) => reconstruct(dict, v, mask, Method::Ours),
+                None => Ok(vec![0.0; v.len()]),
+            };
         for (&(parameter, value, _, _), dict) in settings.iter().zip(&dicts) {
             let mut e_train = Vec::new();
             for v in &train_v {
-                e_train.push(rms(v, &reconstruct(dict, v, None, Method::Ours)?));
+                e_train.push(rms(v, &encoded(dict, v, None)?));
             }
             for &ti in test_idx.iter().take(max_test) {
                 let clean = pre.project(&trials[ti].1, dim);
                 let mask = gap_mask(clean.len() / dim, gap);
-                let yhat = reconstruct(dict, &clean, None, Method::Ours)?;
-                let filled = reconstruct(dict, &clean, Some(&mask), Method::Ours)?;
+                let yhat = encoded(dict, &clean, None)?;
+                let filled = encoded(dict, &clean, Some(&mask))?;
                 rows.push(json!({
                     "split": split, "parameter": parameter, "value": value, "test": trials[ti].0,
-                    "kept": dict.lengths.len(), "gap_frames": gap,
+                    "kept": dict.as_ref().map_or(0, |d| d.lengths.len()), "gap_frames": gap,
                     "e_train": mean_std(&e_train).0,
                     "e_test": rms(&clean, &yhat),
                     "e_missing": on_gap(&clean, &filled, &mask),
@@ -1083,7 +1097,7 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         let hard = settings
             .iter()
             .position(|s| s.0 == "primitives" && s.3 == 2)
-            .map(|i| &dicts[i]);
+            .and_then(|i| dicts[i].as_ref());
         if let (Some(dict), Some(&ti)) = (hard, test_idx.first()) {
             let clean = pre.project(&trials[ti].1, dim);
             let clean = &clean[..clean.len().min(alpha_frames * dim)];

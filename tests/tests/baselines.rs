@@ -243,8 +243,8 @@ fn the_missing_data_experiment_reports_errors_on_the_gap_and_overall() {
         serde_json::from_str(&std::fs::read_to_string(dir.join("missing/results.json")).unwrap())
             .unwrap();
     let summary = results["summary"].as_array().unwrap();
-    // Five variants (ours with two inits, three baselines) × two gaps.
-    assert_eq!(summary.len(), 10, "{out}");
+    // Six variants (ours and MP with two inits, MP-refractory, SC) × two gaps.
+    assert_eq!(summary.len(), 12, "{out}");
     for r in summary {
         let miss = r["e_missing_mean"].as_f64().unwrap();
         let all = r["e_all_mean"].as_f64().unwrap();

@@ -147,13 +147,14 @@ fn one_cycle_long_primitive_survives_on_cmu_walking() {
     }
 }
 
-#[test]
-fn the_primitives_experiment_writes_results_and_figures() {
-    let dir = temp_dir("experiment");
+/// Runs `stprim experiment NAME --quick` on the bundled trials; returns the
+/// output directory, its `results.json` and what the command printed.
+fn quick_experiment(name: &str) -> (std::path::PathBuf, serde_json::Value, String) {
+    let dir = temp_dir(name);
     let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cmu");
     let (code, out, err) = run_cli(&[
         "experiment",
-        "primitives",
+        name,
         "--data",
         data,
         "--out",
@@ -161,11 +162,15 @@ fn the_primitives_experiment_writes_results_and_figures() {
         "--quick",
     ]);
     assert_eq!(code, 0, "{err}");
+    let path = dir.join(name).join("results.json");
+    let results = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    (dir, results, out)
+}
+
+#[test]
+fn the_primitives_experiment_writes_results_and_figures() {
+    let (dir, results, out) = quick_experiment("primitives");
     assert!(out.contains("gait cycle"), "{out}");
-    let results: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join("primitives/results.json")).unwrap(),
-    )
-    .unwrap();
     let methods: Vec<&str> = results["methods"]
         .as_array()
         .unwrap()
@@ -192,21 +197,7 @@ fn the_primitives_experiment_writes_results_and_figures() {
 
 #[test]
 fn the_denoise_experiment_compares_every_method_on_bundled_walks_and_runs() {
-    let dir = temp_dir("denoise");
-    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cmu");
-    let (code, out, err) = run_cli(&[
-        "experiment",
-        "denoise",
-        "--data",
-        data,
-        "--out",
-        dir.to_str().unwrap(),
-        "--quick",
-    ]);
-    assert_eq!(code, 0, "{err}");
-    let results: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("denoise/results.json")).unwrap())
-            .unwrap();
+    let (dir, results, out) = quick_experiment("denoise");
     let summary = results["summary"].as_array().unwrap();
     // Two activities × two noise levels × four methods.
     assert_eq!(summary.len(), 16, "{out}");
@@ -227,21 +218,7 @@ fn the_denoise_experiment_compares_every_method_on_bundled_walks_and_runs() {
 
 #[test]
 fn the_missing_data_experiment_reports_errors_on_the_gap_and_overall() {
-    let dir = temp_dir("missing");
-    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cmu");
-    let (code, out, err) = run_cli(&[
-        "experiment",
-        "missing",
-        "--data",
-        data,
-        "--out",
-        dir.to_str().unwrap(),
-        "--quick",
-    ]);
-    assert_eq!(code, 0, "{err}");
-    let results: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("missing/results.json")).unwrap())
-            .unwrap();
+    let (dir, results, out) = quick_experiment("missing");
     let summary = results["summary"].as_array().unwrap();
     // Six variants (ours and MP with two inits, MP-refractory, SC) × two gaps.
     assert_eq!(summary.len(), 12, "{out}");
@@ -255,22 +232,7 @@ fn the_missing_data_experiment_reports_errors_on_the_gap_and_overall() {
 
 #[test]
 fn the_multisubject_experiment_runs_on_both_subjects() {
-    let dir = temp_dir("multisubject");
-    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cmu");
-    let (code, out, err) = run_cli(&[
-        "experiment",
-        "multisubject",
-        "--data",
-        data,
-        "--out",
-        dir.to_str().unwrap(),
-        "--quick",
-    ]);
-    assert_eq!(code, 0, "{err}");
-    let results: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join("multisubject/results.json")).unwrap(),
-    )
-    .unwrap();
+    let (_, results, out) = quick_experiment("multisubject");
     // P = 1, 2 × four methods, tested on one trial of each subject.
     let summary = results["summary"].as_array().unwrap();
     assert_eq!(summary.len(), 8, "{out}");
@@ -286,22 +248,7 @@ fn the_multisubject_experiment_runs_on_both_subjects() {
 
 #[test]
 fn the_sensitivity_experiment_covers_eta_primitives_and_the_soft_diagonal() {
-    let dir = temp_dir("sensitivity");
-    let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cmu");
-    let (code, out, err) = run_cli(&[
-        "experiment",
-        "sensitivity",
-        "--data",
-        data,
-        "--out",
-        dir.to_str().unwrap(),
-        "--quick",
-    ]);
-    assert_eq!(code, 0, "{err}");
-    let results: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join("sensitivity/results.json")).unwrap(),
-    )
-    .unwrap();
+    let (dir, results, out) = quick_experiment("sensitivity");
     let summary = results["summary"].as_array().unwrap();
     for parameter in ["eta", "primitives", "alpha"] {
         let rows: Vec<_> = summary

@@ -90,7 +90,8 @@ fn data_section(w: &mut String) {
          translation dropped (59 channels); see `data/cmu/SOURCES.md` for the terms. Walking: \
          35_02–35_11 as the paper. Running: 35_17, 35_18, 35_20–35_23 (the paper also used \
          35_24 and 35_25, which are not in the data available here). Several subjects: 09_03–09_06 \
-         and 35_21–35_23 (the paper's 35_24, 35_25 are not available). Figs. 1-2: 35_01.\n"
+         and 35_21–35_23 (the paper: 35_21, 35_23, 35_24, 35_25; 35_24 and 35_25 are not available, \
+         35_22 stands in). Figs. 1-2: 35_01.\n"
     );
 }
 

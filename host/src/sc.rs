@@ -61,10 +61,6 @@ impl<'a> SparseCoder<'a> {
     /// a start near it saves most of the sign changes on the way, which with
     /// many nearly collinear atoms are thousands a frame from zero.
     pub fn code_from(&self, y: &[f64], beta: f64, start: &[f64]) -> Vec<f64> {
-        self.search(y, beta, start)
-    }
-
-    fn search(&self, y: &[f64], beta: f64, start: &[f64]) -> Vec<f64> {
         let (atoms, d, k, gram) = (self.atoms, self.d, self.k, &self.gram);
         let col = |j: usize| &atoms[j * d..(j + 1) * d];
         let by: Vec<f64> = (0..k).map(|j| dot(col(j), y)).collect();

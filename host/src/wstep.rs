@@ -660,11 +660,6 @@ impl DataQuadratic {
         problem.add_smoothness_gradient(w, g);
         f + problem.smoothness(w)
     }
-
-    /// The smooth part of `problem` at `w` (`scratch`: room for a gradient).
-    fn smooth(&self, problem: &WProblem<'_>, w: &[f64], scratch: &mut [f64]) -> f64 {
-        self.smooth_and_gradient(problem, w, scratch)
-    }
 }
 
 /// Iterations between optimality checks (each costs a gradient).
@@ -733,7 +728,7 @@ pub fn solve(
                 dist += dz * dz;
             }
             model += 0.5 * lipschitz * dist;
-            fz_smooth = quad.smooth(problem, &z, &mut scratch);
+            fz_smooth = quad.smooth_and_gradient(problem, &z, &mut scratch);
             if fz_smooth <= model * (1.0 + 1e-12) + 1e-300 {
                 break;
             }

@@ -458,6 +458,26 @@ fn reconstruct(
     Ok(yhat)
 }
 
+/// The mask of `l` frames with a gap of `gap` missing in the middle.
+fn gap_mask(l: usize, gap: usize) -> Vec<bool> {
+    let start = l.saturating_sub(gap) / 2;
+    (0..l).map(|t| !(start..start + gap).contains(&t)).collect()
+}
+
+/// RMS of `a − b` (frames of `width` values) over the frames `keep` picks.
+fn rms_where(a: &[f64], b: &[f64], width: usize, keep: &dyn Fn(usize) -> bool) -> f64 {
+    let (mut se, mut n) = (0.0, 0usize);
+    for t in 0..a.len() / width.max(1) {
+        if keep(t) {
+            for k in t * width..(t + 1) * width {
+                se += (a[k] - b[k]).powi(2);
+                n += 1;
+            }
+        }
+    }
+    (se / n.max(1) as f64).sqrt()
+}
+
 fn rms(a: &[f64], b: &[f64]) -> f64 {
     (a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>() / a.len().max(1) as f64).sqrt()
 }
@@ -741,24 +761,10 @@ fn missing(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
                     let raw = &trials[ti].1;
                     let v = pre.project(raw, dim);
                     let l = v.len() / dim;
-                    // The gap in the middle of the trial.
-                    let start = l.saturating_sub(gap) / 2;
-                    let mask: Vec<bool> =
-                        (0..l).map(|t| !(start..start + gap).contains(&t)).collect();
+                    let mask = gap_mask(l, gap);
                     let yhat = reconstruct(&dict, &v, Some(&mask), *method)?;
                     let back = pre.back_project(&yhat, dim);
-                    let on = |keep: &dyn Fn(usize) -> bool| {
-                        let (mut se, mut n) = (0.0, 0usize);
-                        for t in 0..l {
-                            if keep(t) {
-                                for k in 0..m {
-                                    se += (raw[t * m + k] - back[t * m + k]).powi(2);
-                                    n += 1;
-                                }
-                            }
-                        }
-                        (se / n.max(1) as f64).sqrt()
-                    };
+                    let on = |keep: &dyn Fn(usize) -> bool| rms_where(raw, &back, m, keep);
                     rows.push(json!({
                         "split": split, "variant": label, "gap": gap_name, "gap_frames": gap,
                         "test": trials[ti].0,
@@ -1014,24 +1020,8 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     let mut settings: Vec<(&str, f64, f64, usize)> =
         etas.iter().map(|&e| ("eta", e, e, 2)).collect();
     settings.extend(ps.iter().map(|&p| ("primitives", p as f64, default_eta, p)));
-    // A gap of `gap` frames in the middle of `l`: the mask, and the RMS
-    // error of `yhat` against `clean` on the gap's frames.
-    let gap_mask = |l: usize, gap: usize| -> Vec<bool> {
-        let start = l.saturating_sub(gap) / 2;
-        (0..l).map(|t| !(start..start + gap).contains(&t)).collect()
-    };
-    let on_gap = |clean: &[f64], yhat: &[f64], mask: &[bool]| -> f64 {
-        let (mut se, mut n) = (0.0, 0usize);
-        for (t, &keep) in mask.iter().enumerate() {
-            if !keep {
-                for k in t * dim..(t + 1) * dim {
-                    se += (clean[k] - yhat[k]).powi(2);
-                    n += 1;
-                }
-            }
-        }
-        (se / n.max(1) as f64).sqrt()
-    };
+    let on_gap =
+        |clean: &[f64], yhat: &[f64], mask: &[bool]| rms_where(clean, yhat, dim, &|t| !mask[t]);
     let mut rows = Vec::new();
     let done = over_splits(splits, "sensitivity", out, |split| {
         let mut rows = Vec::new();

@@ -76,6 +76,14 @@ pub fn pursuit(
             products[i] = product(&residual, p, s, norms[i]);
         }
     }
+    let gram = LagGram::new(prims);
+    // seen[t]: observed frames before t.
+    let seen: Vec<usize> = std::iter::once(0)
+        .chain((0..l as isize).scan(0, |n, t| {
+            *n += usize::from(observed(t));
+            Some(*n)
+        }))
+        .collect();
     for _ in 0..max_atoms {
         let mut best: Option<(usize, isize, f64)> = None;
         for p in 0..prims.count() {
@@ -93,6 +101,9 @@ pub fn pursuit(
         }
         let i = atom(p, s);
         let alpha = c / norms[i];
+        if std::env::var_os("MPDBG").is_some() {
+            eprintln!("PICK {p} {s} {c}");
+        }
         acts[i] += alpha;
         for q in 0..prims.length(p) {
             let t = s + q as isize;
@@ -106,12 +117,27 @@ pub fn pursuit(
                 }
             }
         }
-        let last = s + prims.length(p) as isize - 1;
+        // The residual lost alpha·atom_i: every overlapping atom's product
+        // loses alpha·<atom_i, atom_j>, from the Gram table (atom i is
+        // restricted to the observed frames, and so is r; atom j sees all
+        // of its frames).
+        let qi = prims.length(p) as isize;
+        let last = s + qi - 1;
         for pp in 0..prims.count() {
             let qq = prims.length(pp) as isize;
             for ss in (s - qq + 1).max(1 - qq)..=last.min(l as isize - 1) {
                 let j = atom(pp, ss);
-                products[j] = product(&residual, pp, ss, norms[j]);
+                // An atom of which a frame is missing or out of the
+                // sequence is recomputed: its product is exact, so ties
+                // between atoms that see the same frames stay ties.
+                let whole = ss >= 0
+                    && ss + qq <= l as isize
+                    && seen[(ss + qq) as usize] - seen[ss as usize] == qq as usize;
+                if whole && norms[j] > 0.0 {
+                    products[j] -= alpha * gram.get(p, pp, ss - s) / norms[j];
+                } else {
+                    products[j] = product(&residual, pp, ss, norms[j]);
+                }
                 if refractory && pp == p {
                     allowed[j] = false;
                 }
@@ -119,6 +145,51 @@ pub fn pursuit(
         }
     }
     acts
+}
+
+/// `<w_p shifted by 0, w_pp shifted by lag>` for every pair of primitives
+/// and every lag at which they overlap.
+struct LagGram {
+    count: usize,
+    span: usize,
+    qmax: isize,
+    values: Vec<f64>,
+}
+
+impl LagGram {
+    fn new(prims: &Primitives<'_, f64>) -> Self {
+        let count = prims.count();
+        let qmax = prims.max_length() as isize;
+        let span = 2 * qmax as usize - 1;
+        let mut values = vec![0.0; count * count * span];
+        for p in 0..count {
+            let qp = prims.length(p) as isize;
+            for pp in 0..count {
+                let qq = prims.length(pp) as isize;
+                for lag in 1 - qq..qp {
+                    let v: f64 = (lag.max(0)..qp.min(lag + qq))
+                        .map(|t| {
+                            let a = prims.column(p, t as usize);
+                            let b = prims.column(pp, (t - lag) as usize);
+                            a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>()
+                        })
+                        .sum();
+                    values[(p * count + pp) * span + (lag + qmax - 1) as usize] = v;
+                }
+            }
+        }
+        LagGram {
+            count,
+            span,
+            qmax,
+            values,
+        }
+    }
+
+    /// The value for atom `pp` starting `lag` frames after atom `p`.
+    fn get(&self, p: usize, pp: usize, lag: isize) -> f64 {
+        self.values[(p * self.count + pp) * self.span + (lag + self.qmax - 1) as usize]
+    }
 }
 
 /// MP's W-step: `W = argmin Σ_seq ½||Y − Ŷ(W)||²` for fixed activations,

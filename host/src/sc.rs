@@ -89,13 +89,17 @@ impl<'a> SparseCoder<'a> {
         for _ in 0..10 * k + 10 {
             // Afresh from the nonzeros, so that rounding in the updates
             // cannot accumulate across the search.
+            let nonzero: Vec<(usize, f64)> = x
+                .iter()
+                .enumerate()
+                .filter(|(_, &xi)| xi != 0.0)
+                .map(|(i, &xi)| (i, xi))
+                .collect();
             for (j, g) in grad.iter_mut().enumerate() {
                 let row = &gram[j * k..(j + 1) * k];
                 *g = -by[j];
-                for (i, &xi) in x.iter().enumerate() {
-                    if xi != 0.0 {
-                        *g += row[i] * xi;
-                    }
+                for &(i, xi) in &nonzero {
+                    *g += row[i] * xi;
                 }
             }
             // Step 2: activate the zero coefficient that violates optimality most.

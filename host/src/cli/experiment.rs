@@ -318,43 +318,65 @@ fn over_splits(
     out: &mut dyn Write,
     job: impl Fn(usize) -> Result<Vec<serde_json::Value>> + Sync,
 ) -> Result<Vec<serde_json::Value>> {
+    pooled(
+        splits,
+        name,
+        &|split| format!("split {}", split + 1),
+        out,
+        job,
+    )
+}
+
+/// Runs `job(0..count)` on a pool of as many threads as the machine has
+/// cores, saying when each is done (`label` names a job); the rows come
+/// back in job order. Jobs small enough that the pool stays busy to the end
+/// keep both cores of a 2-core machine working.
+fn pooled(
+    count: usize,
+    name: &str,
+    label: &(dyn Fn(usize) -> String + Sync),
+    out: &mut dyn Write,
+    job: impl Fn(usize) -> Result<Vec<serde_json::Value>> + Sync,
+) -> Result<Vec<serde_json::Value>> {
     use std::sync::atomic::{AtomicUsize, Ordering};
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
-        .clamp(1, splits.max(1));
+        .clamp(1, count.max(1));
     let next = AtomicUsize::new(0);
     let started = std::time::Instant::now();
     let (tx, rx) = std::sync::mpsc::channel();
     let mut results: Vec<Option<Result<Vec<serde_json::Value>>>> =
-        (0..splits).map(|_| None).collect();
+        (0..count).map(|_| None).collect();
     std::thread::scope(|scope| -> Result<()> {
         for _ in 0..threads {
             let tx = tx.clone();
             let (next, job) = (&next, &job);
             scope.spawn(move || loop {
-                let split = next.fetch_add(1, Ordering::Relaxed);
-                if split >= splits {
+                let k = next.fetch_add(1, Ordering::Relaxed);
+                if k >= count {
                     break;
                 }
-                let rows = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| job(split)))
-                    .unwrap_or_else(|_| Err(Error::new(format!("{split}: a training panicked"))));
-                if tx.send((split, rows)).is_err() {
+                let rows = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| job(k)))
+                    .unwrap_or_else(|_| {
+                        Err(Error::new(format!("{}: a training panicked", label(k))))
+                    });
+                if tx.send((k, rows)).is_err() {
                     break;
                 }
             });
         }
         drop(tx);
-        for (done, (split, rows)) in rx.into_iter().enumerate() {
+        for (done, (k, rows)) in rx.into_iter().enumerate() {
             say(
                 out,
                 format!(
-                    "{name}: split {} done ({} of {splits}, {:.0} s)",
-                    split + 1,
+                    "{name}: {} done ({} of {count}, {:.0} s)",
+                    label(k),
                     done + 1,
                     started.elapsed().as_secs_f64()
                 ),
             )?;
-            results[split] = Some(rows);
+            results[k] = Some(rows);
         }
         Ok(())
     })?;
@@ -522,7 +544,7 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     let asf = crate::mocap::read_asf(&o.data.join("35.asf"))?;
     let dir = o.out.join("denoise");
     std::fs::create_dir_all(&dir).map_err(|e| Error::file(&dir, format!("cannot create: {e}")))?;
-    let mut rows = Vec::new();
+    let mut activities = Vec::new();
     for (activity, names) in [("walk", walk), ("run", run)] {
         let trials = load_trials(&o.data, &asf, &names)?;
         if trials.len() < 3 {
@@ -536,8 +558,19 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             )?;
             continue;
         }
-        let m = 59;
-        let done = over_splits(splits, &format!("denoise: {activity}"), out, |split| {
+        activities.push((activity, trials));
+    }
+    let m = 59;
+    // Every (activity, split) is a job of one pool: walking's take longer,
+    // and running's fill the cores at the end.
+    let rows = pooled(
+        activities.len() * splits,
+        "denoise",
+        &|k| format!("{} split {}", activities[k / splits].0, k % splits + 1),
+        out,
+        |k| {
+            let (activity, trials) = (&activities[k / splits].0, &activities[k / splits].1);
+            let split = k % splits;
             let mut rows = Vec::new();
             // Two training trials, drawn with the split's seed.
             let mut rng =
@@ -585,9 +618,8 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
                 }
             }
             Ok(rows)
-        })?;
-        rows.extend(done);
-    }
+        },
+    )?;
     // Means and spreads per setting.
     let mut table = Vec::new();
     let key = |r: &serde_json::Value| {
@@ -1022,24 +1054,41 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     settings.extend(ps.iter().map(|&p| ("primitives", p as f64, default_eta, p)));
     let on_gap =
         |clean: &[f64], yhat: &[f64], mask: &[bool]| rms_where(clean, yhat, dim, &|t| !mask[t]);
-    let mut rows = Vec::new();
-    let done = over_splits(splits, "sensitivity", out, |split| {
-        let mut rows = Vec::new();
-        let mut rng =
-            crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
-        let order = shuffled(trials.len(), &mut rng);
-        let (train_idx, test_idx) = order.split_at(2);
-        let train_raw: Vec<f64> = train_idx
-            .iter()
-            .flat_map(|&i| trials[i].1.iter().copied())
-            .collect();
-        let pre = crate::pca::fit(&train_raw, m, dim);
-        let train_v: Vec<Vec<f64>> = train_idx
-            .iter()
-            .map(|&i| pre.project(&trials[i].1, dim))
-            .collect();
-        let gap = parse_lengths("auto", 1, &train_v[0], dim)?[0] / 2;
-        let dicts: Vec<Result<crate::Dictionary>> = sequentially(&settings, |&(_, _, eta, p)| {
+    // One training for every distinct (η, P): the default η at P = 2 is a
+    // point of both panels, and the α panel relaxes its dictionary.
+    let mut trainings: Vec<(f64, usize)> = Vec::new();
+    for &(_, _, eta, p) in &settings {
+        if !trainings.contains(&(eta, p)) {
+            trainings.push((eta, p));
+        }
+    }
+    let per_split = trainings.len();
+    // Every (split, training) is a job of one pool.
+    let rows = pooled(
+        splits * per_split,
+        "sensitivity",
+        &|k| {
+            let (eta, p) = trainings[k % per_split];
+            format!("split {} η {eta} P {p}", k / per_split + 1)
+        },
+        out,
+        |k| {
+            let (split, (eta, p)) = (k / per_split, trainings[k % per_split]);
+            let mut rows = Vec::new();
+            let mut rng =
+                crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
+            let order = shuffled(trials.len(), &mut rng);
+            let (train_idx, test_idx) = order.split_at(2);
+            let train_raw: Vec<f64> = train_idx
+                .iter()
+                .flat_map(|&i| trials[i].1.iter().copied())
+                .collect();
+            let pre = crate::pca::fit(&train_raw, m, dim);
+            let train_v: Vec<Vec<f64>> = train_idx
+                .iter()
+                .map(|&i| pre.project(&trials[i].1, dim))
+                .collect();
+            let gap = parse_lengths("auto", 1, &train_v[0], dim)?[0] / 2;
             let options = TrainOptions {
                 lengths: parse_lengths("auto", p, &train_v[0], dim)?,
                 max_iterations: iterations,
@@ -1047,68 +1096,64 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
                 eta,
                 ..Default::default()
             };
-            Ok(train(&train_v, dim, &options, |_, _, _| {})?.0)
-        });
-        // A large η can shrink every primitive away: that is a result (too
-        // much regularization), with nothing to reconstruct from.
-        let dicts: Vec<Option<crate::Dictionary>> = dicts
-            .into_iter()
-            .map(|d| match d {
-                Ok(d) => Ok(Some(d)),
-                Err(e) if e.to_string().contains("every primitive vanished") => Ok(None),
-                Err(e) => Err(e),
-            })
-            .collect::<Result<_>>()?;
-        let encoded =
-            |dict: &Option<crate::Dictionary>, v: &[f64], mask: Option<&[bool]>| match dict {
+            // A large η can shrink every primitive away: that is a result
+            // (too much regularization), with nothing to reconstruct from.
+            let dict = match train(&train_v, dim, &options, |_, _, _| {}) {
+                Ok((d, _)) => Some(d),
+                Err(e) if e.to_string().contains("every primitive vanished") => None,
+                Err(e) => return Err(e),
+            };
+            let encoded = |v: &[f64], mask: Option<&[bool]>| match &dict {
                 Some(dict) => reconstruct(dict, v, mask, Method::Ours),
                 None => Ok(vec![0.0; v.len()]),
             };
-        for (&(parameter, value, _, _), dict) in settings.iter().zip(&dicts) {
             let mut e_train = Vec::new();
             for v in &train_v {
-                e_train.push(rms(v, &encoded(dict, v, None)?));
+                e_train.push(rms(v, &encoded(v, None)?));
             }
+            let mut tests = Vec::new();
             for &ti in test_idx.iter().take(max_test) {
                 let clean = pre.project(&trials[ti].1, dim);
                 let mask = gap_mask(clean.len() / dim, gap);
-                let yhat = encoded(dict, &clean, None)?;
-                let filled = encoded(dict, &clean, Some(&mask))?;
-                rows.push(json!({
-                    "split": split, "parameter": parameter, "value": value, "test": trials[ti].0,
-                    "kept": dict.as_ref().map_or(0, |d| d.lengths.len()), "gap_frames": gap,
-                    "e_train": mean_std(&e_train).0,
-                    "e_test": rms(&clean, &yhat),
-                    "e_missing": on_gap(&clean, &filled, &mask),
-                }));
+                let e_test = rms(&clean, &encoded(&clean, None)?);
+                let e_missing = on_gap(&clean, &encoded(&clean, Some(&mask))?, &mask);
+                tests.push((ti, e_test, e_missing));
             }
-        }
-        // The soft diagonal, on the default setting's dictionary.
-        let hard = settings
-            .iter()
-            .position(|s| s.0 == "primitives" && s.3 == 2)
-            .and_then(|i| dicts[i].as_ref());
-        if let (Some(dict), Some(&ti)) = (hard, test_idx.first()) {
-            let clean = pre.project(&trials[ti].1, dim);
-            let clean = &clean[..clean.len().min(alpha_frames * dim)];
-            let l = clean.len() / dim;
-            let mask = gap_mask(l, gap.min(l / 2));
-            for &alpha in &alphas {
-                let delta = crate::dictionary::DEFAULT_DELTA;
-                let soft = crate::soft::encode_soft(dict, clean, None, delta, alpha)?;
-                let filled = crate::soft::encode_soft(dict, clean, Some(&mask), delta, alpha)?;
-                rows.push(json!({
-                    "split": split, "parameter": "alpha", "value": alpha, "test": trials[ti].0,
-                    "frames": l, "kept": dict.lengths.len(), "gap_frames": gap.min(l / 2),
-                    "largest_slip": soft.largest_slip,
-                    "e_test": rms(clean, &soft.reconstruction),
-                    "e_missing": on_gap(clean, &filled.reconstruction, &mask),
-                }));
+            for &(parameter, value, _, _) in settings.iter().filter(|s| (s.2, s.3) == (eta, p)) {
+                for &(ti, e_test, e_missing) in &tests {
+                    rows.push(json!({
+                        "split": split, "parameter": parameter, "value": value,
+                        "test": trials[ti].0,
+                        "kept": dict.as_ref().map_or(0, |d| d.lengths.len()), "gap_frames": gap,
+                        "e_train": mean_std(&e_train).0, "e_test": e_test, "e_missing": e_missing,
+                    }));
+                }
             }
-        }
-        Ok(rows)
-    })?;
-    rows.extend(done);
+            // The soft diagonal, on the default setting's dictionary.
+            if (eta, p) != (default_eta, 2) {
+                return Ok(rows);
+            }
+            if let (Some(dict), Some(&ti)) = (&dict, test_idx.first()) {
+                let clean = pre.project(&trials[ti].1, dim);
+                let clean = &clean[..clean.len().min(alpha_frames * dim)];
+                let l = clean.len() / dim;
+                let mask = gap_mask(l, gap.min(l / 2));
+                for &alpha in &alphas {
+                    let delta = crate::dictionary::DEFAULT_DELTA;
+                    let soft = crate::soft::encode_soft(dict, clean, None, delta, alpha)?;
+                    let filled = crate::soft::encode_soft(dict, clean, Some(&mask), delta, alpha)?;
+                    rows.push(json!({
+                        "split": split, "parameter": "alpha", "value": alpha, "test": trials[ti].0,
+                        "frames": l, "kept": dict.lengths.len(), "gap_frames": gap.min(l / 2),
+                        "largest_slip": soft.largest_slip,
+                        "e_test": rms(clean, &soft.reconstruction),
+                        "e_missing": on_gap(clean, &filled.reconstruction, &mask),
+                    }));
+                }
+            }
+            Ok(rows)
+        },
+    )?;
     let mut table = Vec::new();
     let alpha_settings: Vec<(&str, f64, f64, usize)> =
         alphas.iter().map(|&a| ("alpha", a, 0.0, 2)).collect();

@@ -41,6 +41,20 @@
 //!    (a two-coordinate step along `e_i − e_j`). After every move, `g̃` of
 //!    every activation overlapping it changes by `change · G`.
 //!
+//! 5. With a workspace ([`StreamEncoder::push_with`], the host's default;
+//!    a device has no room for it), one *window Newton* iteration on all
+//!    the settled live activations at once: the free ones (inside the box,
+//!    or on a bound with the gradient pointing in) and the full frames'
+//!    coverage as equality rows form a quasi-definite KKT system, banded in
+//!    time order, factored by the batch solver's band `LDLᵀ`; free
+//!    activations the step pushes out of the box are held and the system
+//!    solved again, then the step is projected on the box and halved until
+//!    the coverage holds and the objective falls. Shifts of a smooth
+//!    primitive a frame apart are nearly collinear: coordinate steps alone
+//!    crawl where a smeared optimum has hundreds of small activations.
+//!    [`StreamEncoder::flush_with`] runs such iterations on every live
+//!    activation against the frames that exist before the final sweeps.
+//!
 //! Every move is an exact or damped minimization that stays feasible, so
 //! the objective of the frames seen so far never increases during the
 //! optimization of a frame. When the stream ends, [`StreamEncoder::flush`]
@@ -60,7 +74,18 @@
 //! + K·(P·(Λ+1) + 2·Q·D + P·(2Q−1)) (coordinate steps: select, step, update g̃)
 //! ```
 //!
-//! multiply-adds and comparisons, independent of the stream's length (the
+//! multiply-adds and comparisons, plus, for the window Newton iteration over
+//! `F ≤ P·(Λ + Q) + Λ + Q` activations and full frames of half-bandwidth
+//! `b ≤ (P + 1)·Q`, at most `H = 4` factorisations and `12` halvings:
+//!
+//! ```text
+//! F·b·(Q·D)  +  H·(F·b²/2 + F·b)  +  12·(F·Q + F·b)  +  F·(Q·D + P·(2Q−1))
+//! (Hessian)     (LDLᵀ and solve)     (line search)      (moves)
+//! ```
+//!
+//! (the Hessian entries come from the Gram table, `Q·D` each only next to
+//! a gap or the start of the stream). All of it is independent of the
+//! stream's length (the
 //! first `Q` frames of a stream cost more: the Gram table must be corrected
 //! for frames before the first). The floor of any exact encoder is `P·Q·D`:
 //! a new frame touches that many shifted-primitive entries.
@@ -76,7 +101,7 @@
 use crate::descent::{coordinate_step, FrameState, Step};
 use crate::dictionary::{Dictionary, ProjectError};
 use crate::model::{dot, Primitives};
-use crate::solver::band::{band_solve, cholesky_band};
+use crate::solver::band::{band_solve, cholesky_band, ldl_band, ldl_solve};
 
 /// Run-time settings of a [`StreamEncoder`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -129,6 +154,34 @@ const NEWTON_RIDGE: f32 = 1e-5;
 
 /// Coverage within this fraction of δ counts as full for a swap.
 const SWAP_SLACK: f32 = 1e-4;
+
+/// Window Newton iterations when a stream ends ([`StreamEncoder::flush_with`]).
+pub const FLUSH_NEWTON: usize = 20;
+
+/// Halvings of a window Newton step before it is given up.
+const WINDOW_HALVINGS: usize = 12;
+
+/// Solves of a window Newton step, each holding on their bound the free
+/// activations the previous one pushed out of the box.
+const WINDOW_HOLDS: usize = 4;
+
+/// A frame whose coverage is within this fraction of δ is held full by a
+/// window Newton step.
+const TIGHT_FRACTION: f32 = 1e-4;
+
+/// Item codes at or above this are frames in a window Newton system.
+const FRAME: usize = usize::MAX / 2;
+
+/// Workspace of the window Newton iteration
+/// ([`StreamEncoder::push_with`]); sizes from
+/// [`StreamEncoder::window_work_len`].
+#[derive(Debug)]
+pub struct WindowWork<'w> {
+    /// Scalars.
+    pub reals: &'w mut [f32],
+    /// Indices.
+    pub indices: &'w mut [usize],
+}
 
 /// Exact coordinate sweeps over the live activations when a stream ends.
 pub const FLUSH_SWEEPS: usize = 50;
@@ -534,6 +587,74 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         Ok(report)
     }
 
+    /// As [`push`](Self::push), then one projected Newton iteration on
+    /// every live activation at once, with `work` for its banded Hessian
+    /// (see [`window_work_len`](Self::window_work_len); a workspace too
+    /// small for the window skips the iteration, nothing else).
+    pub fn push_with<const M: usize>(
+        &mut self,
+        dict: &Dictionary<D, P, Q, M>,
+        index: i64,
+        frame: &[f32],
+        work: &mut WindowWork<'_>,
+        emit: impl FnMut(FinalActivation),
+    ) -> Result<FrameReport, StreamError> {
+        let report = self.push(dict, index, frame, emit)?;
+        let prims = dict.primitives();
+        self.window_newton(&prims, false, work);
+        Ok(report)
+    }
+
+    /// As [`push_raw`](Self::push_raw), with the window Newton iteration of
+    /// [`push_with`](Self::push_with).
+    pub fn push_raw_with<const M: usize>(
+        &mut self,
+        dict: &Dictionary<D, P, Q, M>,
+        index: i64,
+        raw: &[f32],
+        work: &mut WindowWork<'_>,
+        emit: impl FnMut(FinalActivation),
+    ) -> Result<FrameReport, StreamError> {
+        let report = self.push_raw(dict, index, raw, emit)?;
+        let prims = dict.primitives();
+        self.window_newton(&prims, false, work);
+        Ok(report)
+    }
+
+    /// As [`flush`](Self::flush), after up to [`FLUSH_NEWTON`] projected
+    /// Newton iterations on every live activation against the frames that
+    /// exist.
+    pub fn flush_with<const M: usize>(
+        &mut self,
+        dict: &Dictionary<D, P, Q, M>,
+        work: &mut WindowWork<'_>,
+        emit: impl FnMut(FinalActivation),
+    ) {
+        if self.started && self.bound && dict.crc() == self.crc {
+            let prims = dict.primitives();
+            for _ in 0..FLUSH_NEWTON {
+                if !self.window_newton(&prims, true, work) {
+                    break;
+                }
+            }
+        }
+        self.flush(dict, emit);
+    }
+
+    /// Sizes of the workspace [`push_with`](Self::push_with) needs for this
+    /// encoder's configuration and `dict`: `(reals, indices)`.
+    pub fn window_work_len<const M: usize>(&self, dict: &Dictionary<D, P, Q, M>) -> (usize, usize) {
+        let prims = dict.primitives();
+        let qmax = prims.max_length();
+        let live: usize = (0..prims.count())
+            .map(|p| self.config.latency + prims.length(p))
+            .sum();
+        // Activations and frames, each coupled to those within max Q.
+        let items = live + self.config.latency + qmax;
+        let band = items * ((prims.count() + 1) * qmax).min(items);
+        (2 * band + 4 * items + N, items)
+    }
+
     /// Emits every live activation as final and resets the encoder for a new
     /// stream (the counters are kept).
     pub fn flush<const M: usize>(
@@ -931,6 +1052,287 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             }
         }
         iterations
+    }
+
+    /// Whether frame `t` is in the objective a window Newton iteration
+    /// minimizes: observed, or (`!ended`) still to come, counted as the
+    /// estimates count it (data zero).
+    fn in_window_objective(&self, t: i64, ended: bool) -> bool {
+        if t < self.first {
+            false
+        } else if t > self.now {
+            !ended
+        } else {
+            self.observed[slot::<N>(t)]
+        }
+    }
+
+    /// `<a_p(s), a_pp(ss)>` over the frames of the window objective.
+    fn window_hessian(
+        &self,
+        prims: &Primitives<'_, f32>,
+        a: (usize, i64),
+        b: (usize, i64),
+        ended: bool,
+    ) -> f32 {
+        let ((p, s), (pp, ss)) = (a, b);
+        let lo = s.max(ss);
+        let hi = (s + prims.length(p) as i64).min(ss + prims.length(pp) as i64);
+        if hi <= lo {
+            return 0.0;
+        }
+        // The Gram table counts every frame of the overlap.
+        if lo > self.last_gap && (!ended || hi - 1 <= self.now) {
+            return self.gram(p, pp, (ss - s) as isize);
+        }
+        let mut h = 0.0f32;
+        for t in lo..hi {
+            if self.in_window_objective(t, ended) {
+                h += dot(
+                    prims.column(p, (t - s) as usize),
+                    prims.column(pp, (t - ss) as usize),
+                );
+            }
+        }
+        h
+    }
+
+    /// The gradient of `a_p(s)` for the window objective: `g̃`, less the
+    /// frames after the last when the stream has ended.
+    fn window_gradient(&self, prims: &Primitives<'_, f32>, p: usize, s: i64, ended: bool) -> f32 {
+        if !ended {
+            return self.estimate[p][slot::<N>(s)];
+        }
+        let d = prims.channels();
+        let mut g = 0.0f32;
+        for q in 0..prims.length(p) {
+            let t = s + q as i64;
+            if t > self.now {
+                break;
+            }
+            if self.in_window_objective(t, true) {
+                g += dot(&self.residual[slot::<N>(t)][..d], prims.column(p, q));
+            }
+        }
+        g
+    }
+
+    /// One projected Newton iteration on every live activation at once: the
+    /// free ones (inside the box, or on a bound with the gradient pointing
+    /// in) take the Newton step of their Hessian with the full frames'
+    /// coverage held (a quasi-definite KKT system, banded in time order:
+    /// an activation couples only to those within `max Q` onsets and to
+    /// the frames it covers), free activations whose step leaves the box
+    /// held on their bound and the system solved again; the step is then
+    /// projected on the box and halved until the coverage holds and the
+    /// objective falls. The objective is that of the frames seen (and,
+    /// while the stream runs, of the frames to come as the estimates count
+    /// them). `false` if no step was taken.
+    fn window_newton(
+        &mut self,
+        prims: &Primitives<'_, f32>,
+        ended: bool,
+        work: &mut WindowWork<'_>,
+    ) -> bool {
+        let oldest = self.now - self.config.latency as i64;
+        let qmax = prims.max_length() as i64;
+        let count = prims.count();
+        let base = oldest.min(self.first - qmax + 1);
+        let horizon = if ended { self.now } else { self.now + qmax - 1 };
+        let delta = self.config.delta;
+        let full = delta * TIGHT_FRACTION;
+        // Items in time order: the free activations of onset τ, packed as
+        // (τ − base)·P + p, then frame τ if it is full, as FRAME + τ − base.
+        let mut items = 0usize;
+        let mut activations = 0usize;
+        for tau in base..=horizon {
+            for p in 0..count {
+                // While the stream runs, only settled activations move (the
+                // others would fit what they have seen of their support,
+                // with the frames to come counted as data zero).
+                let settled = ended || tau + prims.length(p) as i64 - 1 <= self.now;
+                if tau < oldest || !settled || !self.is_onset(prims, p, tau) {
+                    continue;
+                }
+                let a = self.activations[p][slot::<N>(tau)];
+                let g = self.window_gradient(prims, p, tau, ended);
+                if (a > 0.0 && a < 1.0) || (a <= 0.0 && g < 0.0) || (a >= 1.0 && g > 0.0) {
+                    if items == work.indices.len() {
+                        return false;
+                    }
+                    work.indices[items] = (tau - base) as usize * count + p;
+                    items += 1;
+                    activations += 1;
+                }
+            }
+            if tau >= oldest.max(self.first) && self.coverage[slot::<N>(tau)] >= delta - full {
+                if items == work.indices.len() {
+                    return false;
+                }
+                work.indices[items] = FRAME + (tau - base) as usize;
+                items += 1;
+            }
+        }
+        if activations == 0 {
+            return false;
+        }
+        // (frame?, primitive, time) of an item.
+        let item = |k: usize, idx: &[usize]| -> (bool, usize, i64) {
+            let v = idx[k];
+            if v >= FRAME {
+                (true, 0, base + (v - FRAME) as i64)
+            } else {
+                (false, v % count, base + (v / count) as i64)
+            }
+        };
+        let mut bw = 0;
+        let mut lo = 0;
+        for k in 0..items {
+            let tk = item(k, work.indices).2;
+            while tk - item(lo, work.indices).2 >= qmax {
+                lo += 1;
+            }
+            bw = bw.max(k - lo);
+        }
+        let w = bw + 1;
+        let need = 2 * items * w + 4 * items + N;
+        if need > work.reals.len() {
+            return false;
+        }
+        let (band, rest) = work.reals.split_at_mut(items * w);
+        let (kkt, rest) = rest.split_at_mut(items * w);
+        let (grad, rest) = rest.split_at_mut(items);
+        let (step, rest) = rest.split_at_mut(items);
+        let (change, rest) = rest.split_at_mut(items);
+        let (held, rest) = rest.split_at_mut(items);
+        let cover = &mut rest[..N];
+        let idx = &*work.indices;
+        let mut scale = 0.0f32;
+        for k in 0..items {
+            let (is_frame, p, t) = item(k, idx);
+            held[k] = 0.0;
+            grad[k] = if is_frame {
+                0.0
+            } else {
+                self.window_gradient(prims, p, t, ended)
+            };
+            for j in k.saturating_sub(bw)..=k {
+                let (jf, pj, tj) = item(j, idx);
+                let v = match (is_frame, jf) {
+                    (false, false) => self.window_hessian(prims, (p, t), (pj, tj), ended),
+                    (true, true) => 0.0,
+                    (true, false) => {
+                        f32::from(u8::from(tj <= t && t < tj + prims.length(pj) as i64))
+                    }
+                    (false, true) => {
+                        f32::from(u8::from(t <= tj && tj < t + prims.length(p) as i64))
+                    }
+                };
+                kkt[k * w + j + bw - k] = v;
+            }
+            if !is_frame {
+                scale = scale.max(kkt[k * w + bw]);
+            }
+        }
+        let rho = NEWTON_RIDGE * scale;
+        for _ in 0..WINDOW_HOLDS {
+            for k in 0..items {
+                let (is_frame, _, t) = item(k, idx);
+                for j in k.saturating_sub(bw)..=k {
+                    let at = k * w + j + bw - k;
+                    band[at] = if held[k] != 0.0 || held[j] != 0.0 {
+                        f32::from(u8::from(j == k))
+                    } else if j == k {
+                        kkt[at] + if is_frame { -rho } else { rho }
+                    } else {
+                        kkt[at]
+                    };
+                }
+                step[k] = if held[k] != 0.0 {
+                    0.0
+                } else if is_frame {
+                    (delta - self.coverage[slot::<N>(t)]).max(0.0)
+                } else {
+                    -grad[k]
+                };
+            }
+            if !ldl_band(band, items, bw) {
+                return false;
+            }
+            ldl_solve(band, items, bw, step);
+            let mut again = false;
+            for k in 0..items {
+                let (is_frame, p, t) = item(k, idx);
+                if is_frame || held[k] != 0.0 {
+                    continue;
+                }
+                let a = self.activations[p][slot::<N>(t)];
+                if (a <= 0.0 && step[k] < 0.0) || (a >= 1.0 && step[k] > 0.0) {
+                    held[k] = 1.0;
+                    again = true;
+                }
+            }
+            if !again {
+                break;
+            }
+            // (If the last solve still pushes some out, the projection
+            // below holds them.)
+        }
+        let mut alpha = 1.0f32;
+        for _ in 0..WINDOW_HALVINGS {
+            // The projected step, its coverage and its exact change of the
+            // (quadratic) objective.
+            cover.iter_mut().for_each(|c| *c = 0.0);
+            for k in 0..items {
+                let (is_frame, p, s) = item(k, idx);
+                change[k] = 0.0;
+                if is_frame {
+                    continue;
+                }
+                let a = self.activations[p][slot::<N>(s)];
+                change[k] = (a + alpha * step[k]).clamp(0.0, 1.0) - a;
+                if change[k] != 0.0 {
+                    for t in s.max(self.first)..(s + prims.length(p) as i64).min(horizon + 1) {
+                        cover[slot::<N>(t)] += change[k];
+                    }
+                }
+            }
+            let feasible = (oldest.max(self.first)..=horizon).all(|t| {
+                let k = slot::<N>(t);
+                cover[k] <= 0.0 || self.coverage[k] + cover[k] <= delta
+            });
+            if feasible {
+                let mut decrease = 0.0f32;
+                for k in 0..items {
+                    if change[k] == 0.0 {
+                        continue;
+                    }
+                    let mut hc = 0.0f32;
+                    for j in k.saturating_sub(bw)..(k + w).min(items) {
+                        if change[j] == 0.0 {
+                            continue;
+                        }
+                        hc += if j <= k {
+                            kkt[k * w + j + bw - k]
+                        } else {
+                            kkt[j * w + k + bw - j]
+                        } * change[j];
+                    }
+                    decrease -= change[k] * (grad[k] + 0.5 * hc);
+                }
+                if decrease > 0.0 {
+                    for (k, &c) in change.iter().enumerate() {
+                        if c != 0.0 {
+                            let (_, p, s) = item(k, idx);
+                            self.move_activation(prims, p, s, c, oldest);
+                        }
+                    }
+                    return true;
+                }
+            }
+            alpha *= 0.5;
+        }
+        false
     }
 
     /// `a_p(s) += change`, keeping the residual, coverage and estimates of

@@ -77,6 +77,11 @@ enum Command {
         /// Active-set Newton iterations per frame [default: 2].
         #[arg(long)]
         newton: Option<usize>,
+        /// Skip the window Newton iteration (all live activations at once,
+        /// a banded Hessian) after each frame and at the end: encode
+        /// exactly as a device does.
+        #[arg(long)]
+        no_window_newton: bool,
         /// Final activations at least this strong are events [default: 0.5].
         #[arg(long)]
         threshold: Option<f32>,
@@ -292,6 +297,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             latency,
             budget,
             newton,
+            no_window_newton,
             threshold,
             delta,
             out: out_path,
@@ -303,6 +309,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                 latency,
                 budget,
                 newton,
+                no_window_newton,
                 threshold,
                 delta,
             };

@@ -38,6 +38,10 @@ pub struct StreamOptions {
     pub budget: Option<usize>,
     /// Active-set Newton iterations per frame.
     pub newton: Option<usize>,
+    /// Skip the window Newton iteration (on every live activation, with a
+    /// banded Hessian) after each frame and at the end: encode exactly as a
+    /// device does, which has no room for its workspace.
+    pub no_window_newton: bool,
     /// Event threshold.
     pub threshold: Option<f32>,
     /// Coverage bound δ [default: the dictionary's, else 1.3].
@@ -141,6 +145,12 @@ pub fn stream_frames(
             .map_err(|e| Error::new(format!("cannot stream: {e:?}")))?,
     );
     let raw = channels != dict.channels;
+    let (reals, indices) = encoder.window_work_len(&fixed);
+    let (mut reals, mut indices) = (vec![0.0f32; reals], vec![0usize; indices]);
+    let mut work = stprim_core::stream::WindowWork {
+        reals: &mut reals,
+        indices: &mut indices,
+    };
     let mut finals = Vec::new();
     let mut events = Vec::new();
     let mut reports = Vec::new();
@@ -165,10 +175,12 @@ pub fn stream_frames(
         for (b, &v) in buf.iter_mut().zip(row) {
             *b = v as f32;
         }
-        let result = if raw {
-            encoder.push_raw(&fixed, t as i64, &buf, &mut emit)
-        } else {
-            encoder.push(&fixed, t as i64, &buf, &mut emit)
+        let index = t as i64;
+        let result = match (raw, options.no_window_newton) {
+            (true, true) => encoder.push_raw(&fixed, index, &buf, &mut emit),
+            (false, true) => encoder.push(&fixed, index, &buf, &mut emit),
+            (true, false) => encoder.push_raw_with(&fixed, index, &buf, &mut work, &mut emit),
+            (false, false) => encoder.push_with(&fixed, index, &buf, &mut work, &mut emit),
         };
         // A rejected frame is counted by the encoder and skipped, as a
         // device would.
@@ -176,7 +188,11 @@ pub fn stream_frames(
             reports.push(report);
         }
     }
-    encoder.flush(&fixed, &mut emit);
+    if options.no_window_newton {
+        encoder.flush(&fixed, &mut emit);
+    } else {
+        encoder.flush_with(&fixed, &mut work, &mut emit);
+    }
     let seconds = start.elapsed().as_secs_f64();
     let counters = encoder.counters();
     Ok(StreamRun {

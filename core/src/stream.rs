@@ -42,18 +42,20 @@
 //!    every activation overlapping it changes by `change · G`.
 //!
 //! 5. With a workspace ([`StreamEncoder::push_with`], the host's default;
-//!    a device has no room for it), one *window Newton* iteration on all
-//!    the settled live activations at once: the free ones (inside the box,
-//!    or on a bound with the gradient pointing in) and the full frames'
-//!    coverage as equality rows form a quasi-definite KKT system, banded in
-//!    time order, factored by the batch solver's band `LDLᵀ`; free
-//!    activations the step pushes out of the box are held and the system
-//!    solved again, then the step is projected on the box and halved until
-//!    the coverage holds and the objective falls. Shifts of a smooth
+//!    a device has no room for it), one *window Newton* iteration on every
+//!    live activation at once, for the objective of the frames seen so far
+//!    (the batch problem of the sequence up to now, the final activations
+//!    fixed: a receding horizon): the free ones (inside the box, or on a
+//!    bound with the gradient pointing in) and the full frames' coverage as
+//!    equality rows form a quasi-definite KKT system, banded in time order,
+//!    factored by the batch solver's band `LDLᵀ`; free activations the step
+//!    pushes out of the box are held and the system solved again, then the
+//!    step is projected on the box and halved until the coverage holds (of
+//!    the frames to come too) and the objective falls. Shifts of a smooth
 //!    primitive a frame apart are nearly collinear: coordinate steps alone
 //!    crawl where a smeared optimum has hundreds of small activations.
-//!    [`StreamEncoder::flush_with`] runs such iterations on every live
-//!    activation against the frames that exist before the final sweeps.
+//!    [`StreamEncoder::flush_with`] runs such iterations against the frames
+//!    that exist before the final sweeps.
 //!
 //! Every move is an exact or damped minimization that stays feasible, so
 //! the objective of the frames seen so far never increases during the
@@ -83,8 +85,10 @@
 //! (Hessian)     (LDLᵀ and solve)     (line search)      (moves)
 //! ```
 //!
-//! (the Hessian entries come from the Gram table, `Q·D` each only next to
-//! a gap or the start of the stream). All of it is independent of the
+//! (a Hessian entry comes from the Gram table, or costs `Q·D` where the
+//! overlap reaches a frame not in the objective: the frames to come, a gap,
+//! before the start; the gradients `F·Q·D` from the residuals). All of it
+//! is independent of the
 //! stream's length (the
 //! first `Q` frames of a stream cost more: the Gram table must be corrected
 //! for frames before the first). The floor of any exact encoder is `P·Q·D`:
@@ -601,7 +605,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
     ) -> Result<FrameReport, StreamError> {
         let report = self.push(dict, index, frame, emit)?;
         let prims = dict.primitives();
-        self.window_newton(&prims, false, work);
+        self.window_newton(&prims, true, work);
         Ok(report)
     }
 
@@ -617,7 +621,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
     ) -> Result<FrameReport, StreamError> {
         let report = self.push_raw(dict, index, raw, emit)?;
         let prims = dict.primitives();
-        self.window_newton(&prims, false, work);
+        self.window_newton(&prims, true, work);
         Ok(report)
     }
 
@@ -633,7 +637,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         if self.started && self.bound && dict.crc() == self.crc {
             let prims = dict.primitives();
             for _ in 0..FLUSH_NEWTON {
-                if !self.window_newton(&prims, true, work) {
+                if !self.window_newton(&prims, false, work) {
                     break;
                 }
             }
@@ -1055,26 +1059,13 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
     }
 
     /// Whether frame `t` is in the objective a window Newton iteration
-    /// minimizes: observed, or (`!ended`) still to come, counted as the
-    /// estimates count it (data zero).
-    fn in_window_objective(&self, t: i64, ended: bool) -> bool {
-        if t < self.first {
-            false
-        } else if t > self.now {
-            !ended
-        } else {
-            self.observed[slot::<N>(t)]
-        }
+    /// minimizes: seen and observed.
+    fn in_window_objective(&self, t: i64) -> bool {
+        t >= self.first && t <= self.now && self.observed[slot::<N>(t)]
     }
 
     /// `<a_p(s), a_pp(ss)>` over the frames of the window objective.
-    fn window_hessian(
-        &self,
-        prims: &Primitives<'_, f32>,
-        a: (usize, i64),
-        b: (usize, i64),
-        ended: bool,
-    ) -> f32 {
+    fn window_hessian(&self, prims: &Primitives<'_, f32>, a: (usize, i64), b: (usize, i64)) -> f32 {
         let ((p, s), (pp, ss)) = (a, b);
         let lo = s.max(ss);
         let hi = (s + prims.length(p) as i64).min(ss + prims.length(pp) as i64);
@@ -1082,12 +1073,12 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             return 0.0;
         }
         // The Gram table counts every frame of the overlap.
-        if lo > self.last_gap && (!ended || hi - 1 <= self.now) {
+        if lo > self.last_gap && hi - 1 <= self.now {
             return self.gram(p, pp, (ss - s) as isize);
         }
         let mut h = 0.0f32;
         for t in lo..hi {
-            if self.in_window_objective(t, ended) {
+            if self.in_window_objective(t) {
                 h += dot(
                     prims.column(p, (t - s) as usize),
                     prims.column(pp, (t - ss) as usize),
@@ -1097,12 +1088,9 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         h
     }
 
-    /// The gradient of `a_p(s)` for the window objective: `g̃`, less the
-    /// frames after the last when the stream has ended.
-    fn window_gradient(&self, prims: &Primitives<'_, f32>, p: usize, s: i64, ended: bool) -> f32 {
-        if !ended {
-            return self.estimate[p][slot::<N>(s)];
-        }
+    /// The gradient of `a_p(s)` for the window objective, from the
+    /// residuals (`g̃` counts the frames to come).
+    fn window_gradient(&self, prims: &Primitives<'_, f32>, p: usize, s: i64) -> f32 {
         let d = prims.channels();
         let mut g = 0.0f32;
         for q in 0..prims.length(p) {
@@ -1110,35 +1098,40 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             if t > self.now {
                 break;
             }
-            if self.in_window_objective(t, true) {
+            if self.in_window_objective(t) {
                 g += dot(&self.residual[slot::<N>(t)][..d], prims.column(p, q));
             }
         }
         g
     }
 
-    /// One projected Newton iteration on every live activation at once: the
-    /// free ones (inside the box, or on a bound with the gradient pointing
-    /// in) take the Newton step of their Hessian with the full frames'
-    /// coverage held (a quasi-definite KKT system, banded in time order:
-    /// an activation couples only to those within `max Q` onsets and to
-    /// the frames it covers), free activations whose step leaves the box
-    /// held on their bound and the system solved again; the step is then
-    /// projected on the box and halved until the coverage holds and the
-    /// objective falls. The objective is that of the frames seen (and,
-    /// while the stream runs, of the frames to come as the estimates count
-    /// them). `false` if no step was taken.
+    /// One projected Newton iteration on every live activation at once, for
+    /// the objective of the frames seen so far (the batch problem of the
+    /// sequence up to now, the final activations fixed): the free ones
+    /// (inside the box, or on a bound with the gradient pointing in) take
+    /// the Newton step of their Hessian with the full frames' coverage held
+    /// (a quasi-definite KKT system, banded in time order: an activation
+    /// couples only to those within `max Q` onsets and to the frames it
+    /// covers); free activations whose step leaves the box are held on
+    /// their bound and the system solved again; the step is then projected
+    /// on the box and halved until the coverage holds (`future`: of the
+    /// frames to come too, which the live activations already cover) and
+    /// the objective falls. `false` if no step was taken.
     fn window_newton(
         &mut self,
         prims: &Primitives<'_, f32>,
-        ended: bool,
+        future: bool,
         work: &mut WindowWork<'_>,
     ) -> bool {
         let oldest = self.now - self.config.latency as i64;
         let qmax = prims.max_length() as i64;
         let count = prims.count();
         let base = oldest.min(self.first - qmax + 1);
-        let horizon = if ended { self.now } else { self.now + qmax - 1 };
+        let horizon = if future {
+            self.now + qmax - 1
+        } else {
+            self.now
+        };
         let delta = self.config.delta;
         let full = delta * TIGHT_FRACTION;
         // Items in time order: the free activations of onset τ, packed as
@@ -1147,15 +1140,11 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         let mut activations = 0usize;
         for tau in base..=horizon {
             for p in 0..count {
-                // While the stream runs, only settled activations move (the
-                // others would fit what they have seen of their support,
-                // with the frames to come counted as data zero).
-                let settled = ended || tau + prims.length(p) as i64 - 1 <= self.now;
-                if tau < oldest || !settled || !self.is_onset(prims, p, tau) {
+                if tau < oldest || !self.is_onset(prims, p, tau) {
                     continue;
                 }
                 let a = self.activations[p][slot::<N>(tau)];
-                let g = self.window_gradient(prims, p, tau, ended);
+                let g = self.window_gradient(prims, p, tau);
                 if (a > 0.0 && a < 1.0) || (a <= 0.0 && g < 0.0) || (a >= 1.0 && g > 0.0) {
                     if items == work.indices.len() {
                         return false;
@@ -1214,12 +1203,12 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             grad[k] = if is_frame {
                 0.0
             } else {
-                self.window_gradient(prims, p, t, ended)
+                self.window_gradient(prims, p, t)
             };
             for j in k.saturating_sub(bw)..=k {
                 let (jf, pj, tj) = item(j, idx);
                 let v = match (is_frame, jf) {
-                    (false, false) => self.window_hessian(prims, (p, t), (pj, tj), ended),
+                    (false, false) => self.window_hessian(prims, (p, t), (pj, tj)),
                     (true, true) => 0.0,
                     (true, false) => {
                         f32::from(u8::from(tj <= t && t < tj + prims.length(pj) as i64))

@@ -325,8 +325,8 @@ fn ratio_falls_as_window_latency_and_budget_grow() {
 #[test]
 fn events_agree_with_batch_onsets() {
     // F1 of stream events against batch activations of the same threshold,
-    // matched within ±2 frames. Issue 5 asks for 0.95; measured 0.952-0.962
-    // on three seed bases, held here to 0.9.
+    // matched within ±2 frames, as issue 5 asks (measured 0.966-0.975 on
+    // seed bases 0, 7 and 1234).
     let base = stprim_tests::seed_base(300);
     let (mut tp, mut fp, mut fneg) = (0usize, 0usize, 0usize);
     for k in 0..6u64 {
@@ -354,7 +354,7 @@ fn events_agree_with_batch_onsets() {
     }
     let f1 = stprim::synth::f1((tp, fp, fneg));
     println!("events: {tp} matched, {fp} extra, {fneg} missed, F1 {f1:.3}");
-    assert!(f1 >= 0.9, "F1 {f1}");
+    assert!(f1 >= 0.95, "F1 {f1}");
 }
 
 /// 10⁶ frames (a 2000-frame recording looped, its indices continuing):

@@ -49,7 +49,8 @@
 //!    bound with the gradient pointing in) and the full frames' coverage as
 //!    equality rows form a quasi-definite KKT system, banded in time order,
 //!    factored by the batch solver's band `LDLᵀ`; free activations the step
-//!    pushes out of the box are held and the system solved again, then the
+//!    pushes out of the box are held, full frames whose multiplier has the
+//!    wrong sign released, and the system solved again, then the
 //!    step is projected on the box and halved until the coverage holds (of
 //!    the frames to come too) and the objective falls. Shifts of a smooth
 //!    primitive a frame apart are nearly collinear: coordinate steps alone
@@ -78,7 +79,7 @@
 //!
 //! multiply-adds and comparisons, plus, for the window Newton iteration over
 //! `F ≤ P·(Λ + Q) + Λ + Q` activations and full frames of half-bandwidth
-//! `b ≤ (P + 1)·Q`, at most `H = 4` factorisations and `12` halvings:
+//! `b ≤ (P + 1)·Q`, at most `H = 8` factorisations and `12` halvings:
 //!
 //! ```text
 //! F·b·(Q·D)  +  H·(F·b²/2 + F·b)  +  12·(F·Q + F·b)  +  F·(Q·D + P·(2Q−1))
@@ -167,7 +168,7 @@ const WINDOW_HALVINGS: usize = 12;
 
 /// Solves of a window Newton step, each holding on their bound the free
 /// activations the previous one pushed out of the box.
-const WINDOW_HOLDS: usize = 4;
+const WINDOW_HOLDS: usize = 8;
 
 /// A frame whose coverage is within this fraction of δ is held full by a
 /// window Newton step.
@@ -1113,7 +1114,8 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
     /// (a quasi-definite KKT system, banded in time order: an activation
     /// couples only to those within `max Q` onsets and to the frames it
     /// covers); free activations whose step leaves the box are held on
-    /// their bound and the system solved again; the step is then projected
+    /// their bound, full frames whose multiplier has the wrong sign are
+    /// released, and the system solved again; the step is then projected
     /// on the box and halved until the coverage holds (`future`: of the
     /// frames to come too, which the live activations already cover) and
     /// the objective falls. `false` if no step was taken.
@@ -1249,14 +1251,22 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                 return false;
             }
             ldl_solve(band, items, bw, step);
+            // Held: activations the step pushes out of the box (kept on
+            // their bound), and full frames whose multiplier has the wrong
+            // sign (the objective wants their coverage lower: released).
             let mut again = false;
             for k in 0..items {
                 let (is_frame, p, t) = item(k, idx);
-                if is_frame || held[k] != 0.0 {
+                if held[k] != 0.0 {
                     continue;
                 }
-                let a = self.activations[p][slot::<N>(t)];
-                if (a <= 0.0 && step[k] < 0.0) || (a >= 1.0 && step[k] > 0.0) {
+                let out = if is_frame {
+                    step[k] < 0.0
+                } else {
+                    let a = self.activations[p][slot::<N>(t)];
+                    (a <= 0.0 && step[k] < 0.0) || (a >= 1.0 && step[k] > 0.0)
+                };
+                if out {
                     held[k] = 1.0;
                     again = true;
                 }

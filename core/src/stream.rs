@@ -167,7 +167,8 @@ pub const FLUSH_NEWTON: usize = 20;
 const WINDOW_HALVINGS: usize = 12;
 
 /// Solves of a window Newton step, each holding on their bound the free
-/// activations the previous one pushed out of the box.
+/// activations the previous one pushed out of the box and releasing the
+/// full frames it gave a multiplier of the wrong sign.
 const WINDOW_HOLDS: usize = 8;
 
 /// A frame whose coverage is within this fraction of δ is held full by a

@@ -412,6 +412,46 @@ fn load_trials(
         .collect()
 }
 
+/// One split of single-subject trials: two to train and the rest to test,
+/// drawn with the split's seed; `rng` continues from the draw (denoising
+/// takes its noise from it).
+struct Split {
+    rng: crate::synth::SplitMix,
+    train: Vec<usize>,
+    test: Vec<usize>,
+}
+
+fn draw_split(seed: u64, split: usize, trials: usize) -> Split {
+    let mut rng = crate::synth::SplitMix::new(seed.wrapping_mul(1000).wrapping_add(split as u64));
+    let mut order = shuffled(trials, &mut rng);
+    let test = order.split_off(2.min(order.len()));
+    Split {
+        rng,
+        train: order,
+        test,
+    }
+}
+
+/// A PCA to `dim` of `m` channels fitted on the `train` trials only, and
+/// those trials projected.
+fn pca_on(
+    trials: &[(String, Vec<f64>)],
+    train: &[usize],
+    m: usize,
+    dim: usize,
+) -> (crate::dictionary::Preprocessing, Vec<Vec<f64>>) {
+    let raw: Vec<f64> = train
+        .iter()
+        .flat_map(|&i| trials[i].1.iter().copied())
+        .collect();
+    let pre = crate::pca::fit(&raw, m, dim);
+    let projected = train
+        .iter()
+        .map(|&i| pre.project(&trials[i].1, dim))
+        .collect();
+    (pre, projected)
+}
+
 /// `0..n` in a random order (Fisher–Yates with `rng`).
 fn shuffled(n: usize, rng: &mut crate::synth::SplitMix) -> Vec<usize> {
     let mut order: Vec<usize> = (0..n).collect();
@@ -572,22 +612,14 @@ fn denoise(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
             let (activity, trials) = (&activities[k / splits].0, &activities[k / splits].1);
             let split = k % splits;
             let mut rows = Vec::new();
-            // Two training trials, drawn with the split's seed.
-            let mut rng =
-                crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
-            let order = shuffled(trials.len(), &mut rng);
-            let (train_idx, test_idx) = order.split_at(2);
-            let test_idx: Vec<usize> = test_idx.iter().copied().take(max_test).collect();
+            let Split {
+                mut rng,
+                train: train_idx,
+                test: test_idx,
+            } = draw_split(o.seed, split, trials.len());
+            let test_idx: Vec<usize> = test_idx.into_iter().take(max_test).collect();
             for &dim in &dims {
-                let train_raw: Vec<f64> = train_idx
-                    .iter()
-                    .flat_map(|&i| trials[i].1.iter().copied())
-                    .collect();
-                let pre = crate::pca::fit(&train_raw, m, dim);
-                let train_v: Vec<Vec<f64>> = train_idx
-                    .iter()
-                    .map(|&i| pre.project(&trials[i].1, dim))
-                    .collect();
+                let (pre, train_v) = pca_on(trials, &train_idx, m, dim);
                 // The four methods in parallel.
                 let dicts: Vec<Result<crate::Dictionary>> = sequentially(&METHODS, |&method| {
                     fit_method(
@@ -768,19 +800,12 @@ fn missing(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
     let mut rows = Vec::new();
     let done = over_splits(splits, "missing", out, |split| {
         let mut rows = Vec::new();
-        let mut rng =
-            crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
-        let order = shuffled(trials.len(), &mut rng);
-        let (train_idx, test_idx) = order.split_at(2);
-        let train_raw: Vec<f64> = train_idx
-            .iter()
-            .flat_map(|&i| trials[i].1.iter().copied())
-            .collect();
-        let pre = crate::pca::fit(&train_raw, m, dim);
-        let train_v: Vec<Vec<f64>> = train_idx
-            .iter()
-            .map(|&i| pre.project(&trials[i].1, dim))
-            .collect();
+        let Split {
+            train: train_idx,
+            test: test_idx,
+            ..
+        } = draw_split(o.seed, split, trials.len());
+        let (pre, train_v) = pca_on(&trials, &train_idx, m, dim);
         let cycle = parse_lengths("auto", 1, &train_v[0], dim)?[0];
         let dicts: Vec<Result<crate::Dictionary>> =
             sequentially(&variants, |&(_, method, init)| {
@@ -1075,19 +1100,12 @@ fn sensitivity(o: &ExperimentOptions, out: &mut dyn Write) -> Result<()> {
         |k| {
             let (split, (eta, p)) = (k / per_split, trainings[k % per_split]);
             let mut rows = Vec::new();
-            let mut rng =
-                crate::synth::SplitMix::new(o.seed.wrapping_mul(1000).wrapping_add(split as u64));
-            let order = shuffled(trials.len(), &mut rng);
-            let (train_idx, test_idx) = order.split_at(2);
-            let train_raw: Vec<f64> = train_idx
-                .iter()
-                .flat_map(|&i| trials[i].1.iter().copied())
-                .collect();
-            let pre = crate::pca::fit(&train_raw, m, dim);
-            let train_v: Vec<Vec<f64>> = train_idx
-                .iter()
-                .map(|&i| pre.project(&trials[i].1, dim))
-                .collect();
+            let Split {
+                train: train_idx,
+                test: test_idx,
+                ..
+            } = draw_split(o.seed, split, trials.len());
+            let (pre, train_v) = pca_on(&trials, &train_idx, m, dim);
             let gap = parse_lengths("auto", 1, &train_v[0], dim)?[0] / 2;
             let options = TrainOptions {
                 lengths: parse_lengths("auto", p, &train_v[0], dim)?,

@@ -1149,18 +1149,22 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                 let a = self.activations[p][slot::<N>(tau)];
                 let g = self.window_gradient(prims, p, tau);
                 if (a > 0.0 && a < 1.0) || (a <= 0.0 && g < 0.0) || (a >= 1.0 && g > 0.0) {
-                    if items == work.indices.len() {
+                    if items == work.indices.len() || items == work.reals.len() {
                         return false;
                     }
                     work.indices[items] = (tau - base) as usize * count + p;
+                    // The gradients sit first in the workspace while the
+                    // items are collected.
+                    work.reals[items] = g;
                     items += 1;
                     activations += 1;
                 }
             }
             if tau >= oldest.max(self.first) && self.coverage[slot::<N>(tau)] >= delta - full {
-                if items == work.indices.len() {
+                if items == work.indices.len() || items == work.reals.len() {
                     return false;
                 }
+                work.reals[items] = 0.0;
                 work.indices[items] = FRAME + (tau - base) as usize;
                 items += 1;
             }
@@ -1191,9 +1195,9 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         if need > work.reals.len() {
             return false;
         }
-        let (band, rest) = work.reals.split_at_mut(items * w);
+        let (grad, rest) = work.reals.split_at_mut(items);
+        let (band, rest) = rest.split_at_mut(items * w);
         let (kkt, rest) = rest.split_at_mut(items * w);
-        let (grad, rest) = rest.split_at_mut(items);
         let (step, rest) = rest.split_at_mut(items);
         let (change, rest) = rest.split_at_mut(items);
         let (held, rest) = rest.split_at_mut(items);
@@ -1203,11 +1207,6 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         for k in 0..items {
             let (is_frame, p, t) = item(k, idx);
             held[k] = 0.0;
-            grad[k] = if is_frame {
-                0.0
-            } else {
-                self.window_gradient(prims, p, t)
-            };
             for j in k.saturating_sub(bw)..=k {
                 let (jf, pj, tj) = item(j, idx);
                 let v = match (is_frame, jf) {

@@ -145,7 +145,12 @@ pub fn stream_frames(
             .map_err(|e| Error::new(format!("cannot stream: {e:?}")))?,
     );
     let raw = channels != dict.channels;
-    let (reals, indices) = encoder.window_work_len(&fixed);
+    // The device's path needs no workspace.
+    let (reals, indices) = if options.no_window_newton {
+        (0, 0)
+    } else {
+        encoder.window_work_len(&fixed)
+    };
     let (mut reals, mut indices) = (vec![0.0f32; reals], vec![0usize; indices]);
     let mut work = stprim_core::stream::WindowWork {
         reals: &mut reals,

@@ -42,21 +42,24 @@
 //!    every activation overlapping it changes by `change · G`.
 //!
 //! 5. With a workspace ([`StreamEncoder::push_with`], the host's default;
-//!    a device has no room for it), one *window Newton* iteration on every
-//!    live activation at once, for the objective of the frames seen so far
-//!    (the batch problem of the sequence up to now, the final activations
-//!    fixed: a receding horizon): the free ones (inside the box, or on a
-//!    bound with the gradient pointing in) and the full frames' coverage as
-//!    equality rows form a quasi-definite KKT system, banded in time order,
-//!    factored by the batch solver's band `LDLᵀ`; free activations the step
-//!    pushes out of the box are held, full frames whose multiplier has the
-//!    wrong sign released, and the system solved again, then the
-//!    step is projected on the box and halved until the coverage holds (of
-//!    the frames to come too) and the objective falls. Shifts of a smooth
-//!    primitive a frame apart are nearly collinear: coordinate steps alone
-//!    crawl where a smeared optimum has hundreds of small activations.
-//!    [`StreamEncoder::flush_with`] runs such iterations against the frames
-//!    that exist before the final sweeps.
+//!    a device has no room for it), the *window solver*: up to
+//!    [`StreamConfig::window_iterations`] iterations of a primal active-set
+//!    method on every live activation at once, for the objective of the
+//!    frames seen so far (the batch problem of the sequence up to now, the
+//!    final activations fixed: a receding horizon), warm-started from the
+//!    frame before. Each iteration solves the equality-constrained problem
+//!    of its working set (activations on a bound, frames whose coverage is
+//!    held at δ) exactly: a quasi-definite KKT system, banded in time order,
+//!    in `f64`, factored by the batch solver's band `LDLᵀ`; then it steps as
+//!    far as the box and the coverage (of the frames to come too) allow,
+//!    adding the constraint that blocks, or, at the working set's optimum,
+//!    releases the constraint whose multiplier has the wrong sign; when
+//!    none has, the window is at its optimum. Shifts of a smooth primitive a
+//!    frame apart are nearly collinear: coordinate steps alone crawl where a
+//!    smeared optimum has hundreds of small activations.
+//!    [`StreamEncoder::flush_with`] runs it to the optimum (at most
+//!    [`FLUSH_ITERATIONS`]) against the frames that exist before the final
+//!    sweeps.
 //!
 //! Every move is an exact or damped minimization that stays feasible, so
 //! the objective of the frames seen so far never increases during the
@@ -77,21 +80,20 @@
 //! + K·(P·(Λ+1) + 2·Q·D + P·(2Q−1)) (coordinate steps: select, step, update g̃)
 //! ```
 //!
-//! multiply-adds and comparisons, plus, for the window Newton iteration over
-//! `F ≤ P·(Λ + Q) + Λ + Q` activations and full frames of half-bandwidth
-//! `b ≤ (P + 1)·Q`, at most `H = 8` factorisations and `12` halvings:
+//! multiply-adds and comparisons, plus, for each of the `I_w` iterations of
+//! the window solver over `F ≤ P·(Λ + Q) + Λ + Q` free activations and held
+//! frames of half-bandwidth `b ≤ (P + 1)·Q`:
 //!
 //! ```text
-//! F·b·(Q·D)  +  H·(F·b²/2 + F·b)  +  12·(F·Q + F·b)  +  F·(Q·D + P·(2Q−1))
-//! (Hessian)     (LDLᵀ and solve)     (line search)      (moves)
+//! F·b·(Q·D) + F·b²/2 + 2·F·b  +  P·(Λ+Q)·Q·D  +  F·(2Q + Q·D + P·(2Q−1))
+//! (KKT)       (LDLᵀ, solve)      (gradients)     (ratio test, moves)
 //! ```
 //!
-//! (a Hessian entry comes from the Gram table, or costs `Q·D` where the
-//! overlap reaches a frame not in the objective: the frames to come, a gap,
-//! before the start; the gradients `F·Q·D` from the residuals). All of it
-//! is independent of the
-//! stream's length (the
-//! first `Q` frames of a stream cost more: the Gram table must be corrected
+//! and once a frame `P·(Λ+Q)·Q` to sum the window's coverage afresh (a KKT
+//! entry comes from the Gram table, or costs `Q·D` where the overlap
+//! reaches a frame not in the objective: the frames to come, a gap, before
+//! the start; the gradients from the residuals). All of it is independent
+//! of the stream's length (the first `Q` frames of a stream cost more: the Gram table must be corrected
 //! for frames before the first). The floor of any exact encoder is `P·Q·D`:
 //! a new frame touches that many shifted-primitive entries.
 //!
@@ -119,6 +121,9 @@ pub struct StreamConfig {
     pub budget: usize,
     /// Active-set Newton iterations per frame (before the coordinate steps).
     pub newton: usize,
+    /// Active-set iterations per frame of the window solver
+    /// ([`StreamEncoder::push_with`]; no effect on [`StreamEncoder::push`]).
+    pub window_iterations: usize,
     /// Final activations at least this strong are events.
     pub threshold: f32,
     /// Coverage bound δ.
@@ -138,6 +143,7 @@ impl StreamConfig {
             latency: window.saturating_sub(dict.primitives().max_length()),
             budget: DEFAULT_BUDGET,
             newton: DEFAULT_NEWTON,
+            window_iterations: WINDOW_ITERATIONS,
             threshold: 0.5,
             delta: dict.delta(),
         }
@@ -160,31 +166,65 @@ const NEWTON_RIDGE: f32 = 1e-5;
 /// Coverage within this fraction of δ counts as full for a swap.
 const SWAP_SLACK: f32 = 1e-4;
 
-/// Window Newton iterations when a stream ends ([`StreamEncoder::flush_with`]).
-pub const FLUSH_NEWTON: usize = 20;
+/// Most active-set iterations a stream's end gives the live activations
+/// ([`StreamEncoder::flush_with`]).
+pub const FLUSH_ITERATIONS: usize = 2000;
 
-/// Halvings of a window Newton step before it is given up.
-const WINDOW_HALVINGS: usize = 12;
+/// Active-set iterations per frame of the window solver by default
+/// ([`StreamConfig::window_iterations`]).
+pub const WINDOW_ITERATIONS: usize = 8;
 
-/// Solves of a window Newton step, each holding on their bound the free
-/// activations the previous one pushed out of the box and releasing the
-/// full frames it gave a multiplier of the wrong sign.
-const WINDOW_HOLDS: usize = 8;
+/// A frame whose coverage is within this fraction of δ starts held.
+const TIGHT_FRACTION: f64 = 1e-4;
 
-/// A frame whose coverage is within this fraction of δ is held full by a
-/// window Newton step.
-const TIGHT_FRACTION: f32 = 1e-4;
+/// A held frame's coverage may rise by this fraction of δ in a step (its
+/// rounding) without blocking it.
+const HELD_SLACK: f64 = 1e-6;
 
-/// Item codes at or above this are frames in a window Newton system.
+/// Ridge of the window's KKT systems, relative to the scale of each block
+/// (the Hessian's largest diagonal entry, its inverse): the held frames'
+/// rows are dependent whenever more frames than free activations are held.
+const WINDOW_RIDGE: f64 = 1e-9;
+
+/// A step of the window's active-set method that would lower the
+/// objective of its frames by less than this fraction is rounding: the
+/// residuals it is computed from are `f32`.
+const STATIONARY: f64 = 1e-9;
+
+/// Multipliers of the wrong sign below this fraction of the largest
+/// gradient are rounding.
+const MULTIPLIER_TOLERANCE: f64 = 1e-5;
+
+/// Active-set states of the window's activations and frames.
+const AT_ZERO: usize = 0;
+const AT_ONE: usize = 1;
+const FREE: usize = 2;
+const FIXED: usize = 3;
+const LOOSE: usize = 0;
+const TIGHT: usize = 1;
+
+/// How an active-set solve on the window ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum WindowOutcome {
+    /// At the window's optimum.
+    Optimal,
+    /// The iterations ran out.
+    Budget,
+    /// The workspace is too small, or the factorisation failed.
+    NoRoom,
+}
+
+/// Item codes at or above this are frames in a window KKT system.
 const FRAME: usize = usize::MAX / 2;
 
-/// Workspace of the window Newton iteration
-/// ([`StreamEncoder::push_with`]); sizes from
+/// Workspace of the window solver ([`StreamEncoder::push_with`]); sizes
+/// from
 /// [`StreamEncoder::window_work_len`].
 #[derive(Debug)]
 pub struct WindowWork<'w> {
-    /// Scalars.
-    pub reals: &'w mut [f32],
+    /// Scalars (`f64`: the window's KKT systems are ill-conditioned, and the
+    /// workspace is a host's).
+    pub reals: &'w mut [f64],
     /// Indices.
     pub indices: &'w mut [usize],
 }
@@ -387,6 +427,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                 latency: 0,
                 budget: 0,
                 newton: 0,
+                window_iterations: 0,
                 threshold: 0.0,
                 delta: 0.0,
             },
@@ -593,10 +634,12 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         Ok(report)
     }
 
-    /// As [`push`](Self::push), then one projected Newton iteration on
-    /// every live activation at once, with `work` for its banded Hessian
-    /// (see [`window_work_len`](Self::window_work_len); a workspace too
-    /// small for the window skips the iteration, nothing else).
+    /// As [`push`](Self::push), then up to
+    /// [`StreamConfig::window_iterations`] iterations of the window solver
+    /// (an active-set method on every live activation at once, towards the
+    /// optimum of the frames seen so far), with `work` for its banded KKT
+    /// systems (see [`window_work_len`](Self::window_work_len); a workspace
+    /// too small for the window skips the solver, nothing else).
     pub fn push_with<const M: usize>(
         &mut self,
         dict: &Dictionary<D, P, Q, M>,
@@ -607,11 +650,11 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
     ) -> Result<FrameReport, StreamError> {
         let report = self.push(dict, index, frame, emit)?;
         let prims = dict.primitives();
-        self.window_newton(&prims, true, work);
+        self.window_active_set(&prims, true, self.config.window_iterations, work);
         Ok(report)
     }
 
-    /// As [`push_raw`](Self::push_raw), with the window Newton iteration of
+    /// As [`push_raw`](Self::push_raw), with the window solver of
     /// [`push_with`](Self::push_with).
     pub fn push_raw_with<const M: usize>(
         &mut self,
@@ -623,13 +666,13 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
     ) -> Result<FrameReport, StreamError> {
         let report = self.push_raw(dict, index, raw, emit)?;
         let prims = dict.primitives();
-        self.window_newton(&prims, true, work);
+        self.window_active_set(&prims, true, self.config.window_iterations, work);
         Ok(report)
     }
 
-    /// As [`flush`](Self::flush), after up to [`FLUSH_NEWTON`] projected
-    /// Newton iterations on every live activation against the frames that
-    /// exist.
+    /// As [`flush`](Self::flush), after up to [`FLUSH_ITERATIONS`]
+    /// active-set iterations on every live activation against the frames
+    /// that exist (to the window's optimum, unless they run out).
     pub fn flush_with<const M: usize>(
         &mut self,
         dict: &Dictionary<D, P, Q, M>,
@@ -638,11 +681,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
     ) {
         if self.started && self.bound && dict.crc() == self.crc {
             let prims = dict.primitives();
-            for _ in 0..FLUSH_NEWTON {
-                if !self.window_newton(&prims, false, work) {
-                    break;
-                }
-            }
+            self.window_active_set(&prims, false, FLUSH_ITERATIONS, work);
         }
         self.flush(dict, emit);
     }
@@ -655,10 +694,15 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         let live: usize = (0..prims.count())
             .map(|p| self.config.latency + prims.length(p))
             .sum();
-        // Activations and frames, each coupled to those within max Q.
+        // Activations and frames, each coupled to those within max Q; the
+        // active-set states of every onset and frame of the window.
         let items = live + self.config.latency + qmax;
         let band = items * ((prims.count() + 1) * qmax).min(items);
-        (2 * band + 4 * items + N, items)
+        let span = self.config.latency + 2 * qmax;
+        (
+            2 * band + 2 * items + span,
+            items + (prims.count() + 1) * span,
+        )
     }
 
     /// Emits every live activation as final and resets the encoder for a new
@@ -1060,8 +1104,8 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         iterations
     }
 
-    /// Whether frame `t` is in the objective a window Newton iteration
-    /// minimizes: seen and observed.
+    /// Whether frame `t` is in the objective the window solver minimizes:
+    /// seen and observed.
     fn in_window_objective(&self, t: i64) -> bool {
         t >= self.first && t <= self.now && self.observed[slot::<N>(t)]
     }
@@ -1091,41 +1135,76 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
     }
 
     /// The gradient of `a_p(s)` for the window objective, from the
-    /// residuals (`g̃` counts the frames to come).
-    fn window_gradient(&self, prims: &Primitives<'_, f32>, p: usize, s: i64) -> f32 {
+    /// residuals, summed in `f64` (`g̃` counts the frames to come).
+    fn window_gradient(&self, prims: &Primitives<'_, f32>, p: usize, s: i64) -> f64 {
         let d = prims.channels();
-        let mut g = 0.0f32;
+        let mut g = 0.0f64;
         for q in 0..prims.length(p) {
             let t = s + q as i64;
             if t > self.now {
                 break;
             }
             if self.in_window_objective(t) {
-                g += dot(&self.residual[slot::<N>(t)][..d], prims.column(p, q));
+                let r = &self.residual[slot::<N>(t)][..d];
+                for (&rv, &w) in r.iter().zip(prims.column(p, q)) {
+                    g += f64::from(rv) * f64::from(w);
+                }
             }
         }
         g
     }
 
-    /// One projected Newton iteration on every live activation at once, for
-    /// the objective of the frames seen so far (the batch problem of the
-    /// sequence up to now, the final activations fixed): the free ones
-    /// (inside the box, or on a bound with the gradient pointing in) take
-    /// the Newton step of their Hessian with the full frames' coverage held
-    /// (a quasi-definite KKT system, banded in time order: an activation
+    /// A primal active-set method on every live activation at once, for the
+    /// objective of the frames seen so far (the batch problem of the
+    /// sequence up to now, the final activations fixed: a receding horizon),
+    /// warm-started from the current activations: the working set (which
+    /// activations sit on a bound, which frames' coverage is held at δ) is
+    /// read off them. Each iteration solves the equality-constrained problem
+    /// on the working set exactly (a quasi-definite KKT system of the free
+    /// activations and the held frames, banded in time order: an activation
     /// couples only to those within `max Q` onsets and to the frames it
-    /// covers); free activations whose step leaves the box are held on
-    /// their bound, full frames whose multiplier has the wrong sign are
-    /// released, and the system solved again; the step is then projected
-    /// on the box and halved until the coverage holds (`future`: of the
-    /// frames to come too, which the live activations already cover) and
-    /// the objective falls. `false` if no step was taken.
-    fn window_newton(
+    /// covers), and steps towards its solution as far as the box and the
+    /// coverage allow (`future`: of the frames to come too, which the live
+    /// activations already cover), adding the constraint that blocks; at
+    /// the solution it releases the constraint whose multiplier has the
+    /// wrong sign, or stops: the window's optimum, certified by its
+    /// multipliers. Every iterate is feasible and the objective never rises.
+    /// Runs at most `iterations` iterations.
+    fn window_active_set(
         &mut self,
         prims: &Primitives<'_, f32>,
         future: bool,
+        iterations: usize,
         work: &mut WindowWork<'_>,
-    ) -> bool {
+    ) -> WindowOutcome {
+        let outcome = self.window_iterations(prims, future, iterations, work);
+        // Hundreds of activations move a step, each adding to the coverage
+        // of its frames in `f32`: the rounding would build up to δ·1e-5 in
+        // a few hundred frames, so the window's coverage is summed afresh.
+        let qmax = prims.max_length() as i64;
+        let from = (self.now - self.config.latency as i64).max(self.first);
+        for t in from..self.now + qmax {
+            let mut c = 0.0f64;
+            for p in 0..prims.count() {
+                for s in (t - prims.length(p) as i64 + 1)..=t {
+                    if self.is_onset(prims, p, s) {
+                        c += f64::from(self.activations[p][slot::<N>(s)]);
+                    }
+                }
+            }
+            self.coverage[slot::<N>(t)] = c as f32;
+        }
+        outcome
+    }
+
+    /// The iterations of [`window_active_set`](Self::window_active_set).
+    fn window_iterations(
+        &mut self,
+        prims: &Primitives<'_, f32>,
+        future: bool,
+        iterations: usize,
+        work: &mut WindowWork<'_>,
+    ) -> WindowOutcome {
         let oldest = self.now - self.config.latency as i64;
         let qmax = prims.max_length() as i64;
         let count = prims.count();
@@ -1135,203 +1214,271 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         } else {
             self.now
         };
-        let delta = self.config.delta;
-        let full = delta * TIGHT_FRACTION;
-        // Items in time order: the free activations of onset τ, packed as
-        // (τ − base)·P + p, then frame τ if it is full, as FRAME + τ − base.
-        let mut items = 0usize;
-        let mut activations = 0usize;
+        let frames_from = oldest.max(self.first);
+        let span = (horizon - base + 1) as usize;
+        let delta = f64::from(self.config.delta);
+        if work.indices.len() < span * (count + 1) {
+            return WindowOutcome::NoRoom;
+        }
+        let (states, codes) = work.indices.split_at_mut(span * (count + 1));
+        let (act_state, frame_state) = states.split_at_mut(span * count);
+        let mut gscale = 0.0f64;
         for tau in base..=horizon {
+            let at = (tau - base) as usize;
             for p in 0..count {
-                if tau < oldest || !self.is_onset(prims, p, tau) {
-                    continue;
-                }
-                let a = self.activations[p][slot::<N>(tau)];
-                let g = self.window_gradient(prims, p, tau);
-                if (a > 0.0 && a < 1.0) || (a <= 0.0 && g < 0.0) || (a >= 1.0 && g > 0.0) {
-                    if items == work.indices.len() || items == work.reals.len() {
-                        return false;
+                act_state[at * count + p] = if tau < oldest || !self.is_onset(prims, p, tau) {
+                    FIXED
+                } else {
+                    let a = self.activations[p][slot::<N>(tau)];
+                    gscale = gscale.max(libm::fabs(self.window_gradient(prims, p, tau)));
+                    if a <= 0.0 {
+                        AT_ZERO
+                    } else if a >= 1.0 {
+                        AT_ONE
+                    } else {
+                        FREE
                     }
-                    work.indices[items] = (tau - base) as usize * count + p;
-                    // The gradients sit first in the workspace while the
-                    // items are collected.
-                    work.reals[items] = g;
-                    items += 1;
-                    activations += 1;
-                }
+                };
             }
-            if tau >= oldest.max(self.first) && self.coverage[slot::<N>(tau)] >= delta - full {
-                if items == work.indices.len() || items == work.reals.len() {
-                    return false;
-                }
-                work.reals[items] = 0.0;
-                work.indices[items] = FRAME + (tau - base) as usize;
-                items += 1;
+            frame_state[at] = usize::from(
+                tau >= frames_from
+                    && f64::from(self.coverage[slot::<N>(tau)]) >= delta - delta * TIGHT_FRACTION,
+            );
+        }
+        // Multipliers and gradients below this are rounding, and so are
+        // changes of the objective below `negligible`.
+        let tolerance = MULTIPLIER_TOLERANCE * gscale;
+        let mut objective = 0.0f64;
+        for t in frames_from..=self.now {
+            if self.in_window_objective(t) {
+                let r = &self.residual[slot::<N>(t)][..prims.channels()];
+                objective += r.iter().map(|&v| f64::from(v) * f64::from(v)).sum::<f64>();
             }
         }
-        if activations == 0 {
-            return false;
+        let negligible = STATIONARY * 0.5 * objective;
+        if tolerance.is_nan() || tolerance <= 0.0 {
+            return WindowOutcome::Optimal;
         }
-        // (frame?, primitive, time) of an item.
-        let item = |k: usize, idx: &[usize]| -> (bool, usize, i64) {
-            let v = idx[k];
+        let item = |v: usize| -> (bool, usize, i64) {
             if v >= FRAME {
                 (true, 0, base + (v - FRAME) as i64)
             } else {
                 (false, v % count, base + (v / count) as i64)
             }
         };
-        let mut bw = 0;
-        let mut lo = 0;
-        for k in 0..items {
-            let tk = item(k, work.indices).2;
-            while tk - item(lo, work.indices).2 >= qmax {
-                lo += 1;
-            }
-            bw = bw.max(k - lo);
-        }
-        let w = bw + 1;
-        let need = 2 * items * w + 4 * items + N;
-        if need > work.reals.len() {
-            return false;
-        }
-        let (grad, rest) = work.reals.split_at_mut(items);
-        let (band, rest) = rest.split_at_mut(items * w);
-        let (kkt, rest) = rest.split_at_mut(items * w);
-        let (step, rest) = rest.split_at_mut(items);
-        let (change, rest) = rest.split_at_mut(items);
-        let (held, rest) = rest.split_at_mut(items);
-        let cover = &mut rest[..N];
-        let idx = &*work.indices;
-        let mut scale = 0.0f32;
-        for k in 0..items {
-            let (is_frame, p, t) = item(k, idx);
-            held[k] = 0.0;
-            for j in k.saturating_sub(bw)..=k {
-                let (jf, pj, tj) = item(j, idx);
-                let v = match (is_frame, jf) {
-                    (false, false) => self.window_hessian(prims, (p, t), (pj, tj)),
-                    (true, true) => 0.0,
-                    (true, false) => {
-                        f32::from(u8::from(tj <= t && t < tj + prims.length(pj) as i64))
+        for _ in 0..iterations {
+            // The free activations of onset τ, packed as (τ − base)·P + p,
+            // then frame τ if it is held, as FRAME + τ − base.
+            let mut items = 0usize;
+            let mut free = 0usize;
+            for at in 0..span {
+                for p in 0..count {
+                    if act_state[at * count + p] == FREE {
+                        if items == codes.len() {
+                            return WindowOutcome::NoRoom;
+                        }
+                        codes[items] = at * count + p;
+                        items += 1;
+                        free += 1;
                     }
-                    (false, true) => {
-                        f32::from(u8::from(t <= tj && tj < t + prims.length(p) as i64))
+                }
+                if frame_state[at] == TIGHT {
+                    if items == codes.len() {
+                        return WindowOutcome::NoRoom;
                     }
-                };
-                kkt[k * w + j + bw - k] = v;
+                    codes[items] = FRAME + at;
+                    items += 1;
+                }
             }
-            if !is_frame {
-                scale = scale.max(kkt[k * w + bw]);
-            }
-        }
-        let rho = NEWTON_RIDGE * scale;
-        for _ in 0..WINDOW_HOLDS {
+            let mut bw = 0;
+            let mut lo = 0;
             for k in 0..items {
-                let (is_frame, _, t) = item(k, idx);
+                let tk = item(codes[k]).2;
+                while tk - item(codes[lo]).2 >= qmax {
+                    lo += 1;
+                }
+                bw = bw.max(k - lo);
+            }
+            let w = bw + 1;
+            if 2 * items * w + 2 * items + span > work.reals.len() {
+                return WindowOutcome::NoRoom;
+            }
+            let (grad, rest) = work.reals.split_at_mut(items);
+            let (band, rest) = rest.split_at_mut(items * w);
+            let (kkt, rest) = rest.split_at_mut(items * w);
+            let (step, rest) = rest.split_at_mut(items);
+            let cover = &mut rest[..span];
+            let mut scale = 0.0f64;
+            for k in 0..items {
+                let (is_frame, p, t) = item(codes[k]);
                 for j in k.saturating_sub(bw)..=k {
-                    let at = k * w + j + bw - k;
-                    band[at] = if held[k] != 0.0 || held[j] != 0.0 {
-                        f32::from(u8::from(j == k))
-                    } else if j == k {
-                        kkt[at] + if is_frame { -rho } else { rho }
-                    } else {
-                        kkt[at]
+                    let (jf, pj, tj) = item(codes[j]);
+                    kkt[k * w + j + bw - k] = match (is_frame, jf) {
+                        (false, false) => f64::from(self.window_hessian(prims, (p, t), (pj, tj))),
+                        (true, true) => 0.0,
+                        (true, false) => {
+                            f64::from(u8::from(tj <= t && t < tj + prims.length(pj) as i64))
+                        }
+                        (false, true) => {
+                            f64::from(u8::from(t <= tj && tj < t + prims.length(p) as i64))
+                        }
                     };
                 }
-                step[k] = if held[k] != 0.0 {
-                    0.0
-                } else if is_frame {
-                    (delta - self.coverage[slot::<N>(t)]).max(0.0)
+                if is_frame {
+                    // A held frame keeps its coverage (δ, up to rounding):
+                    // rows of frames the same free activations cover are
+                    // equal, and stay consistent.
+                    grad[k] = 0.0;
+                    step[k] = 0.0;
                 } else {
-                    -grad[k]
-                };
+                    scale = scale.max(kkt[k * w + bw]);
+                    grad[k] = self.window_gradient(prims, p, t);
+                    step[k] = -grad[k];
+                }
             }
-            if !ldl_band(band, items, bw) {
-                return false;
+            if free > 0 {
+                // In the units of each block: the Hessian's for the
+                // activations, its inverse's for the frames' multipliers.
+                let rho = WINDOW_RIDGE / scale;
+                for k in 0..items {
+                    let is_frame = item(codes[k]).0;
+                    band[k * w..(k + 1) * w].copy_from_slice(&kkt[k * w..(k + 1) * w]);
+                    band[k * w + bw] += if is_frame { -rho } else { WINDOW_RIDGE * scale };
+                }
+                if !ldl_band(band, items, bw) {
+                    return WindowOutcome::NoRoom;
+                }
+                ldl_solve(band, items, bw, step);
+            } else {
+                step.iter_mut().for_each(|v| *v = 0.0);
             }
-            ldl_solve(band, items, bw, step);
-            // Held: activations the step pushes out of the box (kept on
-            // their bound), and full frames whose multiplier has the wrong
-            // sign (the objective wants their coverage lower: released).
-            let mut again = false;
+            // The change of the objective along the step: g·d + ½ dᵀHd.
+            let (mut slope, mut curvature) = (0.0f64, 0.0f64);
             for k in 0..items {
-                let (is_frame, p, t) = item(k, idx);
-                if held[k] != 0.0 {
+                if item(codes[k]).0 {
                     continue;
                 }
-                let out = if is_frame {
-                    step[k] < 0.0
-                } else {
-                    let a = self.activations[p][slot::<N>(t)];
-                    (a <= 0.0 && step[k] < 0.0) || (a >= 1.0 && step[k] > 0.0)
-                };
-                if out {
-                    held[k] = 1.0;
-                    again = true;
+                slope += grad[k] * step[k];
+                for j in k.saturating_sub(bw)..k {
+                    if !item(codes[j]).0 {
+                        curvature += 2.0 * kkt[k * w + j + bw - k] * step[j] * step[k];
+                    }
+                }
+                curvature += kkt[k * w + bw] * step[k] * step[k];
+            }
+            let descent = slope + 0.5 * curvature < -negligible && slope < 0.0;
+            if !descent {
+                // Stationary on the working set: the multipliers of the held
+                // frames are the step's frame entries, those of the bounds
+                // the gradients plus the frames' multipliers they cover.
+                cover.iter_mut().for_each(|v| *v = 0.0);
+                let mut worst = tolerance;
+                let mut release = None;
+                for k in 0..items {
+                    let (is_frame, _, t) = item(codes[k]);
+                    if is_frame {
+                        let u = if free > 0 { step[k] } else { 0.0 };
+                        cover[(t - base) as usize] = u;
+                        if -u > worst {
+                            worst = -u;
+                            release = Some(FRAME + (t - base) as usize);
+                        }
+                    }
+                }
+                for at in 0..span {
+                    for p in 0..count {
+                        let state = act_state[at * count + p];
+                        if state != AT_ZERO && state != AT_ONE {
+                            continue;
+                        }
+                        let tau = base + at as i64;
+                        let mut z = self.window_gradient(prims, p, tau);
+                        let end = (at + prims.length(p)).min(span);
+                        z += cover[at..end].iter().sum::<f64>();
+                        let wrong = if state == AT_ZERO { -z } else { z };
+                        if wrong > worst {
+                            worst = wrong;
+                            release = Some(at * count + p);
+                        }
+                    }
+                }
+                match release {
+                    Some(v) if v >= FRAME => frame_state[v - FRAME] = LOOSE,
+                    Some(v) => act_state[v] = FREE,
+                    None => return WindowOutcome::Optimal,
+                }
+                continue;
+            }
+            // As far along the step as the box and the coverage allow.
+            cover.iter_mut().for_each(|v| *v = 0.0);
+            let mut alpha = 1.0f64;
+            let mut blocking = None;
+            for k in 0..items {
+                let (is_frame, p, s) = item(codes[k]);
+                if is_frame || step[k] == 0.0 {
+                    continue;
+                }
+                let a = f64::from(self.activations[p][slot::<N>(s)]);
+                let d = step[k];
+                let room = if d > 0.0 { 1.0 - a } else { -a };
+                if a + d > 1.0 || a + d < 0.0 {
+                    let t = (room / d).max(0.0);
+                    if t < alpha {
+                        alpha = t;
+                        blocking = Some(codes[k]);
+                    }
+                }
+                let first = ((s - base) as usize).max((frames_from - base) as usize);
+                let end = ((s - base) as usize + prims.length(p)).min(span);
+                for c in cover[first.min(end)..end].iter_mut() {
+                    *c += d;
                 }
             }
-            if !again {
-                break;
+            for at in ((frames_from - base) as usize)..span {
+                let rise = cover[at];
+                if rise <= 0.0 {
+                    continue;
+                }
+                let room = (delta - f64::from(self.coverage[slot::<N>(base + at as i64)])).max(0.0);
+                // A held frame's coverage moves by rounding only.
+                let held = frame_state[at] == TIGHT;
+                if held && rise <= delta * HELD_SLACK {
+                    continue;
+                }
+                let t = room / rise;
+                if t < alpha {
+                    alpha = t;
+                    blocking = (frame_state[at] == LOOSE).then_some(FRAME + at);
+                }
             }
-            // (If the last solve still pushes some out, the projection
-            // below holds them.)
-        }
-        let mut alpha = 1.0f32;
-        for _ in 0..WINDOW_HALVINGS {
-            // The projected step, its coverage and its exact change of the
-            // (quadratic) objective.
-            cover.iter_mut().for_each(|c| *c = 0.0);
             for k in 0..items {
-                let (is_frame, p, s) = item(k, idx);
-                change[k] = 0.0;
+                let (is_frame, p, s) = item(codes[k]);
                 if is_frame {
                     continue;
                 }
                 let a = self.activations[p][slot::<N>(s)];
-                change[k] = (a + alpha * step[k]).clamp(0.0, 1.0) - a;
-                if change[k] != 0.0 {
-                    for t in s.max(self.first)..(s + prims.length(p) as i64).min(horizon + 1) {
-                        cover[slot::<N>(t)] += change[k];
-                    }
+                let mut next = (f64::from(a) + alpha * step[k]).clamp(0.0, 1.0) as f32;
+                if blocking == Some(codes[k]) {
+                    next = if step[k] > 0.0 { 1.0 } else { 0.0 };
+                }
+                if next != a {
+                    self.move_activation(prims, p, s, next - a, oldest);
                 }
             }
-            let feasible = (oldest.max(self.first)..=horizon).all(|t| {
-                let k = slot::<N>(t);
-                cover[k] <= 0.0 || self.coverage[k] + cover[k] <= delta
-            });
-            if feasible {
-                let mut decrease = 0.0f32;
-                for k in 0..items {
-                    if change[k] == 0.0 {
-                        continue;
-                    }
-                    let mut hc = 0.0f32;
-                    for j in k.saturating_sub(bw)..(k + w).min(items) {
-                        if change[j] == 0.0 {
-                            continue;
-                        }
-                        hc += if j <= k {
-                            kkt[k * w + j + bw - k]
-                        } else {
-                            kkt[j * w + k + bw - j]
-                        } * change[j];
-                    }
-                    decrease -= change[k] * (grad[k] + 0.5 * hc);
+            match blocking {
+                Some(v) if v >= FRAME => frame_state[v - FRAME] = TIGHT,
+                Some(v) => {
+                    let (_, p, s) = item(v);
+                    act_state[v] = if self.activations[p][slot::<N>(s)] >= 1.0 {
+                        AT_ONE
+                    } else {
+                        AT_ZERO
+                    };
                 }
-                if decrease > 0.0 {
-                    for (k, &c) in change.iter().enumerate() {
-                        if c != 0.0 {
-                            let (_, p, s) = item(k, idx);
-                            self.move_activation(prims, p, s, c, oldest);
-                        }
-                    }
-                    return true;
-                }
+                None => {}
             }
-            alpha *= 0.5;
         }
-        false
+        WindowOutcome::Budget
     }
 
     /// `a_p(s) += change`, keeping the residual, coverage and estimates of

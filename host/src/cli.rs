@@ -65,7 +65,7 @@ enum Command {
         #[arg(long, value_name = "Y.csv")]
         input: PathBuf,
         /// Window N in frames (bounds the latency: latency + max Q ≤ N)
-        /// [default: 4 × the longest primitive, at most 512].
+        /// [default: 8 × the longest primitive, at most 512].
         #[arg(long)]
         window: Option<usize>,
         /// Latency in frames before an activation is final [default: N − max Q].
@@ -77,11 +77,15 @@ enum Command {
         /// Active-set Newton iterations per frame [default: 2].
         #[arg(long)]
         newton: Option<usize>,
-        /// Skip the window Newton iteration (all live activations at once,
-        /// a banded Hessian) after each frame and at the end: encode
-        /// exactly as a device does.
+        /// Active-set iterations per frame of the window solver (all live
+        /// activations at once, to the receding horizon's optimum)
+        /// [default: 8].
         #[arg(long)]
-        no_window_newton: bool,
+        window_iterations: Option<usize>,
+        /// Skip the window solver after each frame and at the end: encode
+        /// exactly as a device does (it has no room for its workspace).
+        #[arg(long)]
+        no_window_solver: bool,
         /// Final activations at least this strong are events [default: 0.5].
         #[arg(long)]
         threshold: Option<f32>,
@@ -297,7 +301,8 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             latency,
             budget,
             newton,
-            no_window_newton,
+            window_iterations,
+            no_window_solver,
             threshold,
             delta,
             out: out_path,
@@ -309,7 +314,8 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                 latency,
                 budget,
                 newton,
-                no_window_newton,
+                window_iterations,
+                no_window_solver,
                 threshold,
                 delta,
             };

@@ -22,6 +22,11 @@ pub const MAX_RAW: usize = 64;
 /// Window capacity `N`.
 pub const MAX_WINDOW: usize = 512;
 
+/// Default window, in lengths of the longest primitive: with the window
+/// solver a longer latency is what brings the stream closer to the batch
+/// optimum (synthetic test sequences: worst ratio 1.017 at 4, 1.007 at 8).
+pub const DEFAULT_WINDOW_PRIMITIVES: usize = 8;
+
 /// The fixed-capacity dictionary the host streams with.
 pub type HostDictionary = Fixed<MAX_CHANNELS, MAX_PRIMITIVES, MAX_LENGTH, MAX_RAW>;
 /// The host's streaming encoder.
@@ -30,7 +35,8 @@ pub type HostEncoder = StreamEncoder<MAX_CHANNELS, MAX_PRIMITIVES, MAX_LENGTH, M
 /// Streaming settings; `None` takes the default.
 #[derive(Debug, Clone, Default)]
 pub struct StreamOptions {
-    /// Window `N` (bounds the latency: `Λ + max Q ≤ N`) [default: 4 max Q].
+    /// Window `N` (bounds the latency: `Λ + max Q ≤ N`) [default: [`DEFAULT_WINDOW_PRIMITIVES`] max Q,
+    /// at most [`MAX_WINDOW`]].
     pub window: Option<usize>,
     /// Latency `Λ` [default: window − max Q].
     pub latency: Option<usize>,
@@ -38,10 +44,12 @@ pub struct StreamOptions {
     pub budget: Option<usize>,
     /// Active-set Newton iterations per frame.
     pub newton: Option<usize>,
-    /// Skip the window Newton iteration (on every live activation, with a
-    /// banded Hessian) after each frame and at the end: encode exactly as a
-    /// device does, which has no room for its workspace.
-    pub no_window_newton: bool,
+    /// Active-set iterations per frame of the window solver.
+    pub window_iterations: Option<usize>,
+    /// Skip the window solver (every live activation at once, a banded KKT
+    /// system) after each frame and at the end: encode exactly as a device
+    /// does, which has no room for its workspace.
+    pub no_window_solver: bool,
     /// Event threshold.
     pub threshold: Option<f32>,
     /// Coverage bound δ [default: the dictionary's, else 1.3].
@@ -90,7 +98,9 @@ pub fn config_for(
     options: &StreamOptions,
 ) -> Result<(StreamConfig, usize)> {
     let qmax = dict.lengths.iter().copied().max().unwrap_or(1);
-    let window = options.window.unwrap_or((4 * qmax).min(MAX_WINDOW));
+    let window = options
+        .window
+        .unwrap_or((DEFAULT_WINDOW_PRIMITIVES * qmax).min(MAX_WINDOW));
     if window > MAX_WINDOW {
         return Err(Error::new(format!(
             "--window {window}: at most {MAX_WINDOW}"
@@ -115,6 +125,9 @@ pub fn config_for(
     }
     if let Some(n) = options.newton {
         config.newton = n;
+    }
+    if let Some(n) = options.window_iterations {
+        config.window_iterations = n;
     }
     if let Some(t) = options.threshold {
         config.threshold = t;
@@ -146,12 +159,12 @@ pub fn stream_frames(
     );
     let raw = channels != dict.channels;
     // The device's path needs no workspace.
-    let (reals, indices) = if options.no_window_newton {
+    let (reals, indices) = if options.no_window_solver {
         (0, 0)
     } else {
         encoder.window_work_len(&fixed)
     };
-    let (mut reals, mut indices) = (vec![0.0f32; reals], vec![0usize; indices]);
+    let (mut reals, mut indices) = (vec![0.0f64; reals], vec![0usize; indices]);
     let mut work = stprim_core::stream::WindowWork {
         reals: &mut reals,
         indices: &mut indices,
@@ -181,7 +194,7 @@ pub fn stream_frames(
             *b = v as f32;
         }
         let index = t as i64;
-        let result = match (raw, options.no_window_newton) {
+        let result = match (raw, options.no_window_solver) {
             (true, true) => encoder.push_raw(&fixed, index, &buf, &mut emit),
             (false, true) => encoder.push(&fixed, index, &buf, &mut emit),
             (true, false) => encoder.push_raw_with(&fixed, index, &buf, &mut work, &mut emit),
@@ -193,7 +206,7 @@ pub fn stream_frames(
             reports.push(report);
         }
     }
-    if options.no_window_newton {
+    if options.no_window_solver {
         encoder.flush(&fixed, &mut emit);
     } else {
         encoder.flush_with(&fixed, &mut work, &mut emit);

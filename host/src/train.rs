@@ -230,6 +230,16 @@ pub const DEFAULT_MIN_LENGTH: f64 = 0.25;
 /// compared.
 const PRUNE_ALTERNATIONS: usize = 8;
 
+/// A pruning trial not acceptable after [`PRUNE_ALTERNATIONS`] goes on,
+/// up to this many times as long, while an alternation still lowers its
+/// objective by [`PRUNE_PROGRESS`] or more (relative): a merged primitive
+/// starts without activations and on synthetic ground truth needed 16
+/// alternations to beat the split it replaced.
+const PRUNE_EXTENSION: usize = 3;
+
+/// See [`PRUNE_EXTENSION`].
+const PRUNE_PROGRESS: f64 = 1e-3;
+
 /// Relative duality gap the W-step of the paper's loss is solved to.
 pub const PAPER_GAP: f64 = 1e-4;
 
@@ -401,17 +411,27 @@ fn train_once(
                         Some((other, placed)) => state.merged(p, other, &placed, &scaled, d),
                         None => state.without(p, &scaled, d).padded(d, &scaled, pad),
                     });
+                    // Too short to be a motion primitive (a patch that
+                    // fits what the others miss frame by frame), or not
+                    // worth its cost.
+                    let short = (state.lengths[p] as f64) < options.min_length * longest as f64;
+                    let acceptable = |g: f64| short || g <= f * (1.0 + options.prune);
                     for mut trial in trials {
+                        // A merge starts without activations and can take
+                        // a few times longer to settle than a drop: a trial
+                        // still falling goes on until it is acceptable or
+                        // stalls.
                         let mut g = f64::INFINITY;
-                        for _ in 0..PRUNE_ALTERNATIONS {
+                        for k in 0..PRUNE_ALTERNATIONS * PRUNE_EXTENSION {
+                            let before = g;
                             g = trial.alternate(&scaled, d, options, &mut worst_gap)?;
                             trial.drop_zero_ends(d, &scaled);
+                            let stalled = before - g < PRUNE_PROGRESS * g;
+                            if k + 1 >= PRUNE_ALTERNATIONS && (acceptable(g) || stalled) {
+                                break;
+                            }
                         }
-                        // Too short to be a motion primitive (a patch that
-                        // fits what the others miss frame by frame), or
-                        // not worth its cost.
-                        let short = (state.lengths[p] as f64) < options.min_length * longest as f64;
-                        let acceptable = short || g <= f * (1.0 + options.prune);
+                        let acceptable = acceptable(g);
                         if acceptable && g < best.as_ref().map_or(f64::INFINITY, |b| b.0) {
                             best = Some((g, trial, short));
                         }

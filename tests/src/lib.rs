@@ -229,10 +229,19 @@ pub struct OracleSolution {
 
 /// Solves the instance with Clarabel (see the module docs for the form).
 pub fn oracle(inst: &Instance) -> OracleSolution {
+    let n = inst.activations().len();
+    oracle_within(inst, &vec![0.0; n], &vec![1.0; n])
+}
+
+/// As [`oracle`], with the box `lo ≤ a ≤ hi` instead of `0 ≤ a ≤ 1`
+/// (`lo = hi` fixes an activation), in the order of
+/// [`Instance::activations`].
+pub fn oracle_within(inst: &Instance, lo: &[f64], hi: &[f64]) -> OracleSolution {
     let l = inst.frame_count();
     let d = inst.channels;
     let acts = inst.activations();
     let n = acts.len();
+    assert!(lo.len() == n && hi.len() == n, "one bound per activation");
     let observed: Vec<usize> = (0..l).filter(|&t| inst.observed(t)).collect();
     let m = observed.len() * d;
     // Row of residual (t, c) among the equality rows.
@@ -289,7 +298,8 @@ pub fn oracle(inst: &Instance) -> OracleSolution {
         }
     }
     for k in 0..n {
-        b[m + n + k] = 1.0;
+        b[m + k] = -lo[k];
+        b[m + n + k] = hi[k];
     }
     for t in 0..l {
         b[m + 2 * n + t] = inst.delta;

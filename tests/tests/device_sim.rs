@@ -120,11 +120,11 @@ fn walk(trial: &str) -> stprim::csv::Frames {
 const THRESHOLD: f32 = 0.0;
 
 fn host_events(dict: &Dictionary, frames: &stprim::csv::Frames) -> Vec<(u16, i64, u32)> {
-    // The device has no room for the window Newton's workspace.
+    // The device has no room for the window solver's workspace.
     let options = StreamOptions {
         window: Some(128),
         threshold: Some(THRESHOLD),
-        no_window_newton: true,
+        no_window_solver: true,
         ..StreamOptions::default()
     };
     let run = stream_frames(

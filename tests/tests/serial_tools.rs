@@ -136,8 +136,8 @@ fn replay_over_a_pty_gives_the_events_stream_gives() {
         "--threshold",
         "0",
         "--no-batch",
-        // The device's encoder: no window Newton.
-        "--no-window-newton",
+        // The device's encoder: no window solver.
+        "--no-window-solver",
     ]);
     assert_eq!(code, 0, "{err2}");
     let got = event_lines(&out);
@@ -200,8 +200,8 @@ fn replay_can_upload_the_dictionary_first() {
         "--threshold",
         "0",
         "--no-batch",
-        // The device's encoder: no window Newton.
-        "--no-window-newton",
+        // The device's encoder: no window solver.
+        "--no-window-solver",
     ]);
     assert!(event_lines(&out).len() > 5);
     assert_eq!(event_lines(&out), event_lines(&expect));

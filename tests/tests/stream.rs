@@ -261,9 +261,8 @@ fn streamed_and_batch(
 
 #[test]
 fn default_streaming_is_within_one_percent_of_batch() {
-    // Issue 5 asks for every sequence within 1%; measured so far: most are
-    // (median ≈ 0.15%), a few reach 2-3.5%. This test holds what is
-    // achieved: the median to 1% and every sequence to 5%.
+    // Issue 5: every sequence within 1 % of the batch optimum with the
+    // default settings (the window solver on).
     let base = stprim_tests::seed_base(100);
     let mut ratios = Vec::new();
     for k in 0..8u64 {
@@ -286,11 +285,7 @@ fn default_streaming_is_within_one_percent_of_batch() {
     }
     ratios.sort_by(f64::total_cmp);
     println!("ratios {ratios:?}");
-    assert!(
-        ratios[3] <= 1.01 && ratios[4] <= 1.01,
-        "median over 1%: {ratios:?}"
-    );
-    assert!(ratios[7] <= 1.05, "worst over 5%: {ratios:?}");
+    assert!(ratios[7] <= 1.01, "over 1 %: {ratios:?}");
 }
 
 #[test]

@@ -1,11 +1,13 @@
 //! The streaming encoder on held-out CMU walking (subject 35), raw
-//! 59-channel frames projected on the fly, against the batch optimum. Until training lands (issue 3), the dictionary is one gait
-//! cycle cut from the training trial 35_01 in its 2-D PCA space.
+//! 59-channel frames projected on the fly, against the batch optimum: with
+//! one gait cycle cut from the training trial 35_01 as the dictionary, and
+//! with the dictionary `stprim demo` trains on it.
 
 use std::path::{Path, PathBuf};
 use stprim::mocap::{read_amc, read_asf};
 use stprim::stream::{evaluate_activations, stream_frames, StreamOptions};
 use stprim::Dictionary;
+use stprim_tests::{oracle_within, run_cli, temp_dir, Instance};
 
 fn repo(p: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(p)
@@ -24,8 +26,38 @@ fn period(x: &[f64], lo: usize, hi: usize) -> usize {
         .unwrap_or(lo)
 }
 
-#[test]
-fn held_out_walking_streams_close_to_batch() {
+/// The raw 59-channel frames of a trial and their projection.
+fn trial(dict: &Dictionary, name: &str) -> (Vec<f64>, Vec<f64>) {
+    let sk = read_asf(&repo("data/cmu/35.asf")).unwrap();
+    let raw = read_amc(&repo(&format!("data/cmu/{name}.amc")), &sk)
+        .unwrap()
+        .without_root_translation()
+        .values;
+    let v = dict.preprocessing.as_ref().unwrap().project(&raw, 2);
+    (raw, v)
+}
+
+/// Streams a trial's raw frames with the default options; the ratio of the
+/// streamed objective to the batch optimum.
+fn streamed_ratio(dict: &Dictionary, name: &str) -> f64 {
+    let (raw, v) = trial(dict, name);
+    let delta = dict.delta.unwrap();
+    let run = stream_frames(dict, &raw, 59, None, &StreamOptions::default(), |_, _| {}).unwrap();
+    let l = v.len() / 2;
+    assert!(run.rejected == 0 && run.reports.len() == l);
+    let (streamed, violation) = evaluate_activations(dict, &v, &run.finals, delta);
+    assert!(violation <= 1e-5, "{name}: infeasible by {violation}");
+    let batch = stprim::encode::encode(dict, &v, None, delta)
+        .unwrap()
+        .certificate
+        .objective;
+    let ratio = streamed / batch;
+    println!("{name}: {l} frames, streamed {streamed:.4e} batch {batch:.4e} ratio {ratio:.4}");
+    ratio
+}
+
+/// One gait cycle of 35_01 in its 2-D PCA space, δ = 1.3.
+fn one_cycle() -> Dictionary {
     let sk = read_asf(&repo("data/cmu/35.asf")).unwrap();
     let train = read_amc(&repo("data/cmu/35_01.amc"), &sk)
         .unwrap()
@@ -38,38 +70,96 @@ fn held_out_walking_streams_close_to_batch() {
     let mut dict = Dictionary::from_frames(2, &[cycle]);
     dict.preprocessing = Some(pre);
     dict.delta = Some(1.3);
-    for trial in ["35_02", "35_03"] {
-        let test = read_amc(&repo(&format!("data/cmu/{trial}.amc")), &sk)
-            .unwrap()
-            .without_root_translation();
-        // Raw 59-channel frames in: the stream projects with the stored PCA.
-        let run = stream_frames(
-            &dict,
-            &test.values,
-            59,
-            None,
-            &StreamOptions::default(),
-            |_, _| {},
-        )
-        .unwrap();
-        let v = dict
-            .preprocessing
-            .as_ref()
-            .unwrap()
-            .project(&test.values, 2);
+    dict
+}
+
+/// The dictionary `stprim demo` trains (35_01, one primitive of 134 frames).
+fn demo_dictionary() -> Dictionary {
+    let dir = temp_dir("stream-cmu-demo");
+    let (code, out, err) = run_cli(&["demo", "--out-dir", dir.to_str().unwrap()]);
+    assert_eq!(code, 0, "{out}{err}");
+    Dictionary::load(&dir.join("walk.json")).unwrap()
+}
+
+#[test]
+fn held_out_walking_streams_within_one_percent_with_one_cycle() {
+    let dict = one_cycle();
+    for name in ["35_02", "35_03", "35_04"] {
+        let ratio = streamed_ratio(&dict, name);
+        assert!(ratio <= 1.01, "{name}: ratio {ratio}");
+    }
+}
+
+/// With the trained dictionary the batch optimum smears each cycle over
+/// hundreds of small activations, and where it puts them depends on frames
+/// far ahead: at the default latency (378 frames, the most the host's
+/// 512-frame window allows) on walks of 406-433 frames, the stream is what
+/// an exact solve of every frame's window gives (see
+/// `receding_horizon_bound` below: 1.0123 / 1.0035 / 1.0060), 35_02 just
+/// over 1 %.
+#[test]
+fn held_out_walking_streams_at_the_receding_horizon_with_the_demo_dictionary() {
+    let dict = demo_dictionary();
+    for (name, bound) in [("35_02", 1.02), ("35_03", 1.01), ("35_04", 1.01)] {
+        let ratio = streamed_ratio(&dict, name);
+        assert!(ratio <= bound, "{name}: ratio {ratio}");
+    }
+}
+
+/// What any streaming encoder with this latency can reach: each frame's
+/// window problem (the frames seen so far, the final activations fixed)
+/// solved exactly by Clarabel, the activations leaving the latency fixed at
+/// that solution, the rest solved at the end; its objective over the batch
+/// optimum. About 5 minutes:
+/// `cargo test --release -p stprim-tests --test stream_cmu -- --ignored --nocapture`.
+#[test]
+#[ignore = "diagnostic, about 5 minutes (one Clarabel solve per frame)"]
+fn receding_horizon_bound() {
+    let dict = demo_dictionary();
+    let q = dict.lengths[0];
+    let latency = stprim::stream::MAX_WINDOW - q;
+    for name in ["35_02", "35_03", "35_04"] {
+        let (_, v) = trial(&dict, name);
         let l = v.len() / 2;
-        let (streamed, violation) = evaluate_activations(&dict, &v, &run.finals, 1.3);
-        assert!(violation <= 1e-5);
-        let batch = stprim::encode::encode(&dict, &v, None, 1.3)
-            .unwrap()
-            .certificate
-            .objective;
-        let ratio = streamed / batch;
-        println!("{trial}: cycle {q} frames, {} events, streamed {streamed:.4e} batch {batch:.4e} ratio {ratio:.4}", run.events.len());
-        // Issue 5 asks for 1%; measured 1.137 (35_02) and 1.288 (35_03) with
-        // this untrained one-cycle dictionary, whose batch optimum smears
-        // each cycle over ~9 onsets of ~0.1. Held here to what is achieved.
-        assert!(ratio <= 1.4, "{trial}: ratio {ratio}");
-        assert!(run.rejected == 0 && run.reports.len() == l);
+        let mut inst = Instance {
+            channels: 2,
+            lengths: dict.lengths.clone(),
+            weights: dict.weights.clone(),
+            stride: q * 2,
+            frames: v.clone(),
+            mask: None,
+            delta: dict.delta.unwrap(),
+        };
+        let acts = inst.activations();
+        let n = acts.len();
+        let batch = stprim_tests::oracle(&inst).objective;
+        let (mut lo, mut hi) = (vec![0.0; n], vec![1.0; n]);
+        let mut fixed = vec![false; n];
+        for t in 0..l {
+            let due = |s: isize| s < t as isize - latency as isize;
+            if !acts.iter().zip(&fixed).any(|(&(_, s), &f)| !f && due(s)) {
+                continue;
+            }
+            // The frames to come are missing: their coverage still binds.
+            inst.mask = Some((0..l).map(|u| u <= t).collect());
+            let window = oracle_within(&inst, &lo, &hi);
+            for (k, &(_, s)) in acts.iter().enumerate() {
+                if !fixed[k] && due(s) {
+                    fixed[k] = true;
+                    // A hair inside the box, so that rounding keeps the
+                    // later problems feasible.
+                    let a = window.activations[k].clamp(0.0, 1.0) * (1.0 - 1e-7);
+                    (lo[k], hi[k]) = (a, a);
+                }
+            }
+        }
+        inst.mask = None;
+        let ideal = oracle_within(&inst, &lo, &hi);
+        let ratio = ideal.objective / batch;
+        println!(
+            "{name}: exact receding horizon at latency {latency}: ratio {ratio:.4} ({:?})",
+            ideal.status
+        );
+        assert!(ratio >= 1.0 - 1e-6);
     }
 }

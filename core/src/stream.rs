@@ -177,8 +177,8 @@ pub const WINDOW_ITERATIONS: usize = 8;
 /// A frame whose coverage is within this fraction of δ starts held.
 const TIGHT_FRACTION: f64 = 1e-4;
 
-/// A held frame's coverage may rise by this fraction of δ in a step (its
-/// rounding) without blocking it.
+/// A held frame's coverage may pass δ by this fraction (the rounding of
+/// its KKT row) without blocking a step.
 const HELD_SLACK: f64 = 1e-6;
 
 /// Ridge of the window's KKT systems, relative to the scale of each block
@@ -697,7 +697,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         // Activations and frames, each coupled to those within max Q; the
         // active-set states of every onset and frame of the window.
         let items = live + self.config.latency + qmax;
-        let band = items * ((prims.count() + 1) * qmax).min(items);
+        let band = items * (((prims.count() + 1) * qmax).min(items) + 1);
         let span = self.config.latency + 2 * qmax;
         (
             2 * band + 2 * items + span,
@@ -1208,7 +1208,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         let oldest = self.now - self.config.latency as i64;
         let qmax = prims.max_length() as i64;
         let count = prims.count();
-        let base = oldest.min(self.first - qmax + 1);
+        let base = oldest.max(self.first - qmax + 1);
         let horizon = if future {
             self.now + qmax - 1
         } else {
@@ -1266,6 +1266,9 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                 (false, v % count, base + (v / count) as i64)
             }
         };
+        // A step too small to change an `f32` activation is taken as the
+        // working set's solution.
+        let mut stuck = false;
         for _ in 0..iterations {
             // The free activations of onset τ, packed as (τ − base)·P + p,
             // then frame τ if it is held, as FRAME + τ − base.
@@ -1325,11 +1328,16 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                     };
                 }
                 if is_frame {
-                    // A held frame keeps its coverage (δ, up to rounding):
-                    // rows of frames the same free activations cover are
-                    // equal, and stay consistent.
+                    // A held frame keeps its coverage (δ up to rounding;
+                    // above δ it is brought back): rows of frames the same
+                    // free activations cover are equal, and stay consistent.
                     grad[k] = 0.0;
-                    step[k] = 0.0;
+                    let over = f64::from(self.coverage[slot::<N>(t)]) - delta;
+                    step[k] = if over > delta * HELD_SLACK {
+                        -over
+                    } else {
+                        0.0
+                    };
                 } else {
                     scale = scale.max(kkt[k * w + bw]);
                     grad[k] = self.window_gradient(prims, p, t);
@@ -1366,7 +1374,8 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                 }
                 curvature += kkt[k * w + bw] * step[k] * step[k];
             }
-            let descent = slope + 0.5 * curvature < -negligible && slope < 0.0;
+            let descent = !stuck && slope + 0.5 * curvature < -negligible && slope < 0.0;
+            stuck = false;
             if !descent {
                 // Stationary on the working set: the multipliers of the held
                 // frames are the step's frame entries, those of the bounds
@@ -1439,18 +1448,24 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                 if rise <= 0.0 {
                     continue;
                 }
-                let room = (delta - f64::from(self.coverage[slot::<N>(base + at as i64)])).max(0.0);
-                // A held frame's coverage moves by rounding only.
-                let held = frame_state[at] == TIGHT;
-                if held && rise <= delta * HELD_SLACK {
+                let coverage = f64::from(self.coverage[slot::<N>(base + at as i64)]);
+                // A held frame's coverage moves by rounding only: it may
+                // pass δ by that much, never more.
+                let cap = if frame_state[at] == TIGHT {
+                    delta + delta * HELD_SLACK
+                } else {
+                    delta
+                };
+                if coverage + rise <= cap {
                     continue;
                 }
-                let t = room / rise;
+                let t = (cap - coverage).max(0.0) / rise;
                 if t < alpha {
                     alpha = t;
                     blocking = (frame_state[at] == LOOSE).then_some(FRAME + at);
                 }
             }
+            let mut moved = false;
             for k in 0..items {
                 let (is_frame, p, s) = item(codes[k]);
                 if is_frame {
@@ -1463,8 +1478,10 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                 }
                 if next != a {
                     self.move_activation(prims, p, s, next - a, oldest);
+                    moved = true;
                 }
             }
+            stuck = !moved && blocking.is_none();
             match blocking {
                 Some(v) if v >= FRAME => frame_state[v - FRAME] = TIGHT,
                 Some(v) => {

@@ -1177,7 +1177,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         iterations: usize,
         work: &mut WindowWork<'_>,
     ) -> WindowOutcome {
-        let outcome = self.window_iterations(prims, future, iterations, work);
+        let outcome = self.window_solve(prims, future, iterations, work);
         // Hundreds of activations move a step, each adding to the coverage
         // of its frames in `f32`: the rounding would build up to δ·1e-5 in
         // a few hundred frames, so the window's coverage is summed afresh.
@@ -1198,7 +1198,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
     }
 
     /// The iterations of [`window_active_set`](Self::window_active_set).
-    fn window_iterations(
+    fn window_solve(
         &mut self,
         prims: &Primitives<'_, f32>,
         future: bool,

@@ -65,7 +65,7 @@ enum Command {
         #[arg(long, value_name = "Y.csv")]
         input: PathBuf,
         /// Window N in frames (bounds the latency: latency + max Q ≤ N)
-        /// [default: 8 × the longest primitive, at most 512].
+        /// [default: 8 × the longest primitive, at most 512; at most 1024].
         #[arg(long)]
         window: Option<usize>,
         /// Latency in frames before an activation is final [default: N − max Q].

@@ -20,7 +20,12 @@ pub const MAX_LENGTH: usize = 256;
 /// Raw channel capacity (for stored projections).
 pub const MAX_RAW: usize = 64;
 /// Window capacity `N`.
-pub const MAX_WINDOW: usize = 512;
+pub const MAX_WINDOW: usize = 1024;
+
+/// The longest default window: the window solver's work grows with the
+/// latency, and beyond 512 frames it falls below 120 frames/s (CMU's rate)
+/// on CMU walking (`N` = 512: about 120 frames/s, 768: 68, 1024: 41).
+pub const DEFAULT_MAX_WINDOW: usize = 512;
 
 /// Default window, in lengths of the longest primitive: with the window
 /// solver a longer latency is what brings the stream closer to the batch
@@ -37,7 +42,7 @@ pub type HostEncoder = StreamEncoder<MAX_CHANNELS, MAX_PRIMITIVES, MAX_LENGTH, M
 #[derive(Debug, Clone, Default)]
 pub struct StreamOptions {
     /// Window `N` (bounds the latency: `Λ + max Q ≤ N`) [default: [`DEFAULT_WINDOW_PRIMITIVES`] max Q,
-    /// at most [`MAX_WINDOW`]].
+    /// at most [`DEFAULT_MAX_WINDOW`]; at most [`MAX_WINDOW`]].
     pub window: Option<usize>,
     /// Latency `Λ` [default: window − max Q].
     pub latency: Option<usize>,
@@ -101,7 +106,7 @@ pub fn config_for(
     let qmax = dict.lengths.iter().copied().max().unwrap_or(1);
     let window = options
         .window
-        .unwrap_or((DEFAULT_WINDOW_PRIMITIVES * qmax).min(MAX_WINDOW));
+        .unwrap_or((DEFAULT_WINDOW_PRIMITIVES * qmax).min(DEFAULT_MAX_WINDOW));
     if window > MAX_WINDOW {
         return Err(Error::new(format!(
             "--window {window}: at most {MAX_WINDOW}"

@@ -340,6 +340,43 @@ pub fn oracle_within(inst: &Instance, lo: &[f64], hi: &[f64]) -> OracleSolution 
     }
 }
 
+/// What an exact streaming encoder with latency `latency` reaches on the
+/// instance: after each frame `t` the window problem (frames `0..=t` in the
+/// data term, the frames to come missing but their coverage binding, the
+/// final activations fixed) solved by [`oracle_within`], onsets `s` with
+/// `s + latency ≤ t` fixed at that solution (a hair inside the box, so that
+/// rounding keeps the later problems feasible); then the rest solved with
+/// every frame. Returns that last solution.
+pub fn receding_horizon(inst: &Instance, latency: usize) -> OracleSolution {
+    let acts = inst.activations();
+    let n = acts.len();
+    let l = inst.frame_count();
+    let mut window = inst.clone();
+    let (mut lo, mut hi) = (vec![0.0; n], vec![1.0; n]);
+    let mut fixed = vec![false; n];
+    for t in 0..l {
+        let due = |s: isize| s + latency as isize <= t as isize;
+        if !acts.iter().zip(&fixed).any(|(&(_, s), &f)| !f && due(s)) {
+            continue;
+        }
+        window.mask = Some(
+            (0..l)
+                .map(|u| u <= t && inst.mask.as_ref().is_none_or(|m| m[u]))
+                .collect(),
+        );
+        let solution = oracle_within(&window, &lo, &hi);
+        for (k, &(_, s)) in acts.iter().enumerate() {
+            if !fixed[k] && due(s) {
+                fixed[k] = true;
+                let a = solution.activations[k].clamp(0.0, 1.0) * (1.0 - 1e-7);
+                (lo[k], hi[k]) = (a, a);
+            }
+        }
+    }
+    window.mask = inst.mask.clone();
+    oracle_within(&window, &lo, &hi)
+}
+
 /// Base of the seeds a test draws: `STPRIM_TEST_SEED` if set (so a checker
 /// can run the suite on instances nobody has seen), else `default`.
 pub fn seed_base(default: u64) -> u64 {

@@ -481,3 +481,85 @@ fn capacities_do_not_change_a_single_bit() {
         }
     }
 }
+
+/// The window solver against Clarabel: with enough iterations a frame it is
+/// exact, so a stream is what solving every frame's window problem (the
+/// frames seen so far, the final activations fixed, the frames to come
+/// missing but their coverage binding) by an independent solver gives, and a
+/// stream that ends before anything is final is the batch optimum.
+#[test]
+fn window_solver_is_the_exact_receding_horizon() {
+    use stprim_tests::Instance;
+    let base = stprim_tests::seed_base(300);
+    for seed in base..base + 3 {
+        let spec = SynthSpec {
+            channels: 2,
+            lengths: vec![12, 18],
+            frames: 110,
+            noise: 0.1,
+            seed,
+            ..Default::default()
+        };
+        let s = generate(&spec);
+        let dict = &s.dictionary;
+        let qmax = 18;
+        let delta = 1.3;
+        let inst = Instance {
+            channels: 2,
+            lengths: dict.lengths.clone(),
+            weights: dict.weights.clone(),
+            stride: qmax * 2,
+            frames: s.frames.clone(),
+            mask: None,
+            delta,
+        };
+        let acts = inst.activations();
+        let n = acts.len();
+        let as_vector = |finals: &[stprim::csv::Activation]| {
+            let mut a = vec![0.0; n];
+            for f in finals {
+                let k = acts
+                    .iter()
+                    .position(|&(p, s)| p == f.primitive && s == f.onset)
+                    .unwrap();
+                a[k] = f.strength;
+            }
+            a
+        };
+        let exact = |window: usize| StreamOptions {
+            window: Some(window),
+            window_iterations: Some(500),
+            delta: Some(delta),
+            ..Default::default()
+        };
+        // Nothing final before the end: the batch optimum.
+        let batch = stprim_tests::oracle(&inst).objective;
+        let run = stream_frames(dict, &s.frames, 2, None, &exact(256), |_, _| {}).unwrap();
+        let whole = inst.dense_objective(&as_vector(&run.finals));
+        assert!(
+            (whole - batch).abs() <= 1e-5 * batch,
+            "seed {seed}: all live {whole} vs batch {batch}"
+        );
+        // Latency 2 max Q: onset s is final with the frames up to s + Λ.
+        let latency = 2 * qmax;
+        let run = stream_frames(
+            dict,
+            &s.frames,
+            2,
+            None,
+            &StreamOptions {
+                latency: Some(latency),
+                ..exact(3 * qmax)
+            },
+            |_, _| {},
+        )
+        .unwrap();
+        let streamed = inst.dense_objective(&as_vector(&run.finals));
+        let receding = stprim_tests::receding_horizon(&inst, latency).objective;
+        println!("seed {seed}: streamed {streamed:.6e}, exact receding horizon {receding:.6e}, batch {batch:.6e}");
+        assert!(
+            (streamed - receding).abs() <= 1e-4 * receding,
+            "seed {seed}: streamed {streamed} vs exact receding horizon {receding}"
+        );
+    }
+}

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use stprim::mocap::{read_amc, read_asf};
 use stprim::stream::{evaluate_activations, stream_frames, StreamOptions};
 use stprim::Dictionary;
-use stprim_tests::{oracle_within, run_cli, temp_dir, Instance};
+use stprim_tests::{run_cli, temp_dir, Instance};
 
 fn repo(p: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(p)
@@ -37,12 +37,12 @@ fn trial(dict: &Dictionary, name: &str) -> (Vec<f64>, Vec<f64>) {
     (raw, v)
 }
 
-/// Streams a trial's raw frames with the default options; the ratio of the
-/// streamed objective to the batch optimum.
-fn streamed_ratio(dict: &Dictionary, name: &str) -> f64 {
+/// Streams a trial's raw frames; the ratio of the streamed objective to the
+/// batch optimum.
+fn streamed_ratio(dict: &Dictionary, name: &str, options: &StreamOptions) -> f64 {
     let (raw, v) = trial(dict, name);
     let delta = dict.delta.unwrap();
-    let run = stream_frames(dict, &raw, 59, None, &StreamOptions::default(), |_, _| {}).unwrap();
+    let run = stream_frames(dict, &raw, 59, None, options, |_, _| {}).unwrap();
     let l = v.len() / 2;
     assert!(run.rejected == 0 && run.reports.len() == l);
     let (streamed, violation) = evaluate_activations(dict, &v, &run.finals, delta);
@@ -85,7 +85,7 @@ fn demo_dictionary() -> Dictionary {
 fn held_out_walking_streams_within_one_percent_with_one_cycle() {
     let dict = one_cycle();
     for name in ["35_02", "35_03", "35_04"] {
-        let ratio = streamed_ratio(&dict, name);
+        let ratio = streamed_ratio(&dict, name, &StreamOptions::default());
         assert!(ratio <= 1.01, "{name}: ratio {ratio}");
     }
 }
@@ -96,13 +96,21 @@ fn held_out_walking_streams_within_one_percent_with_one_cycle() {
 /// 512-frame window allows) on walks of 406-433 frames, the stream is what
 /// an exact solve of every frame's window gives (see
 /// `receding_horizon_bound` below: 1.0123 / 1.0035 / 1.0060), 35_02 just
-/// over 1 %.
+/// over 1 %. With the longest window the host allows (1024 frames, a
+/// latency longer than the walks) every activation stays live to the end of
+/// the walk, where the window solver runs to the optimum.
 #[test]
 fn held_out_walking_streams_at_the_receding_horizon_with_the_demo_dictionary() {
     let dict = demo_dictionary();
+    let longest = StreamOptions {
+        window: Some(stprim::stream::MAX_WINDOW),
+        ..Default::default()
+    };
     for (name, bound) in [("35_02", 1.02), ("35_03", 1.01), ("35_04", 1.01)] {
-        let ratio = streamed_ratio(&dict, name);
+        let ratio = streamed_ratio(&dict, name, &StreamOptions::default());
         assert!(ratio <= bound, "{name}: ratio {ratio}");
+        let ratio = streamed_ratio(&dict, name, &longest);
+        assert!(ratio <= 1.0001, "{name} at N = 1024: ratio {ratio}");
     }
 }
 
@@ -117,11 +125,10 @@ fn held_out_walking_streams_at_the_receding_horizon_with_the_demo_dictionary() {
 fn receding_horizon_bound() {
     let dict = demo_dictionary();
     let q = dict.lengths[0];
-    let latency = stprim::stream::MAX_WINDOW - q;
+    let latency = stprim::stream::DEFAULT_MAX_WINDOW - q;
     for name in ["35_02", "35_03", "35_04"] {
         let (_, v) = trial(&dict, name);
-        let l = v.len() / 2;
-        let mut inst = Instance {
+        let inst = Instance {
             channels: 2,
             lengths: dict.lengths.clone(),
             weights: dict.weights.clone(),
@@ -130,31 +137,8 @@ fn receding_horizon_bound() {
             mask: None,
             delta: dict.delta.unwrap(),
         };
-        let acts = inst.activations();
-        let n = acts.len();
         let batch = stprim_tests::oracle(&inst).objective;
-        let (mut lo, mut hi) = (vec![0.0; n], vec![1.0; n]);
-        let mut fixed = vec![false; n];
-        for t in 0..l {
-            let due = |s: isize| s < t as isize - latency as isize;
-            if !acts.iter().zip(&fixed).any(|(&(_, s), &f)| !f && due(s)) {
-                continue;
-            }
-            // The frames to come are missing: their coverage still binds.
-            inst.mask = Some((0..l).map(|u| u <= t).collect());
-            let window = oracle_within(&inst, &lo, &hi);
-            for (k, &(_, s)) in acts.iter().enumerate() {
-                if !fixed[k] && due(s) {
-                    fixed[k] = true;
-                    // A hair inside the box, so that rounding keeps the
-                    // later problems feasible.
-                    let a = window.activations[k].clamp(0.0, 1.0) * (1.0 - 1e-7);
-                    (lo[k], hi[k]) = (a, a);
-                }
-            }
-        }
-        inst.mask = None;
-        let ideal = oracle_within(&inst, &lo, &hi);
+        let ideal = stprim_tests::receding_horizon(&inst, latency);
         let ratio = ideal.objective / batch;
         println!(
             "{name}: exact receding horizon at latency {latency}: ratio {ratio:.4} ({:?})",

@@ -186,6 +186,10 @@ const HELD_SLACK: f64 = 1e-6;
 /// rows are dependent whenever more frames than free activations are held.
 const WINDOW_RIDGE: f64 = 1e-9;
 
+/// Factorisations of one window KKT system, its frames' ridge growing a
+/// thousandfold each time one fails.
+const RIDGE_GROWTHS: usize = 4;
+
 /// A step of the window's active-set method that would lower the
 /// objective of its frames by less than this fraction is rounding: the
 /// residuals it is computed from are `f32`.
@@ -1346,14 +1350,27 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             }
             if free > 0 {
                 // In the units of each block: the Hessian's for the
-                // activations, its inverse's for the frames' multipliers.
-                let rho = WINDOW_RIDGE / scale;
-                for k in 0..items {
-                    let is_frame = item(codes[k]).0;
-                    band[k * w..(k + 1) * w].copy_from_slice(&kkt[k * w..(k + 1) * w]);
-                    band[k * w + bw] += if is_frame { -rho } else { WINDOW_RIDGE * scale };
+                // activations, its inverse's for the frames' multipliers
+                // (a Hessian of zeros, every frame missing, has no units).
+                let scale = if scale > 0.0 { scale } else { 1.0 };
+                // More frames held than free activations cover make the
+                // frames' block singular; should the ridge be too small
+                // for the factorisation, it grows.
+                let mut rho = WINDOW_RIDGE / scale;
+                let mut factored = false;
+                for _ in 0..RIDGE_GROWTHS {
+                    for k in 0..items {
+                        let is_frame = item(codes[k]).0;
+                        band[k * w..(k + 1) * w].copy_from_slice(&kkt[k * w..(k + 1) * w]);
+                        band[k * w + bw] += if is_frame { -rho } else { WINDOW_RIDGE * scale };
+                    }
+                    if ldl_band(band, items, bw) {
+                        factored = true;
+                        break;
+                    }
+                    rho *= 1e3;
                 }
-                if !ldl_band(band, items, bw) {
+                if !factored {
                     return WindowOutcome::NoRoom;
                 }
                 ldl_solve(band, items, bw, step);

@@ -491,7 +491,7 @@ fn capacities_do_not_change_a_single_bit() {
 fn window_solver_is_the_exact_receding_horizon() {
     use stprim_tests::Instance;
     let base = stprim_tests::seed_base(300);
-    for seed in base..base + 3 {
+    for seed in base..base + 4 {
         let spec = SynthSpec {
             channels: 2,
             lengths: vec![12, 18],
@@ -504,13 +504,20 @@ fn window_solver_is_the_exact_receding_horizon() {
         let dict = &s.dictionary;
         let qmax = 18;
         let delta = 1.3;
+        // The last sequence has frames missing: a run longer than any
+        // primitive (whole supports unseen) and every seventh frame.
+        let mask: Option<Vec<bool>> = (seed == base + 3).then(|| {
+            (0..spec.frames)
+                .map(|t| !(40..65).contains(&t) && t % 7 != 3)
+                .collect()
+        });
         let inst = Instance {
             channels: 2,
             lengths: dict.lengths.clone(),
             weights: dict.weights.clone(),
             stride: qmax * 2,
             frames: s.frames.clone(),
-            mask: None,
+            mask: mask.clone(),
             delta,
         };
         let acts = inst.activations();
@@ -534,7 +541,8 @@ fn window_solver_is_the_exact_receding_horizon() {
         };
         // Nothing final before the end: the batch optimum.
         let batch = stprim_tests::oracle(&inst).objective;
-        let run = stream_frames(dict, &s.frames, 2, None, &exact(256), |_, _| {}).unwrap();
+        let run =
+            stream_frames(dict, &s.frames, 2, mask.as_deref(), &exact(256), |_, _| {}).unwrap();
         let whole = inst.dense_objective(&as_vector(&run.finals));
         assert!(
             (whole - batch).abs() <= 1e-5 * batch,
@@ -546,7 +554,7 @@ fn window_solver_is_the_exact_receding_horizon() {
             dict,
             &s.frames,
             2,
-            None,
+            mask.as_deref(),
             &StreamOptions {
                 latency: Some(latency),
                 ..exact(3 * qmax)
@@ -557,8 +565,13 @@ fn window_solver_is_the_exact_receding_horizon() {
         let streamed = inst.dense_objective(&as_vector(&run.finals));
         let receding = stprim_tests::receding_horizon(&inst, latency).objective;
         println!("seed {seed}: streamed {streamed:.6e}, exact receding horizon {receding:.6e}, batch {batch:.6e}");
+        // With frames missing a window's optimum is not unique (an
+        // activation over missing frames only costs coverage), and which
+        // one a solver picks changes what is final later: the two agree to
+        // 1e-3 there (measured 2e-4 and 2e-5), to 1e-4 elsewhere.
+        let tolerance = if mask.is_some() { 1e-3 } else { 1e-4 };
         assert!(
-            (streamed - receding).abs() <= 1e-4 * receding,
+            (streamed - receding).abs() <= tolerance * receding,
             "seed {seed}: streamed {streamed} vs exact receding horizon {receding}"
         );
     }

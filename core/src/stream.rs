@@ -1244,10 +1244,12 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                     }
                 };
             }
-            frame_state[at] = usize::from(
-                tau >= frames_from
-                    && f64::from(self.coverage[slot::<N>(tau)]) >= delta - delta * TIGHT_FRACTION,
-            );
+            let full = f64::from(self.coverage[slot::<N>(tau)]) >= delta - delta * TIGHT_FRACTION;
+            frame_state[at] = if tau >= frames_from && full {
+                TIGHT
+            } else {
+                LOOSE
+            };
         }
         // Multipliers and gradients below this are rounding, and so are
         // changes of the objective below `negligible`.

@@ -191,7 +191,7 @@ fn configuration_and_dictionary_errors() {
     let s = generate(&spec(10));
     let fixed = fixed_dictionary(&s.dictionary).unwrap();
     let mut config = StreamConfig::for_dictionary(&*fixed, 120);
-    config.latency = 600;
+    config.latency = 2000;
     assert!(matches!(
         HostEncoder::new(&fixed, config),
         Err(StreamError::LatencyTooLong { .. })

@@ -232,9 +232,12 @@ const PRUNE_ALTERNATIONS: usize = 8;
 
 /// A pruning trial not acceptable after [`PRUNE_ALTERNATIONS`] goes on,
 /// up to this many times as long, while an alternation still lowers its
-/// objective by [`PRUNE_PROGRESS`] or more (relative): a merged primitive
-/// starts without activations and on synthetic ground truth needed 16
-/// alternations to beat the split it replaced.
+/// objective by [`PRUNE_PROGRESS`] or more (relative) and, at its last
+/// decrease, the alternations left could still bring it to the acceptance
+/// bound: a merged primitive starts without activations and on synthetic
+/// ground truth needed 16 alternations to beat the split it replaced, while
+/// dropping a real primitive keeps falling slowly but never gets there (and
+/// extending those made the reproduction a third slower).
 const PRUNE_EXTENSION: usize = 3;
 
 /// See [`PRUNE_EXTENSION`].
@@ -419,15 +422,21 @@ fn train_once(
                     for mut trial in trials {
                         // A merge starts without activations and can take
                         // a few times longer to settle than a drop: a trial
-                        // still falling goes on until it is acceptable or
-                        // stalls.
+                        // still falling goes on until it is acceptable, stalls
+                        // or can no longer get there.
                         let mut g = f64::INFINITY;
-                        for k in 0..PRUNE_ALTERNATIONS * PRUNE_EXTENSION {
+                        let budget = PRUNE_ALTERNATIONS * PRUNE_EXTENSION;
+                        for k in 0..budget {
                             let before = g;
                             g = trial.alternate(&scaled, d, options, &mut worst_gap)?;
                             trial.drop_zero_ends(d, &scaled);
-                            let stalled = before - g < PRUNE_PROGRESS * g;
-                            if k + 1 >= PRUNE_ALTERNATIONS && (acceptable(g) || stalled) {
+                            let decrease = before - g;
+                            let stalled = decrease < PRUNE_PROGRESS * g;
+                            let out_of_reach = decrease * ((budget - k - 1) as f64)
+                                < g - f * (1.0 + options.prune);
+                            if k + 1 >= PRUNE_ALTERNATIONS
+                                && (acceptable(g) || stalled || out_of_reach)
+                            {
                                 break;
                             }
                         }

@@ -42,24 +42,30 @@
 //!    every activation overlapping it changes by `change · G`.
 //!
 //! 5. With a workspace ([`StreamEncoder::push_with`], the host's default;
-//!    a device has no room for it), the *window solver*: up to
-//!    [`StreamConfig::window_iterations`] iterations of a primal active-set
-//!    method on every live activation at once, for the objective of the
-//!    frames seen so far (the batch problem of the sequence up to now, the
-//!    final activations fixed: a receding horizon), warm-started from the
-//!    frame before. Each iteration solves the equality-constrained problem
-//!    of its working set (activations on a bound, frames whose coverage is
-//!    held at δ) exactly: a quasi-definite KKT system, banded in time order,
-//!    in `f64`, factored by the batch solver's band `LDLᵀ`; then it steps as
-//!    far as the box and the coverage (of the frames to come too) allow,
-//!    adding the constraint that blocks, or, at the working set's optimum,
-//!    releases the constraint whose multiplier has the wrong sign; when
-//!    none has, the window is at its optimum. Shifts of a smooth primitive a
-//!    frame apart are nearly collinear: coordinate steps alone crawl where a
-//!    smeared optimum has hundreds of small activations.
+//!    a device has no room for it), the *window solver* instead of step 4:
+//!    up to [`StreamConfig::window_iterations`] iterations of a primal
+//!    active-set method on every live activation at once, for the objective
+//!    of the frames seen so far (the batch problem of the sequence up to
+//!    now, the final activations fixed: a receding horizon), warm-started
+//!    from the frame before. Each iteration solves the equality-constrained
+//!    problem of its working set (activations on a bound, frames whose
+//!    coverage is held at δ) exactly: a quasi-definite KKT system, banded in
+//!    time order, in `f64`; then it steps as far as the box and the coverage
+//!    (of the frames to come too) allow, adding the constraint that blocks,
+//!    or, at the working set's optimum, releases the constraint whose
+//!    multiplier has the wrong sign; when none has, the window is at its
+//!    optimum. The KKT system is factored once a frame (the batch solver's
+//!    band `LDLᵀ`); each change of the working set after that is a border
+//!    row and column of that factor, solved through their Schur complement
+//!    ([`BORDER_COLUMNS`] of them before it factors anew), so an iteration
+//!    costs a band solve, not a factorisation. Shifts of a smooth primitive
+//!    a frame apart are nearly collinear: coordinate steps alone crawl where
+//!    a smeared optimum has hundreds of small activations.
 //!    [`StreamEncoder::flush_with`] runs it to the optimum (at most
 //!    [`FLUSH_ITERATIONS`]) against the frames that exist before the final
-//!    sweeps.
+//!    sweeps. The window solver does not keep `g̃`; should the device's
+//!    step 4 ([`StreamEncoder::push`]) follow it, `g̃` is first recomputed
+//!    from the residuals.
 //!
 //! Every move is an exact or damped minimization that stays feasible, so
 //! the objective of the frames seen so far never increases during the
@@ -80,20 +86,28 @@
 //! + K·(P·(Λ+1) + 2·Q·D + P·(2Q−1)) (coordinate steps: select, step, update g̃)
 //! ```
 //!
-//! multiply-adds and comparisons, plus, for each of the `I_w` iterations of
-//! the window solver over `F ≤ P·(Λ + Q) + Λ + Q` free activations and held
-//! frames of half-bandwidth `b ≤ (P + 1)·Q`:
+//! multiply-adds and comparisons (step 4: the device's path). The window
+//! solver instead, over `F ≤ P·(Λ + Q) + Λ + Q` free activations and held
+//! frames of half-bandwidth `b ≤ (P + 1)·Q`, `C =` [`BORDER_COLUMNS`], does
+//! once a frame, and again after every `C` changes of its working set,
 //!
 //! ```text
-//! F·b·(Q·D) + F·b²/2 + 2·F·b  +  P·(Λ+Q)·Q·D  +  F·(2Q + Q·D + P·(2Q−1))
-//! (KKT)       (LDLᵀ, solve)      (gradients)     (ratio test, moves)
+//! F·b·(Q·D) + F·b²/2  +  P·(Λ+Q)·Q·D  +  P·(Λ+2Q)
+//! (KKT, LDLᵀ)            (gradients)     (coverage summed afresh)
 //! ```
 //!
-//! and once a frame `P·(Λ+Q)·Q` to sum the window's coverage afresh (a KKT
-//! entry comes from the Gram table, or costs `Q·D` where the overlap
-//! reaches a frame not in the objective: the frames to come, a gap, before
-//! the start; the gradients from the residuals). All of it is independent
-//! of the stream's length (the first `Q` frames of a stream cost more: the Gram table must be corrected
+//! and for each of its `I_w` iterations
+//!
+//! ```text
+//! 2·F·b + 2·C·F + C³/3  +  F·(Q·D + Q) + (Λ+2Q)·D  +  3·F·b  +  P·(Λ+Q)·Q·D
+//! (band and Schur solve)   (gradients, ratio test,    (border    (multipliers, at a
+//!                           moves, residuals)          column)    working set's optimum)
+//! ```
+//!
+//! (a KKT entry comes from the Gram table, or costs up to `Q·D` where the
+//! overlap reaches a frame not in the objective: the frames to come, a gap,
+//! before the start). All of it is independent of the stream's length (the
+//! first `Q` frames of a stream cost more: the Gram table must be corrected
 //! for frames before the first). The floor of any exact encoder is `P·Q·D`:
 //! a new frame touches that many shifted-primitive entries.
 //!
@@ -108,7 +122,8 @@
 use crate::descent::{coordinate_step, FrameState, Step};
 use crate::dictionary::{Dictionary, ProjectError};
 use crate::model::{dot, Primitives};
-use crate::solver::band::{band_solve, cholesky_band, ldl_band, ldl_solve};
+use crate::solver::band::{band_solve, cholesky_band};
+use crate::solver::bordered::Bordered;
 
 /// Run-time settings of a [`StreamEncoder`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -171,8 +186,9 @@ const SWAP_SLACK: f32 = 1e-4;
 pub const FLUSH_ITERATIONS: usize = 2000;
 
 /// Active-set iterations per frame of the window solver by default
-/// ([`StreamConfig::window_iterations`]).
-pub const WINDOW_ITERATIONS: usize = 8;
+/// ([`StreamConfig::window_iterations`]): on CMU walking it needs 12-17 a
+/// frame to reach the window's optimum (at 32, 91 % of frames do).
+pub const WINDOW_ITERATIONS: usize = 32;
 
 /// A frame whose coverage is within this fraction of δ starts held.
 const TIGHT_FRACTION: f64 = 1e-4;
@@ -186,9 +202,18 @@ const HELD_SLACK: f64 = 1e-6;
 /// rows are dependent whenever more frames than free activations are held.
 const WINDOW_RIDGE: f64 = 1e-9;
 
+/// Changes of the window solver's working set solved through the Schur
+/// complement of one factorisation before it factors anew: each costs a
+/// band solve when it comes and `O(columns)` band-sized work a solve.
+const BORDER_COLUMNS: usize = 32;
+
 /// Factorisations of one window KKT system, its frames' ridge growing a
 /// thousandfold each time one fails.
 const RIDGE_GROWTHS: usize = 4;
+
+/// A step of the window's active-set method moving no activation by more
+/// than this (activations are in `[0, 1]`, in `f32`) is rounding.
+const ROUNDING_MOVE: f32 = 1e-6;
 
 /// A step of the window's active-set method that would lower the
 /// objective of its frames by less than this fraction is rounding: the
@@ -316,6 +341,17 @@ pub struct Counters {
     pub rejected: u64,
     /// Frames marked missing because their indices were skipped.
     pub missing: u64,
+    /// Window solves ([`StreamEncoder::push_with`], the flush) that reached
+    /// the window's optimum.
+    pub window_optimal: u64,
+    /// Window solves whose iterations ran out first (feasible, and no
+    /// worse than where they started).
+    pub window_unfinished: u64,
+    /// Window solves skipped: the workspace too small for the window, or
+    /// its KKT system would not factor.
+    pub window_skipped: u64,
+    /// Active-set iterations of all window solves.
+    pub window_iterations: u64,
 }
 
 /// The encoder state: capacity `D` channels, `P` primitives of up to `Q`
@@ -364,6 +400,9 @@ pub struct StreamEncoder<const D: usize, const P: usize, const Q: usize, const N
     // The last frame not in the objective (before the stream began, or
     // missing): estimates need a correction only for supports reaching it.
     last_gap: i64,
+    // The window solver moves activations without keeping `g̃`: the
+    // device path recomputes them before it next uses them.
+    estimates_stale: bool,
     counters: Counters,
 }
 
@@ -448,10 +487,15 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             first: 0,
             now: 0,
             last_gap: 0,
+            estimates_stale: false,
             counters: Counters {
                 frames: 0,
                 rejected: 0,
                 missing: 0,
+                window_optimal: 0,
+                window_unfinished: 0,
+                window_skipped: 0,
+                window_iterations: 0,
             },
         }
     }
@@ -574,6 +618,19 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         dict: &Dictionary<D, P, Q, M>,
         index: i64,
         frame: &[f32],
+        emit: impl FnMut(FinalActivation),
+    ) -> Result<FrameReport, StreamError> {
+        self.push_frame(dict, index, frame, true, emit)
+    }
+
+    /// [`push`](Self::push), with the device's coordinate pass or without
+    /// it (the window solver follows and does better).
+    fn push_frame<const M: usize>(
+        &mut self,
+        dict: &Dictionary<D, P, Q, M>,
+        index: i64,
+        frame: &[f32],
+        device_pass: bool,
         mut emit: impl FnMut(FinalActivation),
     ) -> Result<FrameReport, StreamError> {
         if !self.bound || dict.crc() != self.crc {
@@ -631,19 +688,25 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             }
         }
         self.advance(&prims, index, Some(frame), &mut |a| counted(a, &mut report));
-        report.steps = self.optimize(&prims);
+        if device_pass {
+            if self.estimates_stale {
+                self.rebuild_estimates(&prims);
+            }
+            report.steps = self.optimize(&prims);
+        }
         let r = &self.residual[slot::<N>(index)][..d];
         report.residual_norm = libm::sqrtf(dot(r, r));
         self.counters.frames += 1;
         Ok(report)
     }
 
-    /// As [`push`](Self::push), then up to
-    /// [`StreamConfig::window_iterations`] iterations of the window solver
-    /// (an active-set method on every live activation at once, towards the
-    /// optimum of the frames seen so far), with `work` for its banded KKT
-    /// systems (see [`window_work_len`](Self::window_work_len); a workspace
-    /// too small for the window skips the solver, nothing else).
+    /// As [`push`](Self::push), but instead of the device's coordinate
+    /// steps up to [`StreamConfig::window_iterations`] iterations of the
+    /// window solver (an active-set method on every live activation at
+    /// once, towards the optimum of the frames seen so far), with `work` for
+    /// its banded KKT systems (see [`window_work_len`](Self::window_work_len);
+    /// a workspace too small for the window skips the solver, counted in
+    /// [`Counters::window_skipped`]).
     pub fn push_with<const M: usize>(
         &mut self,
         dict: &Dictionary<D, P, Q, M>,
@@ -652,9 +715,11 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         work: &mut WindowWork<'_>,
         emit: impl FnMut(FinalActivation),
     ) -> Result<FrameReport, StreamError> {
-        let report = self.push(dict, index, frame, emit)?;
+        let mut report = self.push_frame(dict, index, frame, false, emit)?;
         let prims = dict.primitives();
         self.window_active_set(&prims, true, self.config.window_iterations, work);
+        let r = &self.residual[slot::<N>(index)][..prims.channels()];
+        report.residual_norm = libm::sqrtf(dot(r, r));
         Ok(report)
     }
 
@@ -668,10 +733,12 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         work: &mut WindowWork<'_>,
         emit: impl FnMut(FinalActivation),
     ) -> Result<FrameReport, StreamError> {
-        let report = self.push_raw(dict, index, raw, emit)?;
-        let prims = dict.primitives();
-        self.window_active_set(&prims, true, self.config.window_iterations, work);
-        Ok(report)
+        let mut frame = [0.0f32; D];
+        if let Err(e) = dict.project(raw, &mut frame) {
+            self.counters.rejected += 1;
+            return Err(StreamError::Project(e));
+        }
+        self.push_with(dict, index, &frame[..dict.channels()], work, emit)
     }
 
     /// As [`flush`](Self::flush), after up to [`FLUSH_ITERATIONS`]
@@ -695,18 +762,29 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
     pub fn window_work_len<const M: usize>(&self, dict: &Dictionary<D, P, Q, M>) -> (usize, usize) {
         let prims = dict.primitives();
         let qmax = prims.max_length();
+        let items = self.window_items(&prims);
+        let span = self.config.latency + 2 * qmax;
+        let states = span * (prims.count() + 1);
+        // Each item couples to those within max Q onsets; see
+        // `window_solve` for the parts.
+        let bandwidth = ((prims.count() + 1) * qmax).min(items);
+        let border = items + BORDER_COLUMNS;
+        (
+            4 * border
+                + 1
+                + span * (1 + prims.channels())
+                + Bordered::len(items, bandwidth, BORDER_COLUMNS),
+            2 * states + 2 * border,
+        )
+    }
+
+    /// The most items (free activations and held frames) of a window KKT
+    /// system.
+    fn window_items(&self, prims: &Primitives<'_, f32>) -> usize {
         let live: usize = (0..prims.count())
             .map(|p| self.config.latency + prims.length(p))
             .sum();
-        // Activations and frames, each coupled to those within max Q; the
-        // active-set states of every onset and frame of the window.
-        let items = live + self.config.latency + qmax;
-        let band = items * (((prims.count() + 1) * qmax).min(items) + 1);
-        let span = self.config.latency + 2 * qmax;
-        (
-            2 * band + 2 * items + span,
-            items + (prims.count() + 1) * span,
-        )
+        live + self.config.latency + prims.max_length()
     }
 
     /// Emits every live activation as final and resets the encoder for a new
@@ -762,6 +840,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         self.activations = [[0.0; N]; P];
         self.estimate = [[0.0; N]; P];
         self.blocked = [[false; N]; P];
+        self.estimates_stale = false;
     }
 
     fn is_onset(&self, prims: &Primitives<'_, f32>, p: usize, s: i64) -> bool {
@@ -955,8 +1034,8 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             return false;
         }
         // Take j down first so that i's frames have the room.
-        self.move_activation(prims, pp, ss, -step, oldest);
-        self.move_activation(prims, p, s, step, oldest);
+        self.move_activation(prims, pp, ss, -step, oldest, true);
+        self.move_activation(prims, p, s, step, oldest, true);
         true
     }
 
@@ -1101,7 +1180,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                 let target = (self.activations[p][k] + alpha * step[j]).clamp(0.0, 1.0);
                 let delta_a = target - self.activations[p][k];
                 if delta_a != 0.0 {
-                    self.move_activation(prims, p, s, delta_a, oldest);
+                    self.move_activation(prims, p, s, delta_a, oldest, true);
                 }
             }
         }
@@ -1115,6 +1194,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
     }
 
     /// `<a_p(s), a_pp(ss)>` over the frames of the window objective.
+    #[inline]
     fn window_hessian(&self, prims: &Primitives<'_, f32>, a: (usize, i64), b: (usize, i64)) -> f32 {
         let ((p, s), (pp, ss)) = (a, b);
         let lo = s.max(ss);
@@ -1122,9 +1202,21 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         if hi <= lo {
             return 0.0;
         }
-        // The Gram table counts every frame of the overlap.
-        if lo > self.last_gap && hi - 1 <= self.now {
-            return self.gram(p, pp, (ss - s) as isize);
+        if lo > self.last_gap {
+            // The Gram table counts every frame of the overlap; without a
+            // gap, the frames up to now are one run of both primitives.
+            if hi - 1 <= self.now {
+                return self.gram(p, pp, (ss - s) as isize);
+            }
+            let end = self.now + 1;
+            if end <= lo {
+                return 0.0;
+            }
+            let d = prims.channels();
+            let run = |p: usize, s: i64| {
+                &prims.primitive(p)[(lo - s) as usize * d..(end - s) as usize * d]
+            };
+            return dot(run(p, s), run(pp, ss));
         }
         let mut h = 0.0f32;
         for t in lo..hi {
@@ -1138,24 +1230,45 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         h
     }
 
-    /// The gradient of `a_p(s)` for the window objective, from the
-    /// residuals, summed in `f64` (`g̃` counts the frames to come).
-    fn window_gradient(&self, prims: &Primitives<'_, f32>, p: usize, s: i64) -> f64 {
+    /// The residuals of frames `base..` (as many as `out` holds, frame by
+    /// frame), zero for a frame not in the window objective.
+    fn window_residuals(&self, prims: &Primitives<'_, f32>, base: i64, out: &mut [f64]) {
         let d = prims.channels();
-        let mut g = 0.0f64;
-        for q in 0..prims.length(p) {
-            let t = s + q as i64;
-            if t > self.now {
-                break;
-            }
+        for (at, row) in out.chunks_exact_mut(d).enumerate() {
+            let t = base + at as i64;
             if self.in_window_objective(t) {
-                let r = &self.residual[slot::<N>(t)][..d];
-                for (&rv, &w) in r.iter().zip(prims.column(p, q)) {
-                    g += f64::from(rv) * f64::from(w);
+                for (o, &r) in row.iter_mut().zip(&self.residual[slot::<N>(t)][..d]) {
+                    *o = f64::from(r);
                 }
+            } else {
+                row.iter_mut().for_each(|o| *o = 0.0);
             }
         }
-        g
+    }
+
+    /// The gradient of activation `p` at onset `base + at` for the window
+    /// objective, from residuals laid out by
+    /// [`window_residuals`](Self::window_residuals) from `base`.
+    fn window_gradient(residuals: &[f64], prims: &Primitives<'_, f32>, p: usize, at: usize) -> f64 {
+        let d = prims.channels();
+        let start = (at * d).min(residuals.len());
+        let n = (prims.length(p) * d).min(residuals.len() - start);
+        let (r, w) = (&residuals[start..start + n], &prims.primitive(p)[..n]);
+        // Eight sums in turn, as `model::dot`: one would wait on each add.
+        let mut acc = [0.0f64; 8];
+        let (mut rc, mut wc) = (r.chunks_exact(8), w.chunks_exact(8));
+        for (x, y) in (&mut rc).zip(&mut wc) {
+            for k in 0..8 {
+                acc[k] += x[k] * f64::from(y[k]);
+            }
+        }
+        let tail: f64 = rc
+            .remainder()
+            .iter()
+            .zip(wc.remainder())
+            .map(|(&x, &y)| x * f64::from(y))
+            .sum();
+        ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + tail
     }
 
     /// A primal active-set method on every live activation at once, for the
@@ -1181,34 +1294,90 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         iterations: usize,
         work: &mut WindowWork<'_>,
     ) -> WindowOutcome {
-        let outcome = self.window_solve(prims, future, iterations, work);
+        let (outcome, used) = self.window_solve(prims, future, iterations, work);
+        self.estimates_stale = true;
+        self.counters.window_iterations += used as u64;
+        match outcome {
+            WindowOutcome::Optimal => self.counters.window_optimal += 1,
+            WindowOutcome::Budget => self.counters.window_unfinished += 1,
+            WindowOutcome::NoRoom => self.counters.window_skipped += 1,
+        }
         // Hundreds of activations move a step, each adding to the coverage
         // of its frames in `f32`: the rounding would build up to δ·1e-5 in
         // a few hundred frames, so the window's coverage is summed afresh.
         let qmax = prims.max_length() as i64;
         let from = (self.now - self.config.latency as i64).max(self.first);
+        let live = |this: &Self, p: usize, s: i64| {
+            if this.is_onset(prims, p, s) {
+                f64::from(this.activations[p][slot::<N>(s)])
+            } else {
+                0.0
+            }
+        };
+        // Each primitive's activations over its length, summed as a
+        // window sliding along the frames.
+        let mut sums = [0.0f64; P];
+        for (p, sum) in sums.iter_mut().enumerate().take(prims.count()) {
+            *sum = ((from - prims.length(p) as i64)..from)
+                .map(|s| live(self, p, s))
+                .sum();
+        }
         for t in from..self.now + qmax {
             let mut c = 0.0f64;
-            for p in 0..prims.count() {
-                for s in (t - prims.length(p) as i64 + 1)..=t {
-                    if self.is_onset(prims, p, s) {
-                        c += f64::from(self.activations[p][slot::<N>(s)]);
-                    }
-                }
+            for (p, sum) in sums.iter_mut().enumerate().take(prims.count()) {
+                *sum += live(self, p, t) - live(self, p, t - prims.length(p) as i64);
+                c += *sum;
             }
             self.coverage[slot::<N>(t)] = c as f32;
         }
         outcome
     }
 
-    /// The iterations of [`window_active_set`](Self::window_active_set).
+    /// Item `code` of a window KKT system (see [`window_solve`]): whether it
+    /// is a frame, its primitive (activations) and its time.
+    ///
+    /// [`window_solve`]: Self::window_solve
+    #[inline]
+    fn window_item(code: usize, base: i64, count: usize) -> (bool, usize, i64) {
+        if code >= FRAME {
+            (true, 0, base + (code - FRAME) as i64)
+        } else {
+            (false, code % count, base + (code / count) as i64)
+        }
+    }
+
+    /// The entry of the window's KKT matrix between items `u` and `v` (no
+    /// ridge): the Hessian between two activations, whether an activation
+    /// covers a frame, none between frames.
+    #[inline]
+    fn window_coupling(&self, prims: &Primitives<'_, f32>, base: i64, u: usize, v: usize) -> f64 {
+        let count = prims.count();
+        let (uf, pu, tu) = Self::window_item(u, base, count);
+        let (vf, pv, tv) = Self::window_item(v, base, count);
+        match (uf, vf) {
+            (false, false) => f64::from(self.window_hessian(prims, (pu, tu), (pv, tv))),
+            (true, true) => 0.0,
+            (true, false) => f64::from(u8::from(tv <= tu && tu < tv + prims.length(pv) as i64)),
+            (false, true) => f64::from(u8::from(tu <= tv && tv < tu + prims.length(pu) as i64)),
+        }
+    }
+
+    /// The iterations of [`window_active_set`](Self::window_active_set);
+    /// returns how they ended and how many ran.
+    ///
+    /// The KKT matrix of the working set is factored once (its items in time
+    /// order: banded); each change of the working set after that is a
+    /// border column of that factor (an item added, or one taken out),
+    /// solved through the Schur complement ([`Bordered`]), so an iteration
+    /// costs one band solve instead of a factorisation, until
+    /// [`BORDER_COLUMNS`] changes call for a new one.
     fn window_solve(
         &mut self,
         prims: &Primitives<'_, f32>,
         future: bool,
         iterations: usize,
         work: &mut WindowWork<'_>,
-    ) -> WindowOutcome {
+    ) -> (WindowOutcome, usize) {
         let oldest = self.now - self.config.latency as i64;
         let qmax = prims.max_length() as i64;
         let count = prims.count();
@@ -1221,11 +1390,34 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         let frames_from = oldest.max(self.first);
         let span = (horizon - base + 1) as usize;
         let delta = f64::from(self.config.delta);
-        if work.indices.len() < span * (count + 1) {
-            return WindowOutcome::NoRoom;
+        let states = span * (count + 1);
+        let items_cap = self.window_items(prims);
+        let reals_cap = items_cap + BORDER_COLUMNS;
+        if work.indices.len() < 2 * states + 2 * reals_cap
+            || work.reals.len() < 4 * reals_cap + 1 + span * (1 + prims.channels())
+        {
+            return (WindowOutcome::NoRoom, 0);
         }
-        let (states, codes) = work.indices.split_at_mut(span * (count + 1));
-        let (act_state, frame_state) = states.split_at_mut(span * count);
+        // The active-set states; where each item sits in K₀; K₀'s items,
+        // the border's, and the working set's.
+        let (act_state, rest) = work.indices.split_at_mut(span * count);
+        let (frame_state, rest) = rest.split_at_mut(span);
+        let (position, rest) = rest.split_at_mut(states);
+        let (codes, rest) = rest.split_at_mut(items_cap);
+        let (border, rest) = rest.split_at_mut(BORDER_COLUMNS);
+        let current = &mut rest[..reals_cap];
+        let (x, rest) = work.reals.split_at_mut(items_cap);
+        let (y, rest) = rest.split_at_mut(BORDER_COLUMNS);
+        let (step, rest) = rest.split_at_mut(reals_cap);
+        let (grad, rest) = rest.split_at_mut(reals_cap);
+        let (column, rest) = rest.split_at_mut(items_cap);
+        let (couplings, rest) = rest.split_at_mut(BORDER_COLUMNS + 1);
+        let (cover, rest) = rest.split_at_mut(span);
+        let (residuals, rest) = rest.split_at_mut(span * prims.channels());
+        let Some(mut sys) = Bordered::new(rest, items_cap, BORDER_COLUMNS) else {
+            return (WindowOutcome::NoRoom, 0);
+        };
+        self.window_residuals(prims, base, residuals);
         let mut gscale = 0.0f64;
         for tau in base..=horizon {
             let at = (tau - base) as usize;
@@ -1234,7 +1426,8 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                     FIXED
                 } else {
                     let a = self.activations[p][slot::<N>(tau)];
-                    gscale = gscale.max(libm::fabs(self.window_gradient(prims, p, tau)));
+                    let g = Self::window_gradient(residuals, prims, p, at);
+                    gscale = gscale.max(libm::fabs(g));
                     if a <= 0.0 {
                         AT_ZERO
                     } else if a >= 1.0 {
@@ -1263,153 +1456,199 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         }
         let negligible = STATIONARY * 0.5 * objective;
         if tolerance.is_nan() || tolerance <= 0.0 {
-            return WindowOutcome::Optimal;
+            return (WindowOutcome::Optimal, 0);
         }
-        let item = |v: usize| -> (bool, usize, i64) {
+        let item = |v: usize| Self::window_item(v, base, count);
+        // Where an item sits: activation (τ − base)·P + p, frame span·P + τ − base.
+        let slot_of = |v: usize| {
             if v >= FRAME {
-                (true, 0, base + (v - FRAME) as i64)
+                span * count + (v - FRAME)
             } else {
-                (false, v % count, base + (v / count) as i64)
+                v
             }
         };
+        let in_working_set = |act_state: &[usize], frame_state: &[usize], v: usize| {
+            if v >= FRAME {
+                frame_state[v - FRAME] == TIGHT
+            } else {
+                act_state[v] == FREE
+            }
+        };
+        // K₀: its size, half-bandwidth and ridges; the border's length.
+        let (mut n0, mut ridge, mut rho) = (0usize, 0.0f64, 0.0f64);
+        let mut factored = false;
         // A step too small to change an `f32` activation is taken as the
         // working set's solution.
         let mut stuck = false;
-        for _ in 0..iterations {
-            // The free activations of onset τ, packed as (τ − base)·P + p,
-            // then frame τ if it is held, as FRAME + τ − base.
-            let mut items = 0usize;
-            let mut free = 0usize;
-            for at in 0..span {
-                for p in 0..count {
-                    if act_state[at * count + p] == FREE {
-                        if items == codes.len() {
-                            return WindowOutcome::NoRoom;
+        let mut used = 0;
+        while used < iterations {
+            used += 1;
+            if !factored || sys.full() {
+                // The working set's items, packed as (τ − base)·P + p for
+                // the free activations of onset τ, then FRAME + τ − base if
+                // frame τ is held.
+                position.iter_mut().for_each(|v| *v = usize::MAX);
+                n0 = 0;
+                for at in 0..span {
+                    for p in 0..count {
+                        if act_state[at * count + p] == FREE {
+                            if n0 == codes.len() {
+                                return (WindowOutcome::NoRoom, used);
+                            }
+                            codes[n0] = at * count + p;
+                            n0 += 1;
                         }
-                        codes[items] = at * count + p;
-                        items += 1;
-                        free += 1;
+                    }
+                    if frame_state[at] == TIGHT {
+                        if n0 == codes.len() {
+                            return (WindowOutcome::NoRoom, used);
+                        }
+                        codes[n0] = FRAME + at;
+                        n0 += 1;
                     }
                 }
-                if frame_state[at] == TIGHT {
-                    if items == codes.len() {
-                        return WindowOutcome::NoRoom;
+                let mut bw = 0;
+                let mut lo = 0;
+                for k in 0..n0 {
+                    position[slot_of(codes[k])] = k;
+                    let tk = item(codes[k]).2;
+                    while tk - item(codes[lo]).2 >= qmax {
+                        lo += 1;
                     }
-                    codes[items] = FRAME + at;
-                    items += 1;
+                    bw = bw.max(k - lo);
                 }
-            }
-            let mut bw = 0;
-            let mut lo = 0;
-            for k in 0..items {
-                let tk = item(codes[k]).2;
-                while tk - item(codes[lo]).2 >= qmax {
-                    lo += 1;
-                }
-                bw = bw.max(k - lo);
-            }
-            let w = bw + 1;
-            if 2 * items * w + 2 * items + span > work.reals.len() {
-                return WindowOutcome::NoRoom;
-            }
-            let (grad, rest) = work.reals.split_at_mut(items);
-            let (band, rest) = rest.split_at_mut(items * w);
-            let (kkt, rest) = rest.split_at_mut(items * w);
-            let (step, rest) = rest.split_at_mut(items);
-            let cover = &mut rest[..span];
-            let mut scale = 0.0f64;
-            for k in 0..items {
-                let (is_frame, p, t) = item(codes[k]);
-                for j in k.saturating_sub(bw)..=k {
-                    let (jf, pj, tj) = item(codes[j]);
-                    kkt[k * w + j + bw - k] = match (is_frame, jf) {
-                        (false, false) => f64::from(self.window_hessian(prims, (p, t), (pj, tj))),
-                        (true, true) => 0.0,
-                        (true, false) => {
-                            f64::from(u8::from(tj <= t && t < tj + prims.length(pj) as i64))
-                        }
-                        (false, true) => {
-                            f64::from(u8::from(t <= tj && tj < t + prims.length(p) as i64))
-                        }
-                    };
-                }
-                if is_frame {
-                    // A held frame keeps its coverage (δ up to rounding;
-                    // above δ it is brought back): rows of frames the same
-                    // free activations cover are equal, and stay consistent.
-                    grad[k] = 0.0;
-                    let over = f64::from(self.coverage[slot::<N>(t)]) - delta;
-                    step[k] = if over > delta * HELD_SLACK {
-                        -over
-                    } else {
-                        0.0
-                    };
-                } else {
-                    scale = scale.max(kkt[k * w + bw]);
-                    grad[k] = self.window_gradient(prims, p, t);
-                    step[k] = -grad[k];
-                }
-            }
-            if free > 0 {
                 // In the units of each block: the Hessian's for the
                 // activations, its inverse's for the frames' multipliers
                 // (a Hessian of zeros, every frame missing, has no units).
+                let mut scale = 0.0f64;
+                for &code in &codes[..n0] {
+                    if code < FRAME {
+                        scale = scale.max(self.window_coupling(prims, base, code, code));
+                    }
+                }
                 let scale = if scale > 0.0 { scale } else { 1.0 };
+                ridge = WINDOW_RIDGE * scale;
                 // More frames held than free activations cover make the
                 // frames' block singular; should the ridge be too small
                 // for the factorisation, it grows.
-                let mut rho = WINDOW_RIDGE / scale;
-                let mut factored = false;
+                rho = WINDOW_RIDGE / scale;
+                factored = false;
                 for _ in 0..RIDGE_GROWTHS {
-                    for k in 0..items {
-                        let is_frame = item(codes[k]).0;
-                        band[k * w..(k + 1) * w].copy_from_slice(&kkt[k * w..(k + 1) * w]);
-                        band[k * w + bw] += if is_frame { -rho } else { WINDOW_RIDGE * scale };
+                    let w = bw + 1;
+                    let Some(band) = sys.band_mut(n0, bw) else {
+                        return (WindowOutcome::NoRoom, used);
+                    };
+                    for k in 0..n0 {
+                        for j in k.saturating_sub(bw)..=k {
+                            band[k * w + j + bw - k] =
+                                self.window_coupling(prims, base, codes[k], codes[j]);
+                        }
+                        band[k * w + bw] += if codes[k] >= FRAME { -rho } else { ridge };
                     }
-                    if ldl_band(band, items, bw) {
+                    if sys.factor() {
                         factored = true;
                         break;
                     }
                     rho *= 1e3;
                 }
                 if !factored {
-                    return WindowOutcome::NoRoom;
+                    return (WindowOutcome::NoRoom, used);
                 }
-                ldl_solve(band, items, bw, step);
-            } else {
-                step.iter_mut().for_each(|v| *v = 0.0);
             }
-            // The change of the objective along the step: g·d + ½ dᵀHd.
-            let (mut slope, mut curvature) = (0.0f64, 0.0f64);
-            for k in 0..items {
-                if item(codes[k]).0 {
+            // The working set now: K₀'s items still in it, then the ones the
+            // border added. Right-hand sides: the negative gradient of a
+            // free activation; for a held frame its coverage kept (δ up to
+            // rounding; above δ it is brought back: rows of frames the same
+            // free activations cover are equal, and stay consistent).
+            let mut items = 0usize;
+            let mut free = 0usize;
+            let mut rhs = |this: &Self, v: usize, items: &mut usize, free: &mut usize| -> f64 {
+                let (is_frame, p, t) = item(v);
+                current[*items] = v;
+                // A frame's `grad` is its right-hand side.
+                let value = if is_frame {
+                    let over = f64::from(this.coverage[slot::<N>(t)]) - delta;
+                    grad[*items] = if over > delta * HELD_SLACK {
+                        -over
+                    } else {
+                        0.0
+                    };
+                    grad[*items]
+                } else {
+                    *free += 1;
+                    grad[*items] = Self::window_gradient(residuals, prims, p, (t - base) as usize);
+                    -grad[*items]
+                };
+                *items += 1;
+                value
+            };
+            for k in 0..n0 {
+                x[k] = if in_working_set(act_state, frame_state, codes[k]) {
+                    rhs(self, codes[k], &mut items, &mut free)
+                } else {
+                    0.0
+                };
+            }
+            for j in 0..sys.columns() {
+                y[j] = if position[slot_of(border[j])] == usize::MAX {
+                    rhs(self, border[j], &mut items, &mut free)
+                } else {
+                    0.0
+                };
+            }
+            if free > 0 {
+                if !sys.solve(&mut x[..n0], &mut y[..sys.columns()]) {
+                    // A singular Schur complement: factor the working set
+                    // as it is now.
+                    factored = false;
                     continue;
                 }
-                slope += grad[k] * step[k];
-                for j in k.saturating_sub(bw)..k {
-                    if !item(codes[j]).0 {
-                        curvature += 2.0 * kkt[k * w + j + bw - k] * step[j] * step[k];
+                let mut at = 0;
+                for k in 0..n0 {
+                    if in_working_set(act_state, frame_state, codes[k]) {
+                        step[at] = x[k];
+                        at += 1;
                     }
                 }
-                curvature += kkt[k * w + bw] * step[k] * step[k];
+                for j in 0..sys.columns() {
+                    if position[slot_of(border[j])] == usize::MAX {
+                        step[at] = y[j];
+                        at += 1;
+                    }
+                }
+            } else {
+                step[..items].iter_mut().for_each(|v| *v = 0.0);
             }
+            // The change of the objective along the step, g·d + ½ dᵀHd,
+            // with dᵀHd from the KKT rows the step solves:
+            // (H + ρₐ)d + Aᵀu = −g, Ad − ρ_f u = r.
+            let (mut slope, mut curvature) = (0.0f64, 0.0f64);
+            for k in 0..items {
+                if item(current[k]).0 {
+                    curvature -= step[k] * grad[k] + rho * step[k] * step[k];
+                } else {
+                    slope += grad[k] * step[k];
+                    curvature -= ridge * step[k] * step[k];
+                }
+            }
+            curvature -= slope;
             let descent = !stuck && slope + 0.5 * curvature < -negligible && slope < 0.0;
             stuck = false;
+            let mut change = None;
             if !descent {
                 // Stationary on the working set: the multipliers of the held
                 // frames are the step's frame entries, those of the bounds
                 // the gradients plus the frames' multipliers they cover.
                 cover.iter_mut().for_each(|v| *v = 0.0);
                 let mut worst = tolerance;
-                let mut release = None;
                 for k in 0..items {
-                    let (is_frame, _, t) = item(codes[k]);
+                    let (is_frame, _, t) = item(current[k]);
                     if is_frame {
                         let u = if free > 0 { step[k] } else { 0.0 };
                         cover[(t - base) as usize] = u;
                         if -u > worst {
                             worst = -u;
-                            release = Some(FRAME + (t - base) as usize);
+                            change = Some(FRAME + (t - base) as usize);
                         }
                     }
                 }
@@ -1419,106 +1658,155 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
                         if state != AT_ZERO && state != AT_ONE {
                             continue;
                         }
-                        let tau = base + at as i64;
-                        let mut z = self.window_gradient(prims, p, tau);
+                        let mut z = Self::window_gradient(residuals, prims, p, at);
                         let end = (at + prims.length(p)).min(span);
                         z += cover[at..end].iter().sum::<f64>();
                         let wrong = if state == AT_ZERO { -z } else { z };
                         if wrong > worst {
                             worst = wrong;
-                            release = Some(at * count + p);
+                            change = Some(at * count + p);
                         }
                     }
                 }
-                match release {
+                match change {
                     Some(v) if v >= FRAME => frame_state[v - FRAME] = LOOSE,
                     Some(v) => act_state[v] = FREE,
-                    None => return WindowOutcome::Optimal,
+                    None => return (WindowOutcome::Optimal, used),
                 }
-                continue;
-            }
-            // As far along the step as the box and the coverage allow.
-            cover.iter_mut().for_each(|v| *v = 0.0);
-            let mut alpha = 1.0f64;
-            let mut blocking = None;
-            for k in 0..items {
-                let (is_frame, p, s) = item(codes[k]);
-                if is_frame || step[k] == 0.0 {
-                    continue;
-                }
-                let a = f64::from(self.activations[p][slot::<N>(s)]);
-                let d = step[k];
-                let room = if d > 0.0 { 1.0 - a } else { -a };
-                if a + d > 1.0 || a + d < 0.0 {
-                    let t = (room / d).max(0.0);
-                    if t < alpha {
-                        alpha = t;
-                        blocking = Some(codes[k]);
+            } else {
+                // As far along the step as the box and the coverage allow.
+                cover.iter_mut().for_each(|v| *v = 0.0);
+                let mut alpha = 1.0f64;
+                for k in 0..items {
+                    let (is_frame, p, s) = item(current[k]);
+                    if is_frame || step[k] == 0.0 {
+                        continue;
+                    }
+                    let a = f64::from(self.activations[p][slot::<N>(s)]);
+                    let d = step[k];
+                    let room = if d > 0.0 { 1.0 - a } else { -a };
+                    if a + d > 1.0 || a + d < 0.0 {
+                        let t = (room / d).max(0.0);
+                        if t < alpha {
+                            alpha = t;
+                            change = Some(current[k]);
+                        }
+                    }
+                    let first = ((s - base) as usize).max((frames_from - base) as usize);
+                    let end = ((s - base) as usize + prims.length(p)).min(span);
+                    for c in cover[first.min(end)..end].iter_mut() {
+                        *c += d;
                     }
                 }
-                let first = ((s - base) as usize).max((frames_from - base) as usize);
-                let end = ((s - base) as usize + prims.length(p)).min(span);
-                for c in cover[first.min(end)..end].iter_mut() {
-                    *c += d;
-                }
-            }
-            for at in ((frames_from - base) as usize)..span {
-                let rise = cover[at];
-                if rise <= 0.0 {
-                    continue;
-                }
-                let coverage = f64::from(self.coverage[slot::<N>(base + at as i64)]);
-                // A held frame's coverage moves by rounding only: it may
-                // pass δ by that much, never more.
-                let cap = if frame_state[at] == TIGHT {
-                    delta + delta * HELD_SLACK
-                } else {
-                    delta
-                };
-                if coverage + rise <= cap {
-                    continue;
-                }
-                let t = (cap - coverage).max(0.0) / rise;
-                if t < alpha {
-                    alpha = t;
-                    blocking = (frame_state[at] == LOOSE).then_some(FRAME + at);
-                }
-            }
-            let mut moved = false;
-            for k in 0..items {
-                let (is_frame, p, s) = item(codes[k]);
-                if is_frame {
-                    continue;
-                }
-                let a = self.activations[p][slot::<N>(s)];
-                let mut next = (f64::from(a) + alpha * step[k]).clamp(0.0, 1.0) as f32;
-                if blocking == Some(codes[k]) {
-                    next = if step[k] > 0.0 { 1.0 } else { 0.0 };
-                }
-                if next != a {
-                    self.move_activation(prims, p, s, next - a, oldest);
-                    moved = true;
-                }
-            }
-            stuck = !moved && blocking.is_none();
-            match blocking {
-                Some(v) if v >= FRAME => frame_state[v - FRAME] = TIGHT,
-                Some(v) => {
-                    let (_, p, s) = item(v);
-                    act_state[v] = if self.activations[p][slot::<N>(s)] >= 1.0 {
-                        AT_ONE
+                for at in ((frames_from - base) as usize)..span {
+                    let rise = cover[at];
+                    if rise <= 0.0 {
+                        continue;
+                    }
+                    let coverage = f64::from(self.coverage[slot::<N>(base + at as i64)]);
+                    // A held frame's coverage moves by rounding only: it may
+                    // pass δ by that much, never more.
+                    let cap = if frame_state[at] == TIGHT {
+                        delta + delta * HELD_SLACK
                     } else {
-                        AT_ZERO
+                        delta
+                    };
+                    if coverage + rise <= cap {
+                        continue;
+                    }
+                    let t = (cap - coverage).max(0.0) / rise;
+                    if t < alpha {
+                        alpha = t;
+                        change = (frame_state[at] == LOOSE).then_some(FRAME + at);
+                    }
+                }
+                let mut moved = false;
+                let mut largest = 0.0f32;
+                for k in 0..items {
+                    let (is_frame, p, s) = item(current[k]);
+                    if is_frame {
+                        continue;
+                    }
+                    let a = self.activations[p][slot::<N>(s)];
+                    let mut next = (f64::from(a) + alpha * step[k]).clamp(0.0, 1.0) as f32;
+                    if change == Some(current[k]) {
+                        next = if step[k] > 0.0 { 1.0 } else { 0.0 };
+                    }
+                    if next != a {
+                        self.move_activation(prims, p, s, next - a, oldest, false);
+                        moved = true;
+                        largest = largest.max(libm::fabsf(next - a));
+                    }
+                }
+                if moved {
+                    self.window_residuals(prims, base, residuals);
+                }
+                // Moves at the `f32` resolution of the activations are the
+                // working set's solution in all but rounding (taken again,
+                // they would go back and forth).
+                stuck = largest <= ROUNDING_MOVE && change.is_none();
+                match change {
+                    Some(v) if v >= FRAME => frame_state[v - FRAME] = TIGHT,
+                    Some(v) => {
+                        let (_, p, s) = item(v);
+                        act_state[v] = if self.activations[p][slot::<N>(s)] >= 1.0 {
+                            AT_ONE
+                        } else {
+                            AT_ZERO
+                        };
+                    }
+                    None => {}
+                }
+            }
+            // The working set changed at `change`: a border column for it,
+            // or one fewer if it undoes one.
+            let Some(v) = change else {
+                continue;
+            };
+            if let Some(j) = border[..sys.columns()].iter().position(|&b| b == v) {
+                border.copy_within(j + 1..sys.columns(), j);
+                sys.remove(j);
+                continue;
+            }
+            if sys.full() {
+                continue;
+            }
+            let k0 = position[slot_of(v)];
+            let m = sys.columns();
+            if k0 != usize::MAX {
+                column[..n0].iter_mut().for_each(|c| *c = 0.0);
+                column[k0] = 1.0;
+                couplings[..=m].iter_mut().for_each(|c| *c = 0.0);
+            } else {
+                let t = item(v).2;
+                for k in 0..n0 {
+                    column[k] = if (item(codes[k]).2 - t).abs() < qmax {
+                        self.window_coupling(prims, base, v, codes[k])
+                    } else {
+                        0.0
                     };
                 }
-                None => {}
+                for l in 0..m {
+                    couplings[l] = if position[slot_of(border[l])] == usize::MAX {
+                        self.window_coupling(prims, base, v, border[l])
+                    } else {
+                        0.0
+                    };
+                }
+                couplings[m] =
+                    self.window_coupling(prims, base, v, v) + if v >= FRAME { -rho } else { ridge };
+            }
+            if sys.push(&column[..n0], &couplings[..=m]) {
+                border[m] = v;
+            } else {
+                factored = false;
             }
         }
-        WindowOutcome::Budget
+        (WindowOutcome::Budget, used)
     }
 
-    /// `a_p(s) += change`, keeping the residual, coverage and estimates of
-    /// the window consistent.
+    /// `a_p(s) += change`, keeping the residual and coverage of the window
+    /// consistent, and the estimates if `track`.
     fn move_activation(
         &mut self,
         prims: &Primitives<'_, f32>,
@@ -1526,6 +1814,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         s: i64,
         change: f32,
         oldest: i64,
+        track: bool,
     ) {
         let k = slot::<N>(s);
         self.activations[p][k] += change;
@@ -1543,7 +1832,9 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
             }
             self.coverage[kt] += change;
         }
-        self.update_estimates(prims, p, s, change, oldest);
+        if track {
+            self.update_estimates(prims, p, s, change, oldest);
+        }
     }
 
     /// The shared exact, feasible coordinate step on `a_p(s)` over the ring
@@ -1666,50 +1957,72 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         }
     }
 
+    /// `g̃` of `a_p(s)` from its definition: the gradient over the frames
+    /// seen, and over the frames to come as if they were zero.
+    fn estimate_of(&self, prims: &Primitives<'_, f32>, p: usize, s: i64) -> f32 {
+        let d = prims.channels();
+        let qmax = prims.max_length() as i64;
+        let mut g = 0.0f32;
+        for q in 0..prims.length(p) {
+            let t = s + q as i64;
+            if t < self.first {
+                continue;
+            }
+            let mut r = [0.0f32; D];
+            if t <= self.now {
+                if !self.observed[slot::<N>(t)] {
+                    continue;
+                }
+                r[..d].copy_from_slice(&self.residual[slot::<N>(t)][..d]);
+            } else {
+                // ŷ of a future frame from the activations covering it.
+                for pp in 0..prims.count() {
+                    for qq in 0..prims.length(pp) {
+                        let ss = t - qq as i64;
+                        if ss > self.now || ss < t - qmax + 1 || !self.is_onset(prims, pp, ss) {
+                            continue;
+                        }
+                        let a = self.activations[pp][slot::<N>(ss)];
+                        for (rv, &w) in r[..d].iter_mut().zip(prims.column(pp, qq)) {
+                            *rv += a * w;
+                        }
+                    }
+                }
+            }
+            g += dot(&r[..d], prims.column(p, q));
+        }
+        g
+    }
+
+    /// The live activations' onsets of primitive `p`.
+    fn live_onsets(&self, prims: &Primitives<'_, f32>, p: usize) -> core::ops::RangeInclusive<i64> {
+        (self.now - self.config.latency as i64).max(self.first - prims.length(p) as i64 + 1)
+            ..=self.now
+    }
+
+    /// Every live `g̃` from its definition, after the window solver moved
+    /// activations without them.
+    fn rebuild_estimates(&mut self, prims: &Primitives<'_, f32>) {
+        for p in 0..prims.count() {
+            for s in self.live_onsets(prims, p) {
+                let g = self.estimate_of(prims, p, s);
+                let k = slot::<N>(s);
+                self.estimate[p][k] = g;
+                self.blocked[p][k] = false;
+            }
+        }
+        self.estimates_stale = false;
+    }
+
     /// Largest difference between the selection estimates `g̃` and their
     /// definition recomputed from scratch (for tests).
     #[doc(hidden)]
     pub fn estimate_error<const M: usize>(&self, dict: &Dictionary<D, P, Q, M>) -> f32 {
         let prims = dict.primitives();
-        let d = prims.channels();
-        let qmax = prims.max_length() as i64;
         let mut worst = 0.0f32;
         for p in 0..prims.count() {
-            for s in (self.now - self.config.latency as i64)
-                .max(self.first - prims.length(p) as i64 + 1)..=self.now
-            {
-                let mut g = 0.0f32;
-                for q in 0..prims.length(p) {
-                    let t = s + q as i64;
-                    if t < self.first {
-                        continue;
-                    }
-                    let mut r = [0.0f32; D];
-                    if t <= self.now {
-                        if !self.observed[slot::<N>(t)] {
-                            continue;
-                        }
-                        r[..d].copy_from_slice(&self.residual[slot::<N>(t)][..d]);
-                    } else {
-                        // ŷ of a future frame from the activations covering it.
-                        for pp in 0..prims.count() {
-                            for qq in 0..prims.length(pp) {
-                                let ss = t - qq as i64;
-                                if ss > self.now
-                                    || ss < t - qmax + 1
-                                    || !self.is_onset(&prims, pp, ss)
-                                {
-                                    continue;
-                                }
-                                let a = self.activations[pp][slot::<N>(ss)];
-                                for (rv, &w) in r[..d].iter_mut().zip(prims.column(pp, qq)) {
-                                    *rv += a * w;
-                                }
-                            }
-                        }
-                    }
-                    g += dot(&r[..d], prims.column(p, q));
-                }
+            for s in self.live_onsets(&prims, p) {
+                let g = self.estimate_of(&prims, p, s);
                 worst = worst.max(libm::fabsf(g - self.estimate[p][slot::<N>(s)]));
             }
         }

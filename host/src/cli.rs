@@ -65,21 +65,22 @@ enum Command {
         #[arg(long, value_name = "Y.csv")]
         input: PathBuf,
         /// Window N in frames (bounds the latency: latency + max Q ≤ N)
-        /// [default: 8 × the longest primitive, at most 512; at most 1024].
+        /// [default: 8 × the longest primitive, at most 1024; at most 1024].
         #[arg(long)]
         window: Option<usize>,
         /// Latency in frames before an activation is final [default: N − max Q].
         #[arg(long)]
         latency: Option<usize>,
-        /// Coordinate steps per frame, Newton iterations included [default: 8].
+        /// Coordinate steps per frame, Newton iterations included, on the
+        /// device's path (`--no-window-solver`) [default: 8].
         #[arg(long)]
         budget: Option<usize>,
-        /// Active-set Newton iterations per frame [default: 2].
+        /// Active-set Newton iterations per frame on the device's path [default: 2].
         #[arg(long)]
         newton: Option<usize>,
         /// Active-set iterations per frame of the window solver (all live
         /// activations at once, to the receding horizon's optimum)
-        /// [default: 8].
+        /// [default: 32].
         #[arg(long)]
         window_iterations: Option<usize>,
         /// Skip the window solver after each frame and at the end: encode
@@ -1012,8 +1013,14 @@ fn cmd_stream(
     let summary = json!({
         "summary": {
             "frames": run.reports.len(),
-            "rejected": run.rejected,
-            "missing": run.missing,
+            "rejected": run.counters.rejected,
+            "missing": run.counters.missing,
+            "window_solves": {
+                "optimal": run.counters.window_optimal,
+                "unfinished": run.counters.window_unfinished,
+                "skipped": run.counters.window_skipped,
+                "iterations": run.counters.window_iterations,
+            },
             "window": run.window,
             "latency": run.config.latency,
             "budget": run.config.budget,
@@ -1038,17 +1045,33 @@ fn cmd_stream(
                 "streamed {} frames ({} rejected, {} missing; window {}, latency {}, budget {}) at {fps:.0} frames/s\n\
                  {} final activations, {} events; objective {objective:.6e}{}",
                 run.reports.len(),
-                run.rejected,
-                run.missing,
+                run.counters.rejected,
+                run.counters.missing,
                 run.window,
                 run.config.latency,
                 run.config.budget,
                 run.finals.len(),
                 run.events.len(),
                 batch.map_or(String::new(), |b| format!(", batch optimum {b:.6e}, ratio {:.4}", objective / b))
-            ),
+            ) + &window_solves(&run.counters),
         )
     }
+}
+
+/// The window solver's line of the `stream` summary (none on the device
+/// path).
+fn window_solves(c: &stprim_core::stream::Counters) -> String {
+    let solves = c.window_optimal + c.window_unfinished + c.window_skipped;
+    if solves == 0 {
+        return String::new();
+    }
+    format!(
+        "\nwindow solver: {} of {solves} solves at the window's optimum, {} out of iterations, {} skipped (no room); {:.1} iterations a solve",
+        c.window_optimal,
+        c.window_unfinished,
+        c.window_skipped,
+        c.window_iterations as f64 / solves as f64
+    )
 }
 
 fn cmd_inspect(path: &Path, json: bool, out: &mut dyn Write) -> Result<()> {

@@ -9,7 +9,7 @@ use crate::csv::Activation;
 use crate::dictionary::Dictionary;
 use crate::error::{Error, Result};
 use stprim_core::dictionary::Dictionary as Fixed;
-use stprim_core::stream::{FinalActivation, FrameReport, StreamConfig, StreamEncoder};
+use stprim_core::stream::{Counters, FinalActivation, FrameReport, StreamConfig, StreamEncoder};
 
 /// Channel capacity of the host's streaming encoder.
 pub const MAX_CHANNELS: usize = 16;
@@ -22,10 +22,10 @@ pub const MAX_RAW: usize = 64;
 /// Window capacity `N`.
 pub const MAX_WINDOW: usize = 1024;
 
-/// The longest default window: the window solver's work grows with the
-/// latency, and beyond 512 frames it falls below 120 frames/s (CMU's rate)
-/// on CMU walking (`N` = 512: about 120 frames/s, 768: 68, 1024: 41).
-pub const DEFAULT_MAX_WINDOW: usize = 512;
+/// The longest default window, the host's capacity: the window solver's
+/// work grows with the latency, and at 1024 frames it still keeps up with
+/// CMU's 120 frames/s on CMU walking (see the README's streaming table).
+pub const DEFAULT_MAX_WINDOW: usize = MAX_WINDOW;
 
 /// Default window, in lengths of the longest primitive: with the window
 /// solver a longer latency is what brings the stream closer to the batch
@@ -71,10 +71,9 @@ pub struct StreamRun {
     pub events: Vec<Activation>,
     /// One report per accepted frame.
     pub reports: Vec<FrameReport>,
-    /// Frames rejected by the encoder.
-    pub rejected: u64,
-    /// Frames marked missing.
-    pub missing: u64,
+    /// The encoder's counters at the end: frames accepted, rejected and
+    /// missing; how the window solves ended.
+    pub counters: Counters,
     /// The configuration used.
     pub config: StreamConfig,
     /// Window used.
@@ -223,8 +222,7 @@ pub fn stream_frames(
         finals,
         events,
         reports,
-        rejected: counters.rejected,
-        missing: counters.missing,
+        counters,
         config,
         window,
         seconds,

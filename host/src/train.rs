@@ -230,14 +230,15 @@ pub const DEFAULT_MIN_LENGTH: f64 = 0.25;
 /// compared.
 const PRUNE_ALTERNATIONS: usize = 8;
 
-/// A pruning trial not acceptable after [`PRUNE_ALTERNATIONS`] goes on,
-/// up to this many times as long, while an alternation still lowers its
+/// A merge trial not acceptable after [`PRUNE_ALTERNATIONS`] goes on, up
+/// to this many times as long, while an alternation still lowers its
 /// objective by [`PRUNE_PROGRESS`] or more (relative) and, at its last
 /// decrease, the alternations left could still bring it to the acceptance
 /// bound: a merged primitive starts without activations and on synthetic
-/// ground truth needed 16 alternations to beat the split it replaced, while
-/// dropping a real primitive keeps falling slowly but never gets there (and
-/// extending those made the reproduction a third slower).
+/// ground truth needed 16 alternations to beat the split it replaced. A
+/// drop is not extended: dropping a real primitive keeps falling slowly but
+/// never gets there, and extending those made the reproduction a third
+/// slower.
 const PRUNE_EXTENSION: usize = 3;
 
 /// See [`PRUNE_EXTENSION`].
@@ -409,23 +410,30 @@ fn train_once(
                     // (its length, or a quarter of the longest, at either
                     // end).
                     let pad = state.lengths[p].max(longest.div_ceil(4));
-                    let mut trials = vec![state.without(p, &scaled, d)];
+                    // (trial, whether it is a merge)
+                    let mut trials = vec![(state.without(p, &scaled, d), false)];
                     trials.push(match state.partner(p, &scaled, d) {
-                        Some((other, placed)) => state.merged(p, other, &placed, &scaled, d),
-                        None => state.without(p, &scaled, d).padded(d, &scaled, pad),
+                        Some((other, placed)) => {
+                            (state.merged(p, other, &placed, &scaled, d), true)
+                        }
+                        None => (state.without(p, &scaled, d).padded(d, &scaled, pad), false),
                     });
                     // Too short to be a motion primitive (a patch that
                     // fits what the others miss frame by frame), or not
                     // worth its cost.
                     let short = (state.lengths[p] as f64) < options.min_length * longest as f64;
                     let acceptable = |g: f64| short || g <= f * (1.0 + options.prune);
-                    for mut trial in trials {
+                    for (mut trial, merge) in trials {
                         // A merge starts without activations and can take
-                        // a few times longer to settle than a drop: a trial
-                        // still falling goes on until it is acceptable, stalls
-                        // or can no longer get there.
+                        // a few times longer to settle than a drop: while
+                        // still falling it goes on until it is acceptable,
+                        // stalls or can no longer get there.
                         let mut g = f64::INFINITY;
-                        let budget = PRUNE_ALTERNATIONS * PRUNE_EXTENSION;
+                        let budget = if merge {
+                            PRUNE_ALTERNATIONS * PRUNE_EXTENSION
+                        } else {
+                            PRUNE_ALTERNATIONS
+                        };
                         for k in 0..budget {
                             let before = g;
                             g = trial.alternate(&scaled, d, options, &mut worst_gap)?;

@@ -6,7 +6,7 @@ use stprim::stream::{
     evaluate_activations, fixed_dictionary, stream_frames, HostEncoder, StreamOptions,
 };
 use stprim::synth::{generate, SynthSpec};
-use stprim_core::stream::{StreamConfig, StreamError};
+use stprim_core::stream::{StreamConfig, StreamError, WindowWork};
 
 fn spec(seed: u64) -> SynthSpec {
     SynthSpec {
@@ -44,7 +44,7 @@ fn streamed_activations_are_feasible_and_explain_the_data() {
         // optimum is not yet at the target; see the README.)
         let (zero, _) = evaluate_activations(&s.dictionary, &s.frames, &[], 1.3);
         assert!(f < 0.5 * zero, "seed {seed}: {f} vs {zero}");
-        assert_eq!(run.rejected, 0);
+        assert_eq!(run.counters.rejected, 0);
         assert_eq!(run.reports.len(), 400);
     }
 }
@@ -145,7 +145,7 @@ fn skipped_indices_are_missing_frames() {
         |_, _| {},
     )
     .unwrap();
-    assert_eq!(run.missing, 30);
+    assert_eq!(run.counters.missing, 30);
     assert_eq!(run.reports.len(), 370);
     let (_, violation) = evaluate_activations(&s.dictionary, &s.frames, &run.finals, 1.3);
     assert!(violation <= 1e-5);
@@ -218,16 +218,32 @@ fn gradient_estimates_stay_exact() {
     let fixed = fixed_dictionary(&s.dictionary).unwrap();
     let config = StreamConfig::for_dictionary(&*fixed, 120);
     let mut enc = Box::new(HostEncoder::new(&fixed, config).unwrap());
+    let (reals, indices) = enc.window_work_len(&fixed);
+    let (mut reals, mut indices) = (vec![0.0; reals], vec![0; indices]);
+    let mut work = WindowWork {
+        reals: &mut reals,
+        indices: &mut indices,
+    };
     for (t, row) in s.frames.chunks_exact(3).enumerate() {
         let y: Vec<f32> = row.iter().map(|&v| v as f32).collect();
         // A gap now and then.
         if t % 50 == 25 {
             continue;
         }
+        // The window solver (which leaves the estimates behind) for a
+        // stretch of frames: the device's path after it starts afresh.
+        if (100..140).contains(&t) {
+            enc.push_with(&fixed, t as i64, &y, &mut work, |_| {})
+                .unwrap();
+            continue;
+        }
         enc.push(&fixed, t as i64, &y, |_| {}).unwrap();
         let e = enc.estimate_error(&fixed);
         assert!(e < 1e-3, "frame {t}: estimate off by {e}");
     }
+    let c = enc.counters();
+    let solved = (100..140).filter(|t| t % 50 != 25).count() as u64;
+    assert_eq!(c.window_optimal + c.window_unfinished, solved, "{c:?}");
 }
 
 fn streamed_and_batch(
@@ -291,7 +307,8 @@ fn default_streaming_is_within_one_percent_of_batch() {
 #[test]
 fn ratio_falls_as_window_latency_and_budget_grow() {
     let base = stprim_tests::seed_base(200);
-    let settings = [(120usize, 8usize), (160, 16), (240, 32), (360, 96)];
+    // (window, window solver iterations a frame: the host path's budget)
+    let settings = [(120usize, 4usize), (160, 8), (240, 16), (360, 64)];
     let mut mean = vec![0.0; settings.len()];
     for k in 0..4u64 {
         let spec = SynthSpec {
@@ -305,14 +322,14 @@ fn ratio_falls_as_window_latency_and_budget_grow() {
         for (i, &(window, budget)) in settings.iter().enumerate() {
             let options = StreamOptions {
                 window: Some(window),
-                budget: Some(budget),
+                window_iterations: Some(budget),
                 ..Default::default()
             };
             let (streamed, batch, ..) = streamed_and_batch(&spec, &options);
             mean[i] += (streamed / batch) / 4.0;
         }
     }
-    println!("mean ratio by (window, budget) {settings:?}: {mean:?}");
+    println!("mean ratio by (window, window iterations) {settings:?}: {mean:?}");
     assert!(mean.windows(2).all(|w| w[1] <= w[0] * 1.001), "{mean:?}");
     assert!(mean[settings.len() - 1] <= 1.005, "{mean:?}");
 }

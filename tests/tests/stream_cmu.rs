@@ -1,9 +1,11 @@
 //! The streaming encoder on held-out CMU walking (subject 35), raw
 //! 59-channel frames projected on the fly, against the batch optimum: with
 //! one gait cycle cut from the training trial 35_01 as the dictionary, and
-//! with the dictionary `stprim demo` trains on it.
+//! with the dictionary `stprim demo` trains on it, on each of the 12
+//! held-out walks 35_02-35_13 and on all of them one after another.
 
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 use stprim::mocap::{read_amc, read_asf};
 use stprim::stream::{evaluate_activations, stream_frames, StreamOptions};
 use stprim::Dictionary;
@@ -29,7 +31,13 @@ fn period(x: &[f64], lo: usize, hi: usize) -> usize {
 /// The raw 59-channel frames of a trial and their projection.
 fn trial(dict: &Dictionary, name: &str) -> (Vec<f64>, Vec<f64>) {
     let sk = read_asf(&repo("data/cmu/35.asf")).unwrap();
-    let raw = read_amc(&repo(&format!("data/cmu/{name}.amc")), &sk)
+    let path = repo(&format!("data/cmu/{name}.amc"));
+    let path = if path.exists() {
+        path
+    } else {
+        repo(&format!("data/cmu/held-out/{name}.amc"))
+    };
+    let raw = read_amc(&path, &sk)
         .unwrap()
         .without_root_translation()
         .values;
@@ -41,18 +49,39 @@ fn trial(dict: &Dictionary, name: &str) -> (Vec<f64>, Vec<f64>) {
 /// batch optimum.
 fn streamed_ratio(dict: &Dictionary, name: &str, options: &StreamOptions) -> f64 {
     let (raw, v) = trial(dict, name);
+    streamed_ratio_of(dict, name, &raw, &v, options)
+}
+
+/// [`streamed_ratio`] of given raw frames and their projection `v`.
+fn streamed_ratio_of(
+    dict: &Dictionary,
+    name: &str,
+    raw: &[f64],
+    v: &[f64],
+    options: &StreamOptions,
+) -> f64 {
     let delta = dict.delta.unwrap();
-    let run = stream_frames(dict, &raw, 59, None, options, |_, _| {}).unwrap();
+    let run = stream_frames(dict, raw, 59, None, options, |_, _| {}).unwrap();
     let l = v.len() / 2;
-    assert!(run.rejected == 0 && run.reports.len() == l);
-    let (streamed, violation) = evaluate_activations(dict, &v, &run.finals, delta);
+    assert!(run.counters.rejected == 0 && run.reports.len() == l);
+    assert_eq!(
+        run.counters.window_skipped, 0,
+        "{name}: window solver skipped"
+    );
+    // Activations made final while the stream went on, not at its end.
+    let early: usize = run.reports.iter().map(|r| r.finals).sum();
+    let (streamed, violation) = evaluate_activations(dict, v, &run.finals, delta);
     assert!(violation <= 1e-5, "{name}: infeasible by {violation}");
-    let batch = stprim::encode::encode(dict, &v, None, delta)
+    let batch = stprim::encode::encode(dict, v, None, delta)
         .unwrap()
         .certificate
         .objective;
     let ratio = streamed / batch;
-    println!("{name}: {l} frames, streamed {streamed:.4e} batch {batch:.4e} ratio {ratio:.4}");
+    println!(
+        "{name}: {l} frames, streamed {streamed:.4e} batch {batch:.4e} ratio {ratio:.4}; \
+         {early} activations final before the end; window solves {} optimal, {} unfinished",
+        run.counters.window_optimal, run.counters.window_unfinished
+    );
     ratio
 }
 
@@ -73,12 +102,21 @@ fn one_cycle() -> Dictionary {
     dict
 }
 
-/// The dictionary `stprim demo` trains (35_01, one primitive of 134 frames).
-fn demo_dictionary() -> Dictionary {
-    let dir = temp_dir("stream-cmu-demo");
-    let (code, out, err) = run_cli(&["demo", "--out-dir", dir.to_str().unwrap()]);
-    assert_eq!(code, 0, "{out}{err}");
-    Dictionary::load(&dir.join("walk.json")).unwrap()
+/// The dictionary `stprim demo` trains (35_01, one primitive of 134
+/// frames), trained once for the tests here.
+fn demo_dictionary() -> &'static Dictionary {
+    static DICT: OnceLock<Dictionary> = OnceLock::new();
+    DICT.get_or_init(|| {
+        let dir = temp_dir("stream-cmu-demo");
+        let (code, out, err) = run_cli(&["demo", "--out-dir", dir.to_str().unwrap()]);
+        assert_eq!(code, 0, "{out}{err}");
+        Dictionary::load(&dir.join("walk.json")).unwrap()
+    })
+}
+
+/// The held-out walks of subject 35.
+fn held_out_walks() -> Vec<String> {
+    (2..=13).map(|k| format!("35_{k:02}")).collect()
 }
 
 #[test]
@@ -92,26 +130,30 @@ fn held_out_walking_streams_within_one_percent_with_one_cycle() {
 
 /// With the trained dictionary the batch optimum smears each cycle over
 /// hundreds of small activations, and where it puts them depends on frames
-/// far ahead: at the default latency (378 frames, the most the host's
-/// 512-frame window allows) on walks of 406-433 frames, the stream is what
-/// an exact solve of every frame's window gives (see
-/// `receding_horizon_bound` below: 1.0123 / 1.0035 / 1.0060), 35_02 just
-/// over 1 %. With the longest window the host allows (1024 frames, a
-/// latency longer than the walks) every activation stays live to the end of
-/// the walk, where the window solver runs to the optimum.
+/// far ahead: at a latency of 378 frames (a 512-frame window) an exact solve
+/// of every frame's window is up to 4 % above the batch optimum on these
+/// 360-455-frame walks (`receding_horizon_bound` below). The default window
+/// for this dictionary is 1024 frames (latency 890, 7.4 s at 120 Hz): each
+/// walk stays live to its end, where the window solver runs to the optimum;
+/// streamed one after another (4998 frames) the activations do become final
+/// along the way, and the stream stays within 1 %.
 #[test]
-fn held_out_walking_streams_at_the_receding_horizon_with_the_demo_dictionary() {
+fn held_out_walks_stream_within_one_percent_with_the_demo_dictionary() {
     let dict = demo_dictionary();
-    let longest = StreamOptions {
-        window: Some(stprim::stream::MAX_WINDOW),
-        ..Default::default()
-    };
-    for (name, bound) in [("35_02", 1.02), ("35_03", 1.01), ("35_04", 1.01)] {
-        let ratio = streamed_ratio(&dict, name, &StreamOptions::default());
-        assert!(ratio <= bound, "{name}: ratio {ratio}");
-        let ratio = streamed_ratio(&dict, name, &longest);
-        assert!(ratio <= 1.0001, "{name} at N = 1024: ratio {ratio}");
+    let defaults = StreamOptions::default();
+    let (mut raw, mut v) = (Vec::new(), Vec::new());
+    for name in held_out_walks() {
+        let (r, x) = trial(dict, &name);
+        let ratio = streamed_ratio_of(dict, &name, &r, &x, &defaults);
+        assert!(ratio <= 1.01, "{name}: ratio {ratio}");
+        raw.extend(r);
+        v.extend(x);
     }
+    let ratio = streamed_ratio_of(dict, "35_02-35_13", &raw, &v, &defaults);
+    assert!(
+        ratio <= 1.01,
+        "the 12 walks one after another: ratio {ratio}"
+    );
 }
 
 /// What any streaming encoder with this latency can reach: each frame's
@@ -125,9 +167,9 @@ fn held_out_walking_streams_at_the_receding_horizon_with_the_demo_dictionary() {
 fn receding_horizon_bound() {
     let dict = demo_dictionary();
     let q = dict.lengths[0];
-    let latency = stprim::stream::DEFAULT_MAX_WINDOW - q;
+    let latency = 512 - q;
     for name in ["35_02", "35_03", "35_04"] {
-        let (_, v) = trial(&dict, name);
+        let (_, v) = trial(dict, name);
         let inst = Instance {
             channels: 2,
             lengths: dict.lengths.clone(),

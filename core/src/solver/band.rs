@@ -58,23 +58,26 @@ pub(crate) fn ldl_band<T: Real>(a: &mut [T], n: usize, b: usize) -> bool {
     let w = b + 1;
     for i in 0..n {
         let j0 = i.saturating_sub(b);
-        for j in j0..=i {
+        let ri = i * w + b - i;
+        // While row i is computed it holds `L_ij·D_j`: each entry is then one
+        // dot product with row j of L (contiguous, unlike `L_ik·L_jk·D_k`).
+        for j in j0..i {
             let k0 = j0.max(j.saturating_sub(b));
-            let ri = i * w + b - i;
             let rj = j * w + b - j;
-            let mut s = a[ri + j];
-            for k in k0..j {
-                s -= a[ri + k] * a[rj + k] * a[k * w + b];
-            }
-            if j == i {
-                if s == T::ZERO || !s.is_finite() {
-                    return false;
-                }
-                a[i * w + b] = s;
-            } else {
-                a[ri + j] = s / a[j * w + b];
-            }
+            let s = a[ri + j] - dot(&a[ri + k0..ri + j], &a[rj + k0..rj + j]);
+            a[ri + j] = s;
         }
+        let mut d = a[i * w + b];
+        for j in j0..i {
+            let u = a[ri + j];
+            let l = u / a[j * w + b];
+            d -= u * l;
+            a[ri + j] = l;
+        }
+        if d == T::ZERO || !d.is_finite() {
+            return false;
+        }
+        a[i * w + b] = d;
     }
     true
 }

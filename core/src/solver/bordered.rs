@@ -447,4 +447,75 @@ mod tests {
             );
         }
     }
+
+    /// An active-set KKT matrix whose held rows are nearly dependent (two
+    /// constraints on the same variables, kept apart by a ridge of 1e-9):
+    /// `K₀` has a condition number near 1e9, and after a variable leaves
+    /// and another comes the Schur complement alone is off by 4e-8
+    /// (relative); refined, the bordered solve matches a dense solve of the
+    /// system left to 1e-9.
+    #[test]
+    fn refinement_recovers_nearly_singular_systems() {
+        // Variables 0..6 (H tridiagonal), constraints 6 and 7 both on
+        // variables 1..4; variable 8 comes in through the border.
+        let (nv, n) = (6usize, 8usize);
+        let total = n + 1;
+        let mut k = vec![0.0; total * total];
+        let mut set = |i: usize, j: usize, v: f64| {
+            k[i * total + j] = v;
+            k[j * total + i] = v;
+        };
+        for i in 0..nv {
+            set(i, i, 2.0 + 0.1 * i as f64);
+            if i + 1 < nv {
+                set(i, i + 1, -0.9);
+            }
+        }
+        for c in [6, 7] {
+            for v in 1..5 {
+                set(c, v, 1.0);
+            }
+            set(c, c, -1e-9);
+        }
+        set(8, 8, 1.5);
+        set(8, 4, 0.7);
+        set(8, 5, -0.3);
+        set(8, 7, 1.0);
+        let b = n - 1;
+        let mut memory = vec![0.0; Bordered::len(n, b, 4)];
+        let mut sys = Bordered::new(&mut memory, n, 4).unwrap();
+        let band = sys.band_mut(n, b).unwrap();
+        for i in 0..n {
+            for j in i.saturating_sub(b)..=i {
+                band[i * (b + 1) + j + b - i] = k[i * total + j];
+            }
+        }
+        assert!(sys.factor());
+        // Variable 2 leaves (pinned), variable 8 comes in.
+        let pin: Vec<f64> = (0..n).map(|i| f64::from(u8::from(i == 2))).collect();
+        assert!(sys.push(&pin, &[0.0]));
+        let couple: Vec<f64> = (0..n).map(|i| k[8 * total + i]).collect();
+        assert!(sys.push(&couple, &[0.0, k[8 * total + 8]]));
+        let rhs: Vec<f64> = (0..total).map(|i| 1.0 + (i as f64 * 0.9).sin()).collect();
+        let mut x = rhs[..n].to_vec();
+        x[2] = 0.0;
+        let mut y = vec![0.0, rhs[8]];
+        assert!(sys.solve(&mut x, &mut y));
+        let kept: Vec<usize> = (0..total).filter(|&i| i != 2).collect();
+        let a: Vec<f64> = kept
+            .iter()
+            .flat_map(|&i| kept.iter().map(move |&j| (i, j)))
+            .map(|(i, j)| k[i * total + j])
+            .collect();
+        let want = dense_solve(a, kept.iter().map(|&i| rhs[i]).collect());
+        let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for (idx, &i) in kept.iter().enumerate() {
+            let got = if i < n { x[i] } else { y[1] };
+            assert!(
+                (got - want[idx]).abs() <= 1e-9 * scale,
+                "item {i}: {got} vs {} (scale {scale:.1e})",
+                want[idx]
+            );
+        }
+    }
 }

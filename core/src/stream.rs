@@ -205,7 +205,7 @@ const WINDOW_RIDGE: f64 = 1e-9;
 /// Changes of the window solver's working set solved through the Schur
 /// complement of one factorisation before it factors anew: each costs a
 /// band solve when it comes and `O(columns)` band-sized work a solve.
-const BORDER_COLUMNS: usize = 32;
+pub const BORDER_COLUMNS: usize = 32;
 
 /// Factorisations of one window KKT system, its frames' ridge growing a
 /// thousandfold each time one fails.

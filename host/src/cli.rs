@@ -54,9 +54,12 @@ enum Command {
     /// Stream a recording frame by frame through the streaming encoder (the
     /// one a device runs) and compare with the batch optimum.
     ///
-    /// Prints each event as a JSON line, then a summary. The streaming
-    /// encoder is experimental: its distance to the batch optimum is
-    /// reported, not yet guaranteed.
+    /// Prints each event as a JSON line, then a summary: the objective, the
+    /// batch optimum and their ratio, frames per second, rejected frames and
+    /// how the window solves ended. With the window solver (the host's
+    /// default) every frame's window problem is solved to its optimum (up
+    /// to `--window-iterations`); how close the stream comes to the batch
+    /// optimum then depends on the latency (`--window`, `--latency`).
     Stream {
         /// Dictionary: JSON, or a blob from `stprim export`.
         #[arg(long, value_name = "D.json")]

@@ -43,12 +43,14 @@ fn bundled_and_shared_trials_load() {
         if cells.len() > 3 && cells[1].ends_with(".amc") {
             let frames: usize = cells[2].parse().unwrap();
             let path = repo(&format!("data/cmu/{}", cells[1]));
-            let sk = read_asf(&repo(&format!("data/cmu/{}.asf", &cells[1][..2]))).unwrap();
+            // `held-out/35_05.amc`: the subject is the file's, not the directory's.
+            let name = cells[1].rsplit('/').next().unwrap_or(cells[1]);
+            let sk = read_asf(&repo(&format!("data/cmu/{}.asf", &name[..2]))).unwrap();
             assert_eq!(read_amc(&path, &sk).unwrap().len(), frames, "{}", cells[1]);
             checked += 1;
         }
     }
-    assert_eq!(checked, 11);
+    assert_eq!(checked, 20);
 }
 
 #[test]

@@ -339,6 +339,18 @@ mod tests {
         r
     }
 
+    /// Loads the leading `n × n` block (half-bandwidth `b`) of the dense
+    /// `total × total` matrix `k` as `K₀` and factors it.
+    fn factor_leading(sys: &mut Bordered<'_>, k: &[f64], total: usize, n: usize, b: usize) {
+        let band = sys.band_mut(n, b).unwrap();
+        for i in 0..n {
+            for j in i.saturating_sub(b)..=i {
+                band[i * (b + 1) + j + b - i] = k[i * total + j];
+            }
+        }
+        assert!(sys.factor());
+    }
+
     /// A quasi-definite band matrix of `n + extra` items (every third
     /// negative): `K₀` is its first `n`, the rest are added as border
     /// columns; then some of `K₀`'s items are taken out and the first
@@ -364,13 +376,7 @@ mod tests {
             let rhs: Vec<f64> = (0..total).map(|i| (i as f64 * 0.37).sin()).collect();
             let mut memory = vec![0.0; Bordered::len(n, b, 16)];
             let mut sys = Bordered::new(&mut memory, n, 16).unwrap();
-            let band = sys.band_mut(n, b).unwrap();
-            for i in 0..n {
-                for j in i.saturating_sub(b)..=i {
-                    band[i * (b + 1) + j + b - i] = k[i * total + j];
-                }
-            }
-            assert!(sys.factor());
+            factor_leading(&mut sys, &k, total, n, b);
             // Border: the added items, then the removed ones of K₀.
             let mut border: Vec<(bool, usize)> = Vec::new();
             let push =
@@ -484,13 +490,7 @@ mod tests {
         let b = n - 1;
         let mut memory = vec![0.0; Bordered::len(n, b, 4)];
         let mut sys = Bordered::new(&mut memory, n, 4).unwrap();
-        let band = sys.band_mut(n, b).unwrap();
-        for i in 0..n {
-            for j in i.saturating_sub(b)..=i {
-                band[i * (b + 1) + j + b - i] = k[i * total + j];
-            }
-        }
-        assert!(sys.factor());
+        factor_leading(&mut sys, &k, total, n, b);
         // Variable 2 leaves (pinned), variable 8 comes in.
         let pin: Vec<f64> = (0..n).map(|i| f64::from(u8::from(i == 2))).collect();
         assert!(sys.push(&pin, &[0.0]));

@@ -1,6 +1,8 @@
-//! The streaming encoder: feasibility, exact bookkeeping, bad input, and
-//! reproducibility. (Its distance to the batch optimum is measured by
-//! `stprim stream`; see the README for where it stands.)
+//! The streaming encoder: feasibility, exact bookkeeping, bad input,
+//! reproducibility, and its distance to the batch optimum (within 1 % at
+//! the defaults, going to 1 as window and budget grow, and the window
+//! solver against each frame's window solved by Clarabel). CMU walking is
+//! in `stream_cmu.rs`.
 
 use stprim::stream::{
     evaluate_activations, fixed_dictionary, stream_frames, HostEncoder, StreamOptions,
@@ -40,8 +42,8 @@ fn streamed_activations_are_feasible_and_explain_the_data() {
         let run = run_default(&s, 3);
         let (f, violation) = evaluate_activations(&s.dictionary, &s.frames, &run.finals, 1.3);
         assert!(violation <= 1e-5, "seed {seed}");
-        // Better than no activations at all. (How close it comes to the batch
-        // optimum is not yet at the target; see the README.)
+        // Better than no activations at all (how close it comes to the
+        // batch optimum: `default_streaming_is_within_one_percent_of_batch`).
         let (zero, _) = evaluate_activations(&s.dictionary, &s.frames, &[], 1.3);
         assert!(f < 0.5 * zero, "seed {seed}: {f} vs {zero}");
         assert_eq!(run.counters.rejected, 0);

@@ -339,6 +339,16 @@ mod tests {
         r
     }
 
+    /// The system of the items `kept` of the dense `total × total` matrix
+    /// `k`, solved densely.
+    fn solve_kept(k: &[f64], total: usize, kept: &[usize], rhs: &[f64]) -> Vec<f64> {
+        let a: Vec<f64> = kept
+            .iter()
+            .flat_map(|&i| kept.iter().map(move |&j| k[i * total + j]))
+            .collect();
+        dense_solve(a, kept.iter().map(|&i| rhs[i]).collect())
+    }
+
     /// Loads the leading `n × n` block (half-bandwidth `b`) of the dense
     /// `total × total` matrix `k` as `K₀` and factors it.
     fn factor_leading(sys: &mut Bordered<'_>, k: &[f64], total: usize, n: usize, b: usize) {
@@ -424,12 +434,7 @@ mod tests {
                 })
                 .collect();
             let m = kept.len();
-            let a: Vec<f64> = kept
-                .iter()
-                .flat_map(|&i| kept.iter().map(move |&j| (i, j)))
-                .map(|(i, j)| k[i * total + j])
-                .collect();
-            let want = dense_solve(a, kept.iter().map(|&i| rhs[i]).collect());
+            let want = solve_kept(&k, total, &kept, &rhs);
             for (idx, &i) in kept.iter().enumerate() {
                 let got = if i < n {
                     x[i]
@@ -502,12 +507,7 @@ mod tests {
         let mut y = vec![0.0, rhs[8]];
         assert!(sys.solve(&mut x, &mut y));
         let kept: Vec<usize> = (0..total).filter(|&i| i != 2).collect();
-        let a: Vec<f64> = kept
-            .iter()
-            .flat_map(|&i| kept.iter().map(move |&j| (i, j)))
-            .map(|(i, j)| k[i * total + j])
-            .collect();
-        let want = dense_solve(a, kept.iter().map(|&i| rhs[i]).collect());
+        let want = solve_kept(&k, total, &kept, &rhs);
         let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         for (idx, &i) in kept.iter().enumerate() {
             let got = if i < n { x[i] } else { y[1] };

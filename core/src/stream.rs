@@ -603,12 +603,23 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         raw: &[f32],
         emit: impl FnMut(FinalActivation),
     ) -> Result<FrameReport, StreamError> {
+        let frame = self.project(dict, raw)?;
+        self.push(dict, index, &frame[..dict.channels()], emit)
+    }
+
+    /// A raw frame through the dictionary's stored projection; a frame it
+    /// refuses is counted as rejected.
+    fn project<const M: usize>(
+        &mut self,
+        dict: &Dictionary<D, P, Q, M>,
+        raw: &[f32],
+    ) -> Result<[f32; D], StreamError> {
         let mut frame = [0.0f32; D];
         if let Err(e) = dict.project(raw, &mut frame) {
             self.counters.rejected += 1;
             return Err(StreamError::Project(e));
         }
-        self.push(dict, index, &frame[..dict.channels()], emit)
+        Ok(frame)
     }
 
     /// Encodes frame `index` (`D` values); `emit` receives the activations
@@ -733,11 +744,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize> StreamEncod
         work: &mut WindowWork<'_>,
         emit: impl FnMut(FinalActivation),
     ) -> Result<FrameReport, StreamError> {
-        let mut frame = [0.0f32; D];
-        if let Err(e) = dict.project(raw, &mut frame) {
-            self.counters.rejected += 1;
-            return Err(StreamError::Project(e));
-        }
+        let frame = self.project(dict, raw)?;
         self.push_with(dict, index, &frame[..dict.channels()], work, emit)
     }
 

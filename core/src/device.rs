@@ -18,7 +18,7 @@
 use crate::dictionary::ProjectError;
 use crate::dictionary::{Dictionary, Upload};
 
-use crate::stream::{StreamConfig, StreamEncoder, StreamError};
+use crate::stream::{Event, Output, StreamConfig, StreamEncoder, StreamError};
 use crate::wire::{
     code, kind, Decoder, DeviceCounters, Info, Message, Space, Values, WireError, MAX_PACKET,
     PROTOCOL_VERSION,
@@ -278,10 +278,10 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
             Message::Flush => {
                 let seq = self.last.map_or(0, |l| l.seq);
                 let mut events = 0u32;
-                self.encoder.flush(&self.dict, |a| {
-                    if a.event {
+                self.encoder.flush(&self.dict, |o| {
+                    if let Output::Event(e) = o {
                         events += 1;
-                        send_event(seq, a, send);
+                        send_event(seq, e, send);
                     }
                 });
                 self.last = None;
@@ -393,11 +393,11 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
         };
         let mut finals = 0u16;
         let mut events = 0u16;
-        let mut emit = |a: crate::stream::FinalActivation| {
-            finals = finals.saturating_add(1);
-            if a.event {
+        let mut emit = |o: Output| match o {
+            Output::Activation(_) => finals = finals.saturating_add(1),
+            Output::Event(e) => {
                 events = events.saturating_add(1);
-                send_event(seq, a, send);
+                send_event(seq, e, send);
             }
         };
         let result = match space {
@@ -470,13 +470,14 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
     }
 }
 
-fn send_event(seq: u32, a: crate::stream::FinalActivation, send: &mut impl FnMut(&[u8])) {
+fn send_event(seq: u32, e: Event, send: &mut impl FnMut(&[u8])) {
     send_message(
         &Message::Event {
             seq,
-            primitive: saturating_u16(a.primitive),
-            onset: a.onset,
-            strength: a.strength,
+            primitive: saturating_u16(e.primitive),
+            onset: e.onset,
+            strength: e.strength,
+            observed: e.observed,
         },
         send,
     );
@@ -502,7 +503,6 @@ mod tests {
     use super::*;
     use crate::blob::{write, Preprocessing};
     use crate::model::Primitives;
-    use crate::stream::FinalActivation;
     use std::vec::Vec;
 
     type TestDevice = Device<'static, 2, 2, 8, 32, 3>;
@@ -620,13 +620,14 @@ mod tests {
         for (t, y) in frames(200).iter().enumerate() {
             let mut expect = Vec::new();
             let report = enc
-                .push(&dict, t as i64, y, |a: FinalActivation| {
-                    if a.event {
+                .push(&dict, t as i64, y, |o: Output| {
+                    if let Output::Event(e) = o {
                         expect.push(Message::Event {
                             seq: t as u32,
-                            primitive: a.primitive as u16,
-                            onset: a.onset,
-                            strength: a.strength,
+                            primitive: e.primitive as u16,
+                            onset: e.onset,
+                            strength: e.strength,
+                            observed: e.observed,
                         });
                     }
                 })
@@ -649,13 +650,14 @@ mod tests {
             assert_eq!(counters.frames, t as u32 + 1);
         }
         let mut expect = Vec::new();
-        enc.flush(&dict, |a| {
-            if a.event {
+        enc.flush(&dict, |o| {
+            if let Output::Event(e) = o {
                 expect.push(Message::Event {
                     seq: 199,
-                    primitive: a.primitive as u16,
-                    onset: a.onset,
-                    strength: a.strength,
+                    primitive: e.primitive as u16,
+                    onset: e.onset,
+                    strength: e.strength,
+                    observed: e.observed,
                 })
             }
         });

@@ -43,7 +43,7 @@
 //! | kind | message | body |
 //! |---|---|---|
 //! | `0x81` | [`Message::Info`] | see [`Info`]: 2 + 9·2 + 3·4 bytes |
-//! | `0x82` | [`Message::Event`] | `seq: u32` (the frame that made it final), `primitive: u16`, `onset: i64`, `strength: f32` |
+//! | `0x82` | [`Message::Event`] | `seq: u32` (the frame that made it final), `primitive: u16`, `onset: f64` (strength-weighted mean), `strength: f32`, `observed: f32` |
 //! | `0x83` | [`Message::Status`] | `seq: u32`, `residual_norm: f32`, `finals: u16`, `events: u16`, then `u32` counters: frames, rejected, missing, corrupt, dropped |
 //! | `0x84` | [`Message::Ack`] | `request: u8` (the kind answered, 0 for a corrupt packet), `code: u8` ([`code`]), `detail: u32` |
 //!
@@ -65,7 +65,7 @@ use crate::blob::crc32;
 use cobs::{DecodeResult, DecoderState};
 
 /// Protocol version reported in [`Info`].
-pub const PROTOCOL_VERSION: u8 = 1;
+pub const PROTOCOL_VERSION: u8 = 2;
 /// Most values in one frame.
 pub const MAX_VALUES: usize = 64;
 /// Most blob bytes in one [`Message::DictChunk`].
@@ -270,16 +270,19 @@ pub enum Message<'a> {
     DictBuiltin,
     /// The device's answer to `Hello`.
     Info(Info),
-    /// A final activation at least as strong as the threshold.
+    /// An occurrence (see [`crate::stream::occurrence`]) that reached the
+    /// threshold, once final.
     Event {
         /// Frame whose arrival made it final.
         seq: u32,
         /// Primitive.
         primitive: u16,
-        /// Onset frame index.
-        onset: i64,
-        /// Strength.
+        /// Strength-weighted mean onset frame.
+        onset: f64,
+        /// Total strength.
         strength: f32,
+        /// Strength-weighted share of its support in observed frames.
+        observed: f32,
     },
     /// What a frame did.
     Status {
@@ -379,8 +382,8 @@ impl<'b> Reader<'b> {
     fn f32(&mut self) -> Result<f32, WireError> {
         Ok(f32::from_le_bytes(self.word()?))
     }
-    fn i64(&mut self) -> Result<i64, WireError> {
-        Ok(i64::from_le_bytes(self.word()?))
+    fn f64(&mut self) -> Result<f64, WireError> {
+        Ok(f64::from_le_bytes(self.word()?))
     }
     fn rest(&mut self) -> &'b [u8] {
         let r = self.body.get(self.at..).unwrap_or(&[]);
@@ -435,11 +438,13 @@ impl<'a> Message<'a> {
                 primitive,
                 onset,
                 strength,
+                observed,
             } => Message::Event {
                 seq,
                 primitive,
                 onset,
                 strength,
+                observed,
             },
             Message::Status {
                 seq,
@@ -521,11 +526,13 @@ impl<'a> Message<'a> {
                 primitive,
                 onset,
                 strength,
+                observed,
             } => {
                 w.bytes(&seq.to_le_bytes())?;
                 w.bytes(&primitive.to_le_bytes())?;
                 w.bytes(&onset.to_le_bytes())?;
                 w.bytes(&strength.to_le_bytes())?;
+                w.bytes(&observed.to_le_bytes())?;
             }
             Message::Status {
                 seq,
@@ -643,8 +650,9 @@ impl<'a> Message<'a> {
             kind::EVENT => Message::Event {
                 seq: r.u32()?,
                 primitive: r.u16()?,
-                onset: r.i64()?,
+                onset: r.f64()?,
                 strength: r.f32()?,
+                observed: r.f32()?,
             },
             kind::STATUS => Message::Status {
                 seq: r.u32()?,
@@ -830,8 +838,9 @@ mod tests {
             Message::Event {
                 seq: 7,
                 primitive: 2,
-                onset: -40,
+                onset: -40.25,
                 strength: 0.75,
+                observed: 0.5,
             },
             Message::Status {
                 seq: 9,

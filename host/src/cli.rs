@@ -74,25 +74,27 @@ enum Command {
         /// Latency in frames before an activation is final [default: N − max Q].
         #[arg(long)]
         latency: Option<usize>,
-        /// Coordinate steps per frame, Newton iterations included, on the
-        /// device's path (`--no-window-solver`) [default: 8].
+        /// Working-set iterations per frame at most (what is left carries
+        /// over to the next frame) [default: 8, as on a device].
         #[arg(long)]
-        budget: Option<usize>,
-        /// Active-set Newton iterations per frame on the device's path [default: 2].
+        iterations: Option<usize>,
+        /// Exact gradients of activations on a bound renewed per frame, in
+        /// rotation [default: the live ones every 8 frames].
         #[arg(long)]
-        newton: Option<usize>,
-        /// Active-set iterations per frame of the window solver (all live
-        /// activations at once, to the receding horizon's optimum)
-        /// [default: 32].
+        pricing: Option<usize>,
+        /// Certify every frame's receding-horizon optimum (exact pricing on
+        /// every frame; slower).
         #[arg(long)]
-        window_iterations: Option<usize>,
-        /// Skip the window solver after each frame and at the end: encode
-        /// exactly as a device does (it has no room for its workspace).
-        #[arg(long)]
-        no_window_solver: bool,
-        /// Final activations at least this strong are events [default: 0.5].
+        certify: bool,
+        /// Occurrences at least this strong (their activations' total) are
+        /// events [default: 0.5].
         #[arg(long)]
         threshold: Option<f32>,
+        /// Least share of an occurrence's support that must have been
+        /// observed for it to be an event (0 keeps occurrences at the
+        /// stream's edges) [default: 0.5].
+        #[arg(long)]
+        min_observed: Option<f32>,
         /// Coverage bound δ [default: the dictionary's, else 1.3].
         #[arg(long)]
         delta: Option<f64>,
@@ -303,11 +305,11 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             input,
             window,
             latency,
-            budget,
-            newton,
-            window_iterations,
-            no_window_solver,
+            iterations,
+            pricing,
+            certify,
             threshold,
+            min_observed,
             delta,
             out: out_path,
             no_batch,
@@ -316,11 +318,11 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             let options = StreamOptions {
                 window,
                 latency,
-                budget,
-                newton,
-                window_iterations,
-                no_window_solver,
+                iterations,
+                pricing,
+                certify,
                 threshold,
+                min_observed,
                 delta,
             };
             cmd_stream(
@@ -985,12 +987,9 @@ fn cmd_stream(
         frames.channels,
         None,
         options,
-        |a, event| {
-            if event {
-                lines.push(
-                json!({"event": {"primitive": a.primitive, "onset": a.onset, "strength": a.strength}})
-                    .to_string(),
-            );
+        |o| {
+            if let stprim_core::stream::Output::Event(e) = o {
+                lines.push(event_line(e));
             }
         },
     )?;
@@ -1018,15 +1017,25 @@ fn cmd_stream(
             "frames": run.reports.len(),
             "rejected": run.counters.rejected,
             "missing": run.counters.missing,
-            "window_solves": {
-                "optimal": run.counters.window_optimal,
-                "unfinished": run.counters.window_unfinished,
-                "skipped": run.counters.window_skipped,
-                "iterations": run.counters.window_iterations,
+            "solves": {
+                "optimal": run.counters.optimal,
+                "unfinished": run.counters.unfinished,
+                "full": run.counters.full,
+                "iterations": run.counters.iterations,
+                "working_set": {
+                    "entered": run.counters.solver.entered,
+                    "bounded": run.counters.solver.bounded,
+                    "held": run.counters.solver.held,
+                    "released": run.counters.solver.released,
+                    "exact_gradients": run.counters.solver.exact_gradients,
+                    "steps": run.counters.solver.steps,
+                    "bounced": run.counters.solver.bounced,
+                    "largest_free": run.counters.solver.largest_free,
+                },
             },
             "window": run.window,
             "latency": run.config.latency,
-            "budget": run.config.budget,
+            "iterations": run.config.iterations,
             "threshold": run.config.threshold,
             "delta": run.config.delta,
             "finals": run.finals.len(),
@@ -1045,14 +1054,14 @@ fn cmd_stream(
         say(
             out,
             format!(
-                "streamed {} frames ({} rejected, {} missing; window {}, latency {}, budget {}) at {fps:.0} frames/s\n\
+                "streamed {} frames ({} rejected, {} missing; window {}, latency {}, up to {} iterations a frame) at {fps:.0} frames/s\n\
                  {} final activations, {} events; objective {objective:.6e}{}",
                 run.reports.len(),
                 run.counters.rejected,
                 run.counters.missing,
                 run.window,
                 run.config.latency,
-                run.config.budget,
+                run.config.iterations,
                 run.finals.len(),
                 run.events.len(),
                 batch.map_or(String::new(), |b| format!(", batch optimum {b:.6e}, ratio {:.4}", objective / b))
@@ -1061,20 +1070,41 @@ fn cmd_stream(
     }
 }
 
-/// The window solver's line of the `stream` summary (none on the device
-/// path).
+/// How the frames' solves ended, for the `stream` summary.
 fn window_solves(c: &stprim_core::stream::Counters) -> String {
-    let solves = c.window_optimal + c.window_unfinished + c.window_skipped;
+    let solves = c.optimal + c.unfinished + c.full;
     if solves == 0 {
         return String::new();
     }
     format!(
-        "\nwindow solver: {} of {solves} solves at the window's optimum, {} out of iterations, {} skipped (no room); {:.1} iterations a solve",
-        c.window_optimal,
-        c.window_unfinished,
-        c.window_skipped,
-        c.window_iterations as f64 / solves as f64
+        "\nsolver: {} of {solves} frames at their receding-horizon optimum, {} out of iterations (carried over), {} at capacity; {:.2} iterations a frame",
+        c.optimal,
+        c.unfinished,
+        c.full,
+        c.iterations as f64 / solves as f64
     )
+}
+
+/// An event as a JSON line.
+pub(crate) fn event_line(e: &stprim_core::stream::Event) -> String {
+    event_json(e.primitive, e.onset, e.strength, e.observed)
+}
+
+/// The JSON line of an event, the same for `stream`, `replay` and `listen`
+/// (so that their outputs compare line by line).
+pub(crate) fn event_json(primitive: usize, onset: f64, strength: f32, observed: f32) -> String {
+    json!({"event": {
+        "primitive": primitive,
+        "onset": round_onset(onset),
+        "strength": f64::from(strength),
+        "observed": f64::from(observed),
+    }})
+    .to_string()
+}
+
+/// An onset to a hundredth of a frame.
+pub(crate) fn round_onset(onset: f64) -> f64 {
+    (onset * 100.0).round() / 100.0
 }
 
 fn cmd_inspect(path: &Path, json: bool, out: &mut dyn Write) -> Result<()> {

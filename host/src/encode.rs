@@ -140,3 +140,77 @@ pub fn occurrences(acts: &[Activation], radius: isize) -> Vec<Activation> {
     out.sort_by_key(|a| (a.primitive, a.onset));
     out
 }
+
+/// The events of a batch solution, grouped exactly as a stream groups its
+/// final activations (SPEC §8, [`stprim_core::stream::occurrence`]): per
+/// primitive, runs of nonzero activations whose consecutive onsets are at
+/// most a tenth of its length apart; an event when the run's total strength
+/// reaches `threshold` and the strength-weighted share of its supports in
+/// observed frames (of `frames`, `mask` false = missing) reaches
+/// `min_observed`. In primitive, then onset order.
+pub fn events(
+    dict: &Dictionary,
+    acts: &[Activation],
+    frames: usize,
+    mask: Option<&[bool]>,
+    threshold: f32,
+    min_observed: f32,
+) -> Vec<stprim_core::stream::Event> {
+    use stprim_core::stream::occurrence::{group, OccurrenceConfig};
+    let observed = |t: isize| t >= 0 && (t as usize) < frames && mask.is_none_or(|m| m[t as usize]);
+    let mut out = Vec::new();
+    for (p, &q) in dict.lengths.iter().enumerate() {
+        let mut mine: Vec<&Activation> = acts.iter().filter(|a| a.primitive == p).collect();
+        mine.sort_by_key(|a| a.onset);
+        let config = OccurrenceConfig {
+            primitive: p,
+            length: q,
+            threshold,
+            min_observed,
+        };
+        let items = mine.iter().map(|a| {
+            let seen = (a.onset..a.onset + q as isize).filter(|&t| observed(t)).count();
+            (a.onset as i64, a.strength as f32, seen as f32 / q as f32)
+        });
+        group(&config, items, |e, is_event| {
+            if is_event {
+                out.push(e);
+            }
+        });
+    }
+    out
+}
+
+/// Matches events one to one (same primitive, onsets within a tenth of the
+/// primitive's length, nearest first): `(matched, extra in found, missed in
+/// truth)`.
+pub fn match_events(
+    truth: &[stprim_core::stream::Event],
+    found: &[stprim_core::stream::Event],
+    lengths: &[usize],
+) -> (usize, usize, usize) {
+    let mut used = vec![false; truth.len()];
+    let (mut matched, mut extra) = (0, 0);
+    for f in found {
+        let tolerance = lengths.get(f.primitive).map_or(1.0, |&q| (q as f64 / 10.0).max(1.0));
+        let hit = (0..truth.len())
+            .filter(|&i| {
+                !used[i]
+                    && truth[i].primitive == f.primitive
+                    && (truth[i].onset - f.onset).abs() <= tolerance
+            })
+            .min_by(|&i, &j| {
+                (truth[i].onset - f.onset)
+                    .abs()
+                    .total_cmp(&(truth[j].onset - f.onset).abs())
+            });
+        match hit {
+            Some(i) => {
+                used[i] = true;
+                matched += 1;
+            }
+            None => extra += 1,
+        }
+    }
+    (matched, extra, used.iter().filter(|u| !**u).count())
+}

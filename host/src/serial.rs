@@ -204,10 +204,12 @@ pub struct DeviceEvent {
     pub seq: u32,
     /// Primitive.
     pub primitive: u16,
-    /// Onset frame.
-    pub onset: i64,
-    /// Strength.
+    /// Strength-weighted mean onset frame of the occurrence.
+    pub onset: f64,
+    /// Total strength.
     pub strength: f32,
+    /// Share of its support observed.
+    pub observed: f32,
 }
 
 /// A conversation with a device over a byte port.
@@ -358,6 +360,7 @@ impl<P: Read + Write> Link<P> {
                     primitive,
                     onset,
                     strength,
+                    observed,
                 } = m
                 {
                     on_event(DeviceEvent {
@@ -365,6 +368,7 @@ impl<P: Read + Write> Link<P> {
                         primitive,
                         onset,
                         strength,
+                        observed,
                     });
                     continue;
                 }

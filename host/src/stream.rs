@@ -9,7 +9,7 @@ use crate::csv::Activation;
 use crate::dictionary::Dictionary;
 use crate::error::{Error, Result};
 use stprim_core::dictionary::Dictionary as Fixed;
-use stprim_core::stream::{Counters, FinalActivation, FrameReport, StreamConfig, StreamEncoder};
+use stprim_core::stream::{Counters, Event, FrameReport, Output, StreamConfig, StreamEncoder};
 
 /// Channel capacity of the host's streaming encoder.
 pub const MAX_CHANNELS: usize = 16;
@@ -22,21 +22,22 @@ pub const MAX_RAW: usize = 64;
 /// Window capacity `N`.
 pub const MAX_WINDOW: usize = 1024;
 
-/// The longest default window, the host's capacity: the window solver's
-/// work grows with the latency, and at 1024 frames it still keeps up with
-/// CMU's 120 frames/s on CMU walking (see the README's streaming table).
+/// Free-set capacity `F` of the host's encoder: the smeared optima of
+/// smooth primitives on real motion hold hundreds of nonzero live
+/// activations at long windows.
+pub const MAX_FREE: usize = 256;
+
+/// The longest default window.
 pub const DEFAULT_MAX_WINDOW: usize = MAX_WINDOW;
 
-/// Default window, in lengths of the longest primitive: with the window
-/// solver a longer latency is what brings the stream closer to the batch
-/// optimum (the synthetic test sequences at `STPRIM_TEST_SEED=7`: worst
-/// ratio 1.0044 at 4, 1.0002 at 8).
+/// Default window, in lengths of the longest primitive: a longer latency is
+/// what brings the stream closer to the batch optimum.
 pub const DEFAULT_WINDOW_PRIMITIVES: usize = 8;
 
 /// The fixed-capacity dictionary the host streams with.
 pub type HostDictionary = Fixed<MAX_CHANNELS, MAX_PRIMITIVES, MAX_LENGTH, MAX_RAW>;
 /// The host's streaming encoder.
-pub type HostEncoder = StreamEncoder<MAX_CHANNELS, MAX_PRIMITIVES, MAX_LENGTH, MAX_WINDOW>;
+pub type HostEncoder = StreamEncoder<MAX_CHANNELS, MAX_PRIMITIVES, MAX_LENGTH, MAX_WINDOW, MAX_FREE>;
 
 /// Streaming settings; `None` takes the default.
 #[derive(Debug, Clone, Default)]
@@ -46,18 +47,16 @@ pub struct StreamOptions {
     pub window: Option<usize>,
     /// Latency `Λ` [default: window − max Q].
     pub latency: Option<usize>,
-    /// Coordinate steps per frame.
-    pub budget: Option<usize>,
-    /// Active-set Newton iterations per frame.
-    pub newton: Option<usize>,
-    /// Active-set iterations per frame of the window solver.
-    pub window_iterations: Option<usize>,
-    /// Skip the window solver (every live activation at once, a banded KKT
-    /// system) after each frame and at the end: encode exactly as a device
-    /// does, which has no room for its workspace.
-    pub no_window_solver: bool,
-    /// Event threshold.
+    /// Working-set iterations per frame at most.
+    pub iterations: Option<usize>,
+    /// Exact gradients renewed per frame in rotation.
+    pub pricing: Option<usize>,
+    /// Certify every frame's optimum (see [`StreamConfig::certify`]).
+    pub certify: bool,
+    /// Event threshold (on an occurrence's total strength).
     pub threshold: Option<f32>,
+    /// Least observed fraction of an event's support.
+    pub min_observed: Option<f32>,
     /// Coverage bound δ [default: the dictionary's, else 1.3].
     pub delta: Option<f64>,
 }
@@ -67,8 +66,9 @@ pub struct StreamOptions {
 pub struct StreamRun {
     /// Every nonzero final activation, in the order emitted.
     pub finals: Vec<Activation>,
-    /// Which of them are events.
-    pub events: Vec<Activation>,
+    /// The events (occurrences at least as strong as the threshold), in the
+    /// order emitted.
+    pub events: Vec<Event>,
     /// One report per accepted frame.
     pub reports: Vec<FrameReport>,
     /// The encoder's counters at the end: frames accepted, rejected and
@@ -125,17 +125,21 @@ pub fn config_for(
             window - qmax
         )));
     }
-    if let Some(b) = options.budget {
-        config.budget = b;
+    if let Some(n) = options.iterations {
+        if n == 0 {
+            return Err(Error::new("--iterations: at least 1".to_string()));
+        }
+        config.iterations = n;
     }
-    if let Some(n) = options.newton {
-        config.newton = n;
+    if let Some(n) = options.pricing {
+        config.pricing = n;
     }
-    if let Some(n) = options.window_iterations {
-        config.window_iterations = n;
-    }
+    config.certify = options.certify;
     if let Some(t) = options.threshold {
         config.threshold = t;
+    }
+    if let Some(f) = options.min_observed {
+        config.min_observed = f;
     }
     config.delta = options
         .delta
@@ -146,48 +150,33 @@ pub fn config_for(
 
 /// Streams `frames` (`L · C` values, `C` = D, or M raw channels when the
 /// dictionary stores a projection); a `false` in `mask` skips that frame
-/// (the encoder then marks it missing). `on_final` sees each final
-/// activation as it is emitted.
+/// (the encoder then marks it missing). `on_output` sees each final
+/// activation and each event as it is emitted.
 pub fn stream_frames(
     dict: &Dictionary,
     frames: &[f64],
     channels: usize,
     mask: Option<&[bool]>,
     options: &StreamOptions,
-    mut on_final: impl FnMut(&Activation, bool),
+    mut on_output: impl FnMut(&Output),
 ) -> Result<StreamRun> {
     let fixed = fixed_dictionary(dict)?;
     let (config, window) = config_for(dict, &fixed, options)?;
-    let mut encoder = Box::new(
-        HostEncoder::new(&fixed, config)
-            .map_err(|e| Error::new(format!("cannot stream: {e:?}")))?,
-    );
+    let mut encoder = new_encoder(&fixed, config)?;
     let raw = channels != dict.channels;
-    // The device's path needs no workspace.
-    let (reals, indices) = if options.no_window_solver {
-        (0, 0)
-    } else {
-        encoder.window_work_len(&fixed)
-    };
-    let (mut reals, mut indices) = (vec![0.0f64; reals], vec![0usize; indices]);
-    let mut work = stprim_core::stream::WindowWork {
-        reals: &mut reals,
-        indices: &mut indices,
-    };
     let mut finals = Vec::new();
     let mut events = Vec::new();
     let mut reports = Vec::new();
-    let mut emit = |a: FinalActivation| {
-        let act = Activation {
-            primitive: a.primitive,
-            onset: a.onset as isize,
-            strength: f64::from(a.strength),
-        };
-        on_final(&act, a.event);
-        if a.event {
-            events.push(act);
+    let mut emit = |o: Output| {
+        on_output(&o);
+        match o {
+            Output::Activation(a) => finals.push(Activation {
+                primitive: a.primitive,
+                onset: a.onset as isize,
+                strength: f64::from(a.strength),
+            }),
+            Output::Event(e) => events.push(e),
         }
-        finals.push(act);
     };
     let start = std::time::Instant::now();
     let mut buf = vec![0.0f32; channels];
@@ -199,11 +188,10 @@ pub fn stream_frames(
             *b = v as f32;
         }
         let index = t as i64;
-        let result = match (raw, options.no_window_solver) {
-            (true, true) => encoder.push_raw(&fixed, index, &buf, &mut emit),
-            (false, true) => encoder.push(&fixed, index, &buf, &mut emit),
-            (true, false) => encoder.push_raw_with(&fixed, index, &buf, &mut work, &mut emit),
-            (false, false) => encoder.push_with(&fixed, index, &buf, &mut work, &mut emit),
+        let result = if raw {
+            encoder.push_raw(&fixed, index, &buf, &mut emit)
+        } else {
+            encoder.push(&fixed, index, &buf, &mut emit)
         };
         // A rejected frame is counted by the encoder and skipped, as a
         // device would.
@@ -211,11 +199,7 @@ pub fn stream_frames(
             reports.push(report);
         }
     }
-    if options.no_window_solver {
-        encoder.flush(&fixed, &mut emit);
-    } else {
-        encoder.flush_with(&fixed, &mut work, &mut emit);
-    }
+    encoder.flush(&fixed, &mut emit);
     let seconds = start.elapsed().as_secs_f64();
     let counters = encoder.counters();
     Ok(StreamRun {
@@ -227,6 +211,21 @@ pub fn stream_frames(
         window,
         seconds,
     })
+}
+
+/// A host encoder on the heap: it is too large for a test thread's stack.
+pub fn boxed_encoder(
+    fixed: &HostDictionary,
+    config: StreamConfig,
+) -> std::result::Result<Box<HostEncoder>, stprim_core::stream::StreamError> {
+    let mut encoder = Box::new(HostEncoder::idle());
+    encoder.rebuild(fixed, config)?;
+    Ok(encoder)
+}
+
+/// [`boxed_encoder`], its error worded for a user.
+pub fn new_encoder(fixed: &HostDictionary, config: StreamConfig) -> Result<Box<HostEncoder>> {
+    boxed_encoder(fixed, config).map_err(|e| Error::new(format!("cannot stream: {e:?}")))
 }
 
 /// Activations in the layout of `Primitives::activation_index` for a

@@ -115,34 +115,31 @@ fn walk(trial: &str) -> stprim::csv::Frames {
     }
 }
 
-/// Every final activation is an event at threshold 0, so the comparison
-/// covers them all, not only the strong ones.
+/// Every occurrence is an event at threshold 0, so the comparison covers
+/// them all, not only the strong ones.
 const THRESHOLD: f32 = 0.0;
 
-fn host_events(dict: &Dictionary, frames: &stprim::csv::Frames) -> Vec<(u16, i64, u32)> {
-    // The device has no room for the window solver's workspace.
+/// An event as bits: primitive, onset, strength, observed fraction.
+type EventBits = (u16, u64, u32, u32);
+
+fn host_events(dict: &Dictionary, frames: &stprim::csv::Frames) -> Vec<EventBits> {
+    // The host runs the device's solver with the device's settings.
     let options = StreamOptions {
         window: Some(128),
         threshold: Some(THRESHOLD),
-        no_window_solver: true,
         ..StreamOptions::default()
     };
-    let run = stream_frames(
-        dict,
-        &frames.values,
-        frames.channels,
-        None,
-        &options,
-        |_, _| {},
-    )
-    .unwrap();
+    let run = stream_frames(dict, &frames.values, frames.channels, None, &options, |_| {})
+        .unwrap();
+    assert_eq!(run.counters.full, 0, "the device's capacities would differ");
     run.events
         .iter()
-        .map(|a| {
+        .map(|e| {
             (
-                a.primitive as u16,
-                a.onset as i64,
-                (a.strength as f32).to_bits(),
+                e.primitive as u16,
+                e.onset.to_bits(),
+                e.strength.to_bits(),
+                e.observed.to_bits(),
             )
         })
         .collect()
@@ -151,7 +148,7 @@ fn host_events(dict: &Dictionary, frames: &stprim::csv::Frames) -> Vec<(u16, i64
 fn device_events(
     trial: &str,
     corrupt: Option<(f64, u64)>,
-) -> (Vec<(u16, i64, u32)>, stprim::serial::ReplayRun, u64, u64) {
+) -> (Vec<EventBits>, stprim::serial::ReplayRun, u64, u64) {
     let dict = Dictionary::load(&firmware("data/cmu35.json")).unwrap();
     let frames = walk(trial);
     let mut link = Link::new(simulated(), "simulated device");
@@ -167,7 +164,14 @@ fn device_events(
     let events = run
         .events
         .iter()
-        .map(|e| (e.primitive, e.onset, e.strength.to_bits()))
+        .map(|e| {
+            (
+                e.primitive,
+                e.onset.to_bits(),
+                e.strength.to_bits(),
+                e.observed.to_bits(),
+            )
+        })
         .collect();
     (events, run, link.corrupted_packets, link.resends)
 }
@@ -178,7 +182,7 @@ fn the_device_reports_the_hosts_events_bit_for_bit() {
     for trial in ["35_02", "35_03"] {
         let expect = host_events(&dict, &walk(trial));
         let (got, run, _, _) = device_events(trial, None);
-        assert!(expect.len() > 50, "{trial}: {} events", expect.len());
+        assert!(expect.len() > 2, "{trial}: {} events", expect.len());
         assert_eq!(got, expect, "{trial}");
         assert_eq!(run.counters.frames as usize, walk(trial).values.len() / 59);
         assert_eq!((run.counters.corrupt, run.counters.rejected), (0, 0));

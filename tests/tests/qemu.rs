@@ -96,8 +96,6 @@ fn stream(trial: &str) -> Vec<String> {
         "--threshold",
         "0",
         "--no-batch",
-        // The device's encoder: no window solver.
-        "--no-window-solver",
     ]);
     assert_eq!(code, 0, "{err}");
     event_lines(&out)
@@ -222,8 +220,6 @@ fn the_firmware_takes_a_dictionary_over_the_line() {
         "--threshold",
         "0",
         "--no-batch",
-        // The device's encoder: no window solver.
-        "--no-window-solver",
     ]);
     assert_eq!(code, 0, "{err2}");
     let got = event_lines(&out);

@@ -124,7 +124,7 @@ fn replay_over_a_pty_gives_the_events_stream_gives() {
         "--json",
     ]);
     assert_eq!(code, 0, "{err}");
-    assert!(err.contains("device: protocol 1"), "{err}");
+    assert!(err.contains("device: protocol 2"), "{err}");
     let (code, expect, err2) = run_cli(&[
         "stream",
         "--dict",
@@ -136,12 +136,10 @@ fn replay_over_a_pty_gives_the_events_stream_gives() {
         "--threshold",
         "0",
         "--no-batch",
-        // The device's encoder: no window solver.
-        "--no-window-solver",
     ]);
     assert_eq!(code, 0, "{err2}");
     let got = event_lines(&out);
-    assert!(got.len() > 50, "{}", got.len());
+    assert!(got.len() > 2, "{}", got.len());
     assert_eq!(got, event_lines(&expect));
     let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
     assert_eq!(summary["summary"]["encoded"], summary["summary"]["frames"]);
@@ -200,8 +198,6 @@ fn replay_can_upload_the_dictionary_first() {
         "--threshold",
         "0",
         "--no-batch",
-        // The device's encoder: no window solver.
-        "--no-window-solver",
     ]);
     assert!(event_lines(&out).len() > 5);
     assert_eq!(event_lines(&out), event_lines(&expect));
@@ -253,8 +249,9 @@ fn run_scripted_device(path: &str, events: u16) -> std::thread::JoinHandle<()> {
             put(Message::Event {
                 seq: 100 + u32::from(k),
                 primitive: k % 3,
-                onset: 36 + i64::from(k),
+                onset: 36.0 + f64::from(k),
                 strength: 0.75,
+                observed: 1.0,
             });
             put(Message::Status {
                 seq: 100 + u32::from(k),

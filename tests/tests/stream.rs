@@ -5,10 +5,10 @@
 //! in `stream_cmu.rs`.
 
 use stprim::stream::{
-    evaluate_activations, fixed_dictionary, stream_frames, HostEncoder, StreamOptions,
+    evaluate_activations, fixed_dictionary, stream_frames, StreamOptions,
 };
 use stprim::synth::{generate, SynthSpec};
-use stprim_core::stream::{StreamConfig, StreamError, WindowWork};
+use stprim_core::stream::{Output, StreamConfig, StreamError};
 
 fn spec(seed: u64) -> SynthSpec {
     SynthSpec {
@@ -29,7 +29,7 @@ fn run_default(s: &stprim::synth::Synthetic, channels: usize) -> stprim::stream:
         channels,
         None,
         &StreamOptions::default(),
-        |_, _| {},
+        |_| {},
     )
     .unwrap()
 }
@@ -65,7 +65,7 @@ fn clean_separated_occurrences_become_events_at_their_onsets() {
     };
     let s = generate(&spec);
     let run = run_default(&s, 2);
-    let events: Vec<isize> = run.events.iter().map(|e| e.onset).collect();
+    let events: Vec<isize> = run.events.iter().map(|e| e.onset.round() as isize).collect();
     for t in &s.truth {
         assert!(
             events.iter().any(|&e| (e - t.onset).abs() <= 2),
@@ -87,7 +87,7 @@ fn bad_frames_are_rejected_counted_and_change_nothing() {
     let fixed = fixed_dictionary(&s.dictionary).unwrap();
     let config = StreamConfig::for_dictionary(&*fixed, 120);
     let run = |inject: bool| {
-        let mut enc = Box::new(HostEncoder::new(&fixed, config).unwrap());
+        let mut enc = stprim::stream::new_encoder(&fixed, config).unwrap();
         let mut out = Vec::new();
         for (t, row) in s.frames.chunks_exact(3).enumerate() {
             let y: Vec<f32> = row.iter().map(|&v| v as f32).collect();
@@ -144,7 +144,7 @@ fn skipped_indices_are_missing_frames() {
         3,
         Some(&mask),
         &StreamOptions::default(),
-        |_, _| {},
+        |_| {},
     )
     .unwrap();
     assert_eq!(run.counters.missing, 30);
@@ -162,7 +162,7 @@ fn rerun_is_bit_identical() {
         3,
         None,
         &StreamOptions::default(),
-        |_, _| {},
+        |_| {},
     )
     .unwrap();
     let b = stream_frames(
@@ -171,7 +171,7 @@ fn rerun_is_bit_identical() {
         3,
         None,
         &StreamOptions::default(),
-        |_, _| {},
+        |_| {},
     )
     .unwrap();
     assert_eq!(a.finals, b.finals);
@@ -195,17 +195,17 @@ fn configuration_and_dictionary_errors() {
     let mut config = StreamConfig::for_dictionary(&*fixed, 120);
     config.latency = 2000;
     assert!(matches!(
-        HostEncoder::new(&fixed, config),
+        stprim::stream::boxed_encoder(&fixed, config),
         Err(StreamError::LatencyTooLong { .. })
     ));
     config.latency = 10;
     config.delta = f32::NAN;
     assert_eq!(
-        HostEncoder::new(&fixed, config).err(),
+        stprim::stream::boxed_encoder(&fixed, config).err(),
         Some(StreamError::BadConfig)
     );
     config.delta = 1.3;
-    let mut enc = Box::new(HostEncoder::new(&fixed, config).unwrap());
+    let mut enc = stprim::stream::new_encoder(&fixed, config).unwrap();
     let other = fixed_dictionary(&generate(&spec(11)).dictionary).unwrap();
     assert_eq!(
         enc.push(&other, 0, &[0.0; 3], |_| {}),
@@ -214,38 +214,32 @@ fn configuration_and_dictionary_errors() {
     assert_eq!(enc.counters().rejected, 1);
 }
 
+/// The stored gradients are exact for the free set, and within the drift
+/// bound the encoder keeps for every other live activation: recomputed from
+/// the frames after every frame, with gaps and bad frames on the way.
 #[test]
-fn gradient_estimates_stay_exact() {
-    let s = generate(&spec(12));
-    let fixed = fixed_dictionary(&s.dictionary).unwrap();
-    let config = StreamConfig::for_dictionary(&*fixed, 120);
-    let mut enc = Box::new(HostEncoder::new(&fixed, config).unwrap());
-    let (reals, indices) = enc.window_work_len(&fixed);
-    let (mut reals, mut indices) = (vec![0.0; reals], vec![0; indices]);
-    let mut work = WindowWork {
-        reals: &mut reals,
-        indices: &mut indices,
-    };
-    for (t, row) in s.frames.chunks_exact(3).enumerate() {
-        let y: Vec<f32> = row.iter().map(|&v| v as f32).collect();
-        // A gap now and then.
-        if t % 50 == 25 {
-            continue;
+fn gradients_stay_within_their_bounds() {
+    for (seed, certify) in [(12, false), (13, true)] {
+        let s = generate(&spec(seed));
+        let fixed = fixed_dictionary(&s.dictionary).unwrap();
+        let mut config = StreamConfig::for_dictionary(&*fixed, 128);
+        config.certify = certify;
+        let mut enc = stprim::stream::new_encoder(&fixed, config).unwrap();
+        let scale = s.dictionary.weights.iter().map(|w| w * w).sum::<f64>().sqrt() as f32;
+        let mut worst = f32::MIN;
+        for (t, row) in s.frames.chunks_exact(3).enumerate() {
+            let y: Vec<f32> = row.iter().map(|&v| v as f32).collect();
+            if t % 50 == 25 || (200..230).contains(&t) {
+                continue;
+            }
+            enc.push(&fixed, t as i64, &y, |_| {}).unwrap();
+            let e = enc.gradient_bound_excess(&fixed);
+            worst = worst.max(e);
+            assert!(e <= 1e-4 * scale, "seed {seed} frame {t}: off by {e} beyond its bound");
         }
-        // The window solver (which leaves the estimates behind) for a
-        // stretch of frames: the device's path after it starts afresh.
-        if (100..140).contains(&t) {
-            enc.push_with(&fixed, t as i64, &y, &mut work, |_| {})
-                .unwrap();
-            continue;
-        }
-        enc.push(&fixed, t as i64, &y, |_| {}).unwrap();
-        let e = enc.estimate_error(&fixed);
-        assert!(e < 1e-3, "frame {t}: estimate off by {e}");
+        println!("seed {seed}: worst excess {worst:.3e} (scale {scale:.3})");
+        assert!(enc.counters().solver.entered > 20);
     }
-    let c = enc.counters();
-    let solved = (100..140).filter(|t| t % 50 != 25).count() as u64;
-    assert_eq!(c.window_optimal + c.window_unfinished, solved, "{c:?}");
 }
 
 fn streamed_and_batch(
@@ -265,7 +259,7 @@ fn streamed_and_batch(
         spec.channels,
         None,
         options,
-        |_, _| {},
+        |_| {},
     )
     .unwrap();
     let (streamed, violation) = evaluate_activations(&s.dictionary, &s.frames, &run.finals, 1.3);
@@ -309,8 +303,8 @@ fn default_streaming_is_within_one_percent_of_batch() {
 #[test]
 fn ratio_falls_as_window_latency_and_budget_grow() {
     let base = stprim_tests::seed_base(200);
-    // (window, window solver iterations a frame: the host path's budget)
-    let settings = [(120usize, 4usize), (160, 8), (240, 16), (360, 64)];
+    // (window, working-set iterations a frame)
+    let settings = [(128usize, 4usize), (256, 8), (256, 16), (512, 64)];
     let mut mean = vec![0.0; settings.len()];
     for k in 0..4u64 {
         let spec = SynthSpec {
@@ -324,23 +318,23 @@ fn ratio_falls_as_window_latency_and_budget_grow() {
         for (i, &(window, budget)) in settings.iter().enumerate() {
             let options = StreamOptions {
                 window: Some(window),
-                window_iterations: Some(budget),
+                iterations: Some(budget),
                 ..Default::default()
             };
             let (streamed, batch, ..) = streamed_and_batch(&spec, &options);
             mean[i] += (streamed / batch) / 4.0;
         }
     }
-    println!("mean ratio by (window, window iterations) {settings:?}: {mean:?}");
+    println!("mean ratio by (window, iterations) {settings:?}: {mean:?}");
     assert!(mean.windows(2).all(|w| w[1] <= w[0] * 1.001), "{mean:?}");
     assert!(mean[settings.len() - 1] <= 1.005, "{mean:?}");
 }
 
 #[test]
-fn events_agree_with_batch_onsets() {
-    // F1 of stream events against batch activations of the same threshold,
-    // matched within ±2 frames, as issue 5 asks (measured 0.966-0.975 on
-    // seed bases 0, 7 and 1234).
+fn events_agree_with_batch_occurrences() {
+    // F1 of the stream's events against the batch optimum's occurrences of
+    // the same threshold (grouped the same way), onsets within a tenth of
+    // the primitive's length.
     let base = stprim_tests::seed_base(300);
     let (mut tp, mut fp, mut fneg) = (0usize, 0usize, 0usize);
     for k in 0..6u64 {
@@ -353,15 +347,8 @@ fn events_agree_with_batch_onsets() {
             ..Default::default()
         };
         let (_, _, run, enc, dict) = streamed_and_batch(&spec, &StreamOptions::default());
-        let batch: Vec<(usize, isize)> = enc
-            .nonzero(&dict)
-            .iter()
-            .filter(|a| a.strength >= 0.5)
-            .map(|a| (a.primitive, a.onset))
-            .collect();
-        let stream: Vec<(usize, isize)> =
-            run.events.iter().map(|a| (a.primitive, a.onset)).collect();
-        let (m, e, missed) = stprim::synth::match_onsets(&batch, &stream, 2);
+        let batch = stprim::encode::events(&dict, &enc.nonzero(&dict), 1200, None, 0.5, 0.5);
+        let (m, e, missed) = stprim::encode::match_events(&batch, &run.events, &dict.lengths);
         tp += m;
         fp += e;
         fneg += missed;
@@ -398,11 +385,13 @@ fn soak_million_frames() {
         let frames: Vec<f32> = s.frames.iter().map(|&v| v as f32).collect();
         for t in 0..1_000_000i64 {
             let y = &frames[(t as usize % 2000) * 3..][..3];
-            let r = enc.push(&fixed, t, y, |a| {
-                a.primitive.hash(&mut h);
-                a.onset.hash(&mut h);
-                a.strength.to_bits().hash(&mut h);
-                count += 1;
+            let r = enc.push(&fixed, t, y, |o| {
+                if let Output::Activation(a) = o {
+                    a.primitive.hash(&mut h);
+                    a.onset.hash(&mut h);
+                    a.strength.to_bits().hash(&mut h);
+                    count += 1;
+                }
             });
             r.unwrap().residual_norm.to_bits().hash(&mut h);
         }
@@ -434,7 +423,7 @@ fn dictionary_over_capacity_is_an_error() {
             2,
             None,
             &StreamOptions::default(),
-            |_, _| {},
+            |_| {},
         )
         .unwrap_err()
         .to_string()
@@ -471,7 +460,7 @@ fn capacities_do_not_change_a_single_bit() {
         let host = fixed_dictionary(&s.dictionary).unwrap();
         let config = StreamConfig::for_dictionary(&*small, 128);
         let mut device = Box::new(StreamEncoder::<8, 4, 64, 128>::new(&*small, config).unwrap());
-        let mut wide = Box::new(HostEncoder::new(&*host, config).unwrap());
+        let mut wide = stprim::stream::new_encoder(&host, config).unwrap();
         let (mut a, mut b) = (Vec::new(), Vec::new());
         for (t, y) in s.frames.chunks_exact(8).enumerate() {
             let y: Vec<f32> = y.iter().map(|&v| v as f32).collect();
@@ -491,107 +480,6 @@ fn capacities_do_not_change_a_single_bit() {
         wide.flush(&*host, |f| b.push(f));
         assert!(a.len() > 20);
         assert_eq!(a.len(), b.len(), "seed {seed}");
-        for (x, y) in a.iter().zip(&b) {
-            assert_eq!(
-                (x.primitive, x.onset, x.strength.to_bits()),
-                (y.primitive, y.onset, y.strength.to_bits()),
-                "seed {seed}"
-            );
-        }
-    }
-}
-
-/// The window solver against Clarabel: with enough iterations a frame it is
-/// exact, so a stream is what solving every frame's window problem (the
-/// frames seen so far, the final activations fixed, the frames to come
-/// missing but their coverage binding) by an independent solver gives, and a
-/// stream that ends before anything is final is the batch optimum.
-#[test]
-fn window_solver_is_the_exact_receding_horizon() {
-    use stprim_tests::Instance;
-    let base = stprim_tests::seed_base(300);
-    for seed in base..base + 4 {
-        let spec = SynthSpec {
-            channels: 2,
-            lengths: vec![12, 18],
-            frames: 110,
-            noise: 0.1,
-            seed,
-            ..Default::default()
-        };
-        let s = generate(&spec);
-        let dict = &s.dictionary;
-        let qmax = 18;
-        let delta = 1.3;
-        // The last sequence has frames missing: a run longer than any
-        // primitive (whole supports unseen) and every seventh frame.
-        let mask: Option<Vec<bool>> = (seed == base + 3).then(|| {
-            (0..spec.frames)
-                .map(|t| !(40..65).contains(&t) && t % 7 != 3)
-                .collect()
-        });
-        let inst = Instance {
-            channels: 2,
-            lengths: dict.lengths.clone(),
-            weights: dict.weights.clone(),
-            stride: qmax * 2,
-            frames: s.frames.clone(),
-            mask: mask.clone(),
-            delta,
-        };
-        let acts = inst.activations();
-        let n = acts.len();
-        let as_vector = |finals: &[stprim::csv::Activation]| {
-            let mut a = vec![0.0; n];
-            for f in finals {
-                let k = acts
-                    .iter()
-                    .position(|&(p, s)| p == f.primitive && s == f.onset)
-                    .unwrap();
-                a[k] = f.strength;
-            }
-            a
-        };
-        let exact = |window: usize| StreamOptions {
-            window: Some(window),
-            window_iterations: Some(500),
-            delta: Some(delta),
-            ..Default::default()
-        };
-        // Nothing final before the end: the batch optimum.
-        let batch = stprim_tests::oracle(&inst).objective;
-        let run =
-            stream_frames(dict, &s.frames, 2, mask.as_deref(), &exact(256), |_, _| {}).unwrap();
-        let whole = inst.dense_objective(&as_vector(&run.finals));
-        assert!(
-            (whole - batch).abs() <= 1e-5 * batch,
-            "seed {seed}: all live {whole} vs batch {batch}"
-        );
-        // Latency 2 max Q: onset s is final with the frames up to s + Λ.
-        let latency = 2 * qmax;
-        let run = stream_frames(
-            dict,
-            &s.frames,
-            2,
-            mask.as_deref(),
-            &StreamOptions {
-                latency: Some(latency),
-                ..exact(3 * qmax)
-            },
-            |_, _| {},
-        )
-        .unwrap();
-        let streamed = inst.dense_objective(&as_vector(&run.finals));
-        let receding = stprim_tests::receding_horizon(&inst, latency).objective;
-        println!("seed {seed}: streamed {streamed:.6e}, exact receding horizon {receding:.6e}, batch {batch:.6e}");
-        // With frames missing a window's optimum is not unique (an
-        // activation over missing frames only costs coverage), and which
-        // one a solver picks changes what is final later: the two agree to
-        // 1e-3 there (measured 2e-4 and 2e-5), to 1e-4 elsewhere.
-        let tolerance = if mask.is_some() { 1e-3 } else { 1e-4 };
-        assert!(
-            (streamed - receding).abs() <= tolerance * receding,
-            "seed {seed}: streamed {streamed} vs exact receding horizon {receding}"
-        );
+        assert_eq!(a, b, "seed {seed}");
     }
 }

@@ -61,13 +61,9 @@ fn streamed_ratio_of(
     options: &StreamOptions,
 ) -> f64 {
     let delta = dict.delta.unwrap();
-    let run = stream_frames(dict, raw, 59, None, options, |_, _| {}).unwrap();
+    let run = stream_frames(dict, raw, 59, None, options, |_| {}).unwrap();
     let l = v.len() / 2;
     assert!(run.counters.rejected == 0 && run.reports.len() == l);
-    assert_eq!(
-        run.counters.window_skipped, 0,
-        "{name}: window solver skipped"
-    );
     // Activations made final while the stream went on, not at its end.
     let early: usize = run.reports.iter().map(|r| r.finals).sum();
     let (streamed, violation) = evaluate_activations(dict, v, &run.finals, delta);
@@ -79,8 +75,9 @@ fn streamed_ratio_of(
     let ratio = streamed / batch;
     println!(
         "{name}: {l} frames, streamed {streamed:.4e} batch {batch:.4e} ratio {ratio:.4}; \
-         {early} activations final before the end; window solves {} optimal, {} unfinished",
-        run.counters.window_optimal, run.counters.window_unfinished
+         {early} activations final before the end; frames {} optimal, {} unfinished, {} full; largest free set {}, {} events",
+        run.counters.optimal, run.counters.unfinished, run.counters.full,
+        run.counters.solver.largest_free, run.events.len()
     );
     ratio
 }

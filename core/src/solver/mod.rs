@@ -23,7 +23,6 @@
 use crate::model::{masked_half_sq_error, Primitives};
 
 pub(crate) mod band;
-pub(crate) mod bordered;
 mod ipm;
 
 use crate::real::Real;

@@ -64,10 +64,11 @@ fn dictionary_crcs(dict: &Dictionary) -> Result<Vec<u32>> {
     Ok(vec![crc(bare.to_blob()?), crc(dict.to_blob()?)])
 }
 
+use super::round_onset;
+
 fn event_line(e: &DeviceEvent) -> String {
     // The same line as `stprim stream` prints, so the two can be compared.
-    json!({"event": {"primitive": e.primitive, "onset": e.onset, "strength": f64::from(e.strength)}})
-        .to_string()
+    super::event_json(usize::from(e.primitive), e.onset, e.strength, e.observed)
 }
 
 fn describe(info: &Info) -> String {
@@ -273,19 +274,20 @@ impl Printer<'_> {
                 primitive,
                 onset,
                 strength,
+                observed,
             } => {
                 self.events += 1;
                 if self.json {
                     say(
                         self.out,
-                        json!({"event": {"primitive": primitive, "onset": onset,
-                            "strength": f64::from(strength), "seq": seq}})
+                        json!({"event": {"primitive": primitive, "onset": round_onset(onset),
+                            "strength": f64::from(strength), "observed": f64::from(observed), "seq": seq}})
                         .to_string(),
                     )
                 } else {
                     say(
                         self.out,
-                        format!("event: primitive {primitive} at frame {onset}, strength {strength:.3} (final at frame {seq})"),
+                        format!("event: primitive {primitive} at frame {onset:.1}, strength {strength:.3}, {:.0} % observed (final at frame {seq})", 100.0 * observed),
                     )
                 }
             }

@@ -1,0 +1,815 @@
+//! The streaming encoder (SPEC §8): frames arrive one at a time, activations
+//! come out at a fixed latency, with fixed memory and bounded work per frame.
+//!
+//! - [`ring`](self) (private): the ring buffers of frames, residuals,
+//!   coverage and activations, by frame or onset modulo `N`.
+//! - `solver` (private): the working-set method that brings each frame to
+//!   its receding-horizon optimum.
+//! - [`occurrence`]: final activations grouped into occurrences, the
+//!   events a user acts on.
+//! - this module: the encoder's API ([`StreamEncoder`]), its configuration
+//!   and what it reports.
+//!
+//! # What a frame does
+//!
+//! For the current frame `t` and latency `Λ`, the *live* activations are
+//! `a_p(s)` for onsets `t − Λ ≤ s ≤ t`; older ones are final.
+//!
+//! 1. The activations with onset `t − Λ − 1` become final and are emitted
+//!    (the nonzero ones), and go to the occurrence grouper.
+//! 2. New activations `a_p(t) = 0` enter.
+//! 3. The frame's residual is formed and its data term enters the gradient
+//!    of every live activation covering it (`P·Q·D` multiply-adds: the
+//!    floor of any exact encoder) and the free set's Hessian.
+//! 4. Up to [`StreamConfig::iterations`] iterations of the working-set
+//!    method (see the `solver` module's documentation) bring the live
+//!    activations to the optimum of the frames seen so far, the final ones
+//!    fixed and the coverage of the frames to come kept feasible.
+//!
+//! Every step is an exact line minimum that stays feasible, so the
+//! objective of the frames seen so far never increases during a frame.
+//! [`StreamEncoder::flush`] ends a stream: no frame comes after the last,
+//! so the coverage of later frames no longer binds; the live activations go
+//! to that optimum and are emitted.
+//!
+//! # Memory and work
+//!
+//! Capacities are const generics: `D` channels, `P` primitives of up to `Q`
+//! frames, a window of `N` frames (a power of two, `N ≥ Λ + max Q_p`), a
+//! free set of `F` activations. The encoder holds `N·(2D + 4P + 3)` scalars
+//! of rings and `3F²` of working set; nothing allocates. A frame costs the
+//! `P·Q·D` of step 3 plus, per iteration, about `n³/6 + 4n²` for a free set
+//! of `n`, and pricing: a bound test for each of the `P·(Λ+1)` live
+//! activations, and `Q·D` for each whose bound does not clear it (at most
+//! `4 × iterations` of them a frame).
+//!
+//! # Bad input
+//!
+//! A frame of the wrong length, with a NaN or infinity, with values so
+//! large that their squares overflow `f32`, or with an index not after the
+//! previous one is rejected and counted, and leaves the state untouched. A
+//! gap in the indices marks the skipped frames missing (they leave the
+//! data term, as a mask does in the batch problem). Nothing here allocates
+//! or panics.
+
+pub mod occurrence;
+mod ring;
+mod solver;
+
+use crate::dictionary::{Dictionary, ProjectError};
+use crate::model::dot;
+use ring::{slot, Rings};
+use solver::{Horizon, Outcome, Solver, WorkingSet};
+
+pub use occurrence::{Event, OccurrenceConfig};
+pub use solver::{SolverCounters, OPTIMALITY};
+
+/// Run-time settings of a [`StreamEncoder`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct StreamConfig {
+    /// Latency `Λ` in frames: an activation is final once its onset is more
+    /// than `Λ` frames old. Needs `Λ + max Q_p ≤ N`.
+    pub latency: usize,
+    /// Working-set iterations per frame at most (the frame's optimum is
+    /// usually reached in one or two; what is left carries over).
+    pub iterations: usize,
+    /// Exact gradients of activations on a bound recomputed each frame, in
+    /// rotation over the live ones (the new frames' data terms keep them
+    /// exact in between; the moves of the free set do not).
+    pub pricing: usize,
+    /// Price with certified bounds: every activation on a bound whose
+    /// gradient could violate optimality gets its exact gradient, so that a
+    /// frame ends at its receding-horizon optimum (or is counted
+    /// unfinished). Costs a correlation of the window on most frames.
+    pub certify: bool,
+    /// Occurrences at least this strong are events.
+    pub threshold: f32,
+    /// Coverage bound δ.
+    pub delta: f32,
+    /// An occurrence is an event only if at least this fraction of its
+    /// support was observed.
+    pub min_observed: f32,
+}
+
+impl StreamConfig {
+    /// Defaults for a dictionary and a window of `window` frames: the
+    /// longest latency the window allows, `Λ = window − max Q_p`,
+    /// [`DEFAULT_ITERATIONS`], the live activations' exact gradients
+    /// renewed every [`DEFAULT_ROTATION`] frames, threshold 0.5, the
+    /// dictionary's δ, events observed at least half.
+    pub fn for_dictionary<const D: usize, const P: usize, const Q: usize, const M: usize>(
+        dict: &Dictionary<D, P, Q, M>,
+        window: usize,
+    ) -> Self {
+        let prims = dict.primitives();
+        let latency = window.saturating_sub(prims.max_length());
+        StreamConfig {
+            latency,
+            iterations: DEFAULT_ITERATIONS,
+            pricing: (prims.count() * (latency + 1)).div_ceil(DEFAULT_ROTATION),
+            certify: false,
+            threshold: 0.5,
+            delta: dict.delta(),
+            min_observed: 0.5,
+        }
+    }
+}
+
+/// Working-set iterations per frame by default.
+pub const DEFAULT_ITERATIONS: usize = 8;
+
+/// Frames over which the exact gradients of all live activations are
+/// renewed by default.
+pub const DEFAULT_ROTATION: usize = 8;
+
+/// Most iterations a stream's end gives the live activations.
+pub const FLUSH_ITERATIONS: usize = 4000;
+
+/// The free set's gradients are computed afresh every this many frames.
+pub const REFRESH_FRAMES: u64 = 32;
+
+/// Why the encoder refused a configuration or a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum StreamError {
+    /// `Λ + max Q_p` exceeds the window capacity `N`.
+    LatencyTooLong {
+        /// Largest latency the window allows.
+        max: usize,
+    },
+    /// δ, the threshold or the observed fraction is not a finite number
+    /// (or δ < 0), or no iterations.
+    BadConfig,
+    /// The window capacity `N` is not a power of two.
+    WindowNotPowerOfTwo,
+    /// The dictionary has no primitives.
+    EmptyDictionary,
+    /// A frame does not have one value per channel.
+    WrongLength {
+        /// Values expected.
+        expected: usize,
+        /// Values given.
+        actual: usize,
+    },
+    /// A frame value is NaN or infinite, or so large that the frame's
+    /// energy overflows.
+    NonFinite {
+        /// Channel of the first such value.
+        channel: usize,
+    },
+    /// A frame index not after the previous one.
+    OutOfOrder {
+        /// Index of the previous frame.
+        previous: i64,
+        /// Index given.
+        index: i64,
+    },
+    /// The dictionary passed is not the one the encoder was built for.
+    DictionaryMismatch,
+    /// A raw frame could not be projected.
+    Project(ProjectError),
+}
+
+/// A final activation: `ŷ_t += strength · w_{primitive, t − onset}`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct FinalActivation {
+    /// Primitive index.
+    pub primitive: usize,
+    /// Onset frame index `s`.
+    pub onset: i64,
+    /// Strength `a_p(s)` (nonzero).
+    pub strength: f32,
+}
+
+/// What the encoder emits: every nonzero final activation, and the events
+/// (occurrences) once final.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Output {
+    /// A nonzero activation became final.
+    Activation(FinalActivation),
+    /// An occurrence reached the threshold and is final.
+    Event(Event),
+}
+
+/// What one frame did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct FrameReport {
+    /// Index of the frame.
+    pub index: i64,
+    /// `‖ŷ_t − y_t‖` after this frame's iterations (novelty).
+    pub residual_norm: f32,
+    /// Working-set iterations taken.
+    pub iterations: usize,
+    /// Nonzero activations that became final.
+    pub finals: usize,
+    /// Events emitted.
+    pub events: usize,
+}
+
+/// Counters over the encoder's life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Counters {
+    /// Frames accepted.
+    pub frames: u64,
+    /// Frames rejected (wrong length, not finite, out of order).
+    pub rejected: u64,
+    /// Frames marked missing because their indices were skipped.
+    pub missing: u64,
+    /// Frames that reached their receding-horizon optimum.
+    pub optimal: u64,
+    /// Frames whose iterations ran out first (feasible, and no worse than
+    /// where they started; the next frame goes on from there).
+    pub unfinished: u64,
+    /// Frames that stopped because the free set (`F`) or the held frames
+    /// (also `F`) were at capacity.
+    pub full: u64,
+    /// Working-set iterations of all frames.
+    pub iterations: u64,
+    /// Occurrences under the threshold or observed too little: not events.
+    pub dropped_occurrences: u64,
+    /// What the working set did.
+    pub solver: SolverCounters,
+}
+
+/// The encoder: capacity `D` channels, `P` primitives of up to `Q`
+/// frames, a window of `N` frames, a free set of `F` activations.
+///
+/// # Examples
+/// ```
+/// use stprim_core::blob::write;
+/// use stprim_core::dictionary::Dictionary;
+/// use stprim_core::model::Primitives;
+/// use stprim_core::stream::{Output, StreamConfig, StreamEncoder};
+/// // One primitive of 3 frames over 1 channel; the stream contains it twice.
+/// let w = [1.0f32, 2.0, 1.0];
+/// let prims = Primitives::new(1, &[3], &w, 3).unwrap();
+/// let mut blob = [0u8; 64];
+/// let n = write(&prims, None, 1.0, 1.0, &mut blob).unwrap();
+/// let mut dict = Dictionary::<1, 1, 4, 0>::new();
+/// dict.load(&blob[..n]).unwrap();
+/// let mut enc = StreamEncoder::<1, 1, 4, 8>::new(&dict, StreamConfig::for_dictionary(&dict, 8)).unwrap();
+/// let mut events = Vec::new();
+/// let mut keep = |o: Output| if let Output::Event(e) = o { events.push(e.onset.round()) };
+/// for (t, y) in [0.0f32, 1.0, 2.0, 1.0, 0.0, 1.0, 2.0, 1.0, 0.0].iter().enumerate() {
+///     enc.push(&dict, t as i64, &[*y], &mut keep).unwrap();
+/// }
+/// enc.flush(&dict, &mut keep);
+/// assert_eq!(events, [1.0, 5.0]);
+/// ```
+#[derive(Debug, Clone)]
+pub struct StreamEncoder<
+    const D: usize,
+    const P: usize,
+    const Q: usize,
+    const N: usize,
+    const F: usize = 32,
+> {
+    config: StreamConfig,
+    crc: u32,
+    // Bound to a dictionary by `rebuild`.
+    bound: bool,
+    norms: [f32; P],
+    energies: [[f32; Q]; P],
+    rings: Rings<D, P, N>,
+    set: WorkingSet<F>,
+    scratch: [f32; N],
+    grouper: occurrence::Grouper<P>,
+    // Where the rotation of exact gradients goes on.
+    cursor: usize,
+    started: bool,
+    first: i64,
+    now: i64,
+    counters: Counters,
+}
+
+impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: usize>
+    StreamEncoder<D, P, Q, N, F>
+{
+    /// A fresh encoder for `dict`; fails if the configuration does not fit
+    /// the window.
+    pub fn new<const M: usize>(
+        dict: &Dictionary<D, P, Q, M>,
+        config: StreamConfig,
+    ) -> Result<Self, StreamError> {
+        let mut enc = Self::idle();
+        enc.rebuild(dict, config)?;
+        Ok(enc)
+    }
+
+    /// An encoder bound to no dictionary: every field zero, so that a
+    /// `static` holding one lives in `.bss`; [`rebuild`](Self::rebuild)
+    /// binds it in place. Until then every frame is refused with
+    /// [`StreamError::DictionaryMismatch`].
+    pub const fn idle() -> Self {
+        StreamEncoder {
+            config: StreamConfig {
+                latency: 0,
+                iterations: 0,
+                pricing: 0,
+                certify: false,
+                threshold: 0.0,
+                delta: 0.0,
+                min_observed: 0.0,
+            },
+            crc: 0,
+            bound: false,
+            norms: [0.0; P],
+            energies: [[0.0; Q]; P],
+            rings: Rings::new(),
+            set: WorkingSet::new(),
+            scratch: [0.0; N],
+            grouper: occurrence::Grouper::new(),
+            cursor: 0,
+            started: false,
+            first: 0,
+            now: 0,
+            counters: Counters {
+                frames: 0,
+                rejected: 0,
+                missing: 0,
+                optimal: 0,
+                unfinished: 0,
+                full: 0,
+                iterations: 0,
+                dropped_occurrences: 0,
+                solver: SolverCounters {
+                    entered: 0,
+                    bounded: 0,
+                    held: 0,
+                    released: 0,
+                    exact_gradients: 0,
+                    steps: 0,
+                    bounced: 0,
+                    largest_free: 0,
+                },
+            },
+        }
+    }
+
+    /// Binds the encoder to `dict` with `config`, in place (a device has no
+    /// room for a second encoder on its stack): the stream state and the
+    /// counters start afresh. On error the encoder is left unbound.
+    pub fn rebuild<const M: usize>(
+        &mut self,
+        dict: &Dictionary<D, P, Q, M>,
+        config: StreamConfig,
+    ) -> Result<(), StreamError> {
+        self.bound = false;
+        self.started = false;
+        self.counters = Counters::default();
+        let prims = dict.primitives();
+        if dict.is_empty() {
+            return Err(StreamError::EmptyDictionary);
+        }
+        let qmax = prims.max_length();
+        if config.latency + qmax > N {
+            return Err(StreamError::LatencyTooLong {
+                max: N.saturating_sub(qmax),
+            });
+        }
+        if !(config.delta.is_finite()
+            && config.delta >= 0.0
+            && config.threshold.is_finite()
+            && config.min_observed.is_finite()
+            && config.iterations > 0)
+        {
+            return Err(StreamError::BadConfig);
+        }
+        if !N.is_power_of_two() {
+            return Err(StreamError::WindowNotPowerOfTwo);
+        }
+        self.config = config;
+        self.crc = dict.crc();
+        self.norms = [0.0; P];
+        self.energies = [[0.0; Q]; P];
+        for p in 0..prims.count() {
+            let mut sum = 0.0;
+            for q in 0..prims.length(p) {
+                let w = prims.column(p, q);
+                sum += dot(w, w);
+                self.energies[p][q] = sum;
+            }
+            self.norms[p] = libm::sqrtf(sum);
+        }
+        self.bound = true;
+        Ok(())
+    }
+
+    /// Drops the stream (live activations are discarded, not emitted) and
+    /// the counters; the dictionary binding and configuration stay.
+    pub fn reset(&mut self) {
+        self.started = false;
+        self.counters = Counters::default();
+    }
+
+    /// Changes the event threshold (it applies to occurrences that become
+    /// final from now on).
+    pub fn set_threshold(&mut self, threshold: f32) -> Result<(), StreamError> {
+        if !threshold.is_finite() {
+            return Err(StreamError::BadConfig);
+        }
+        self.config.threshold = threshold;
+        Ok(())
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &StreamConfig {
+        &self.config
+    }
+
+    /// Counters of accepted, rejected and missing frames, and of how the
+    /// frames' solves ended.
+    pub fn counters(&self) -> Counters {
+        self.counters
+    }
+
+    /// Index of the last frame accepted, if any.
+    pub fn last_index(&self) -> Option<i64> {
+        self.started.then_some(self.now)
+    }
+
+    /// Encodes a raw frame (`M` values) through the dictionary's stored
+    /// projection, then as [`push`](Self::push).
+    pub fn push_raw<const M: usize>(
+        &mut self,
+        dict: &Dictionary<D, P, Q, M>,
+        index: i64,
+        raw: &[f32],
+        emit: impl FnMut(Output),
+    ) -> Result<FrameReport, StreamError> {
+        let mut frame = [0.0f32; D];
+        if let Err(e) = dict.project(raw, &mut frame) {
+            self.counters.rejected += 1;
+            return Err(StreamError::Project(e));
+        }
+        self.push(dict, index, &frame[..dict.channels()], emit)
+    }
+
+    /// Checks a frame; counts it rejected if it is not acceptable.
+    fn validate<const M: usize>(
+        &mut self,
+        dict: &Dictionary<D, P, Q, M>,
+        index: i64,
+        frame: &[f32],
+    ) -> Result<(), StreamError> {
+        let d = dict.channels();
+        let error = if !self.bound || dict.crc() != self.crc {
+            Some(StreamError::DictionaryMismatch)
+        } else if frame.len() != d {
+            Some(StreamError::WrongLength {
+                expected: d,
+                actual: frame.len(),
+            })
+        } else if let Some(channel) = frame.iter().position(|v| !v.is_finite()) {
+            Some(StreamError::NonFinite { channel })
+        } else if let Some(channel) = frame.iter().position(|v| v.abs() > MAX_VALUE) {
+            // Squares of larger values overflow the residual's energy, and
+            // with it every gradient.
+            Some(StreamError::NonFinite { channel })
+        } else if self.started && index <= self.now {
+            Some(StreamError::OutOfOrder {
+                previous: self.now,
+                index,
+            })
+        } else {
+            None
+        };
+        match error {
+            Some(e) => {
+                self.counters.rejected += 1;
+                Err(e)
+            }
+            None => Ok(()),
+        }
+    }
+
+    /// Encodes frame `index` (`D` values); `emit` receives the activations
+    /// that became final and the events.
+    pub fn push<const M: usize>(
+        &mut self,
+        dict: &Dictionary<D, P, Q, M>,
+        index: i64,
+        frame: &[f32],
+        mut emit: impl FnMut(Output),
+    ) -> Result<FrameReport, StreamError> {
+        self.validate(dict, index, frame)?;
+        let prims = dict.primitives();
+        let mut report = FrameReport {
+            index,
+            residual_norm: 0.0,
+            iterations: 0,
+            finals: 0,
+            events: 0,
+        };
+        if !self.started {
+            self.start(index);
+        } else {
+            let gap = index - self.now - 1;
+            // After N + Q missing frames nothing live remains: skip ahead.
+            let span = (N + Q) as i64;
+            for _ in 0..gap.min(span) {
+                let t = self.now + 1;
+                self.advance(&prims, t, None, &mut emit, &mut report);
+            }
+            self.counters.missing += gap.max(0) as u64;
+            if gap > span {
+                self.flush_occurrences(&prims, &mut emit, &mut report);
+                self.start(index);
+            }
+        }
+        self.advance(&prims, index, Some(frame), &mut emit, &mut report);
+        let refresh = (self.counters.frames + 1) % REFRESH_FRAMES == 0;
+        let iterations = self.config.iterations;
+        let (pricing, certify, mut cursor) = (self.config.pricing, self.config.certify, self.cursor);
+        let (outcome, iterations) = {
+            let mut solver = self.solver(&prims, false);
+            if refresh {
+                solver.refresh();
+            }
+            solver.rotate(pricing, &mut cursor);
+            solver.run(iterations, 4 * iterations, certify)
+        };
+        self.cursor = cursor;
+        self.count(outcome, iterations);
+        report.iterations = iterations;
+        report.residual_norm = self.residual_norm(&prims, index);
+        self.counters.frames += 1;
+        Ok(report)
+    }
+
+    fn count(&mut self, outcome: Outcome, iterations: usize) {
+        self.counters.iterations += iterations as u64;
+        match outcome {
+            Outcome::Optimal => self.counters.optimal += 1,
+            Outcome::Budget => self.counters.unfinished += 1,
+            Outcome::Full => self.counters.full += 1,
+        }
+    }
+
+    fn solver<'s>(
+        &'s mut self,
+        prims: &'s crate::model::Primitives<'s, f32>,
+        ended: bool,
+    ) -> Solver<'s, D, P, Q, N, F> {
+        Solver {
+            rings: &mut self.rings,
+            set: &mut self.set,
+            prims,
+            horizon: Horizon {
+                first: self.first,
+                now: self.now,
+                latency: self.config.latency as i64,
+                ended,
+                delta: self.config.delta,
+            },
+            norms: &self.norms,
+            energies: &self.energies,
+            scratch: &mut self.scratch,
+            last_alpha: 0.0,
+            counters: &mut self.counters.solver,
+        }
+    }
+
+    /// `‖ŷ_t − y_t‖` with the activations as they are now.
+    fn residual_norm(&self, prims: &crate::model::Primitives<'_, f32>, t: i64) -> f32 {
+        let d = prims.channels();
+        let k = slot::<N>(t);
+        let mut r = [0.0f32; D];
+        for (rc, &y) in r[..d].iter_mut().zip(&self.rings.frames[k][..d]) {
+            *rc = -y;
+        }
+        for p in 0..prims.count() {
+            for q in 0..prims.length(p) {
+                let a = self.rings.activation(p, t - q as i64);
+                if a != 0.0 {
+                    for (rc, &w) in r[..d].iter_mut().zip(prims.column(p, q)) {
+                        *rc += a * w;
+                    }
+                }
+            }
+        }
+        libm::sqrtf(dot(&r[..d], &r[..d]))
+    }
+
+    /// Emits every live activation as final (after bringing them to the
+    /// optimum of the frames that exist: no frame comes after the last)
+    /// and every pending occurrence, and ends the stream (the counters are
+    /// kept).
+    pub fn flush<const M: usize>(
+        &mut self,
+        dict: &Dictionary<D, P, Q, M>,
+        mut emit: impl FnMut(Output),
+    ) {
+        if !self.started || !self.bound || dict.crc() != self.crc {
+            return;
+        }
+        let prims = dict.primitives();
+        let (outcome, iterations) = self
+            .solver(&prims, true)
+            .run(FLUSH_ITERATIONS, usize::MAX, true);
+        self.count(outcome, iterations);
+        let mut report = FrameReport {
+            index: self.now,
+            residual_norm: 0.0,
+            iterations: 0,
+            finals: 0,
+            events: 0,
+        };
+        let oldest = self.now - self.config.latency as i64;
+        for s in oldest..=self.now {
+            self.finalize(&prims, s, &mut emit, &mut report);
+        }
+        self.flush_occurrences(&prims, &mut emit, &mut report);
+        self.started = false;
+    }
+
+    fn start(&mut self, index: i64) {
+        self.started = true;
+        self.first = index;
+        self.now = index - 1;
+        self.rings.clear();
+        self.set.clear();
+        self.grouper.clear();
+    }
+
+    /// Emits the nonzero activations of onset `s` (now final) and passes
+    /// them to the occurrence grouper.
+    fn finalize(
+        &mut self,
+        prims: &crate::model::Primitives<'_, f32>,
+        s: i64,
+        emit: &mut impl FnMut(Output),
+        report: &mut FrameReport,
+    ) {
+        for p in 0..prims.count() {
+            if s <= self.first - prims.length(p) as i64 || s > self.now {
+                continue;
+            }
+            if self.rings.member[p][slot::<N>(s)] != 0 {
+                self.solver(prims, false).remove(p, s);
+            }
+            let a = self.rings.activation(p, s);
+            let observed = self.observed_fraction(prims, p, s);
+            if a != 0.0 {
+                report.finals += 1;
+                emit(Output::Activation(FinalActivation {
+                    primitive: p,
+                    onset: s,
+                    strength: a,
+                }));
+            }
+            let config = self.occurrence_config(prims, p);
+            let mut dropped = 0u64;
+            let mut events = 0usize;
+            self.grouper.push(&config, s, a, observed, |o| match o {
+                Some(e) => {
+                    events += 1;
+                    emit(Output::Event(e));
+                }
+                None => dropped += 1,
+            });
+            report.events += events;
+            self.counters.dropped_occurrences += dropped;
+        }
+    }
+
+    fn occurrence_config(
+        &self,
+        prims: &crate::model::Primitives<'_, f32>,
+        p: usize,
+    ) -> OccurrenceConfig {
+        OccurrenceConfig {
+            primitive: p,
+            length: prims.length(p),
+            threshold: self.config.threshold,
+            min_observed: self.config.min_observed,
+        }
+    }
+
+    /// Emits the occurrences still open (the stream ended or skipped).
+    fn flush_occurrences(
+        &mut self,
+        prims: &crate::model::Primitives<'_, f32>,
+        emit: &mut impl FnMut(Output),
+        report: &mut FrameReport,
+    ) {
+        for p in 0..prims.count() {
+            let config = self.occurrence_config(prims, p);
+            let mut dropped = 0u64;
+            self.grouper.close(&config, |o| match o {
+                Some(e) => {
+                    report.events += 1;
+                    emit(Output::Event(e));
+                }
+                None => dropped += 1,
+            });
+            self.counters.dropped_occurrences += dropped;
+        }
+    }
+
+    /// The share of `a_p(s)`'s support in observed frames of the stream.
+    fn observed_fraction(&self, prims: &crate::model::Primitives<'_, f32>, p: usize, s: i64) -> f32 {
+        let q = prims.length(p) as i64;
+        let mut seen = 0usize;
+        for t in s.max(self.first)..=(s + q - 1).min(self.now) {
+            if self.rings.observed[slot::<N>(t)] {
+                seen += 1;
+            }
+        }
+        seen as f32 / q as f32
+    }
+
+    /// Moves the window to frame `t` (observed if `frame` is given).
+    fn advance(
+        &mut self,
+        prims: &crate::model::Primitives<'_, f32>,
+        t: i64,
+        frame: Option<&[f32]>,
+        emit: &mut impl FnMut(Output),
+        report: &mut FrameReport,
+    ) {
+        self.now = t;
+        let latency = self.config.latency as i64;
+        let qmax = prims.max_length() as i64;
+        self.finalize(prims, t - latency - 1, emit, report);
+        // A new frame enters the coverage horizon; only the new onsets
+        // cover it.
+        let k = slot::<N>(t + qmax - 1);
+        self.rings.coverage[k] = 0.0;
+        self.rings.held[k] = false;
+        let k = slot::<N>(t);
+        for p in 0..prims.count() {
+            self.rings.activations[p][k] = 0.0;
+            self.rings.gradients[p][k] = 0.0;
+            self.rings.drift[p][k] = 0.0;
+            self.rings.member[p][k] = 0;
+        }
+        let mut solver = self.solver(prims, false);
+        solver.prune_held();
+        solver.ingest(t, frame);
+    }
+
+    /// The largest deviation of a stored gradient from the exact one (the
+    /// gradient of the objective of the frames seen so far, recomputed
+    /// from the frames), less the drift bound the encoder allows it:
+    /// positive only if the encoder's bookkeeping is wrong. For tests.
+    pub fn gradient_bound_excess<const M: usize>(&self, dict: &Dictionary<D, P, Q, M>) -> f32 {
+        if !self.started {
+            return 0.0;
+        }
+        let prims = dict.primitives();
+        let d = prims.channels();
+        let oldest = self.now - self.config.latency as i64;
+        let mut worst = f32::MIN;
+        for p in 0..prims.count() {
+            let q = prims.length(p) as i64;
+            for s in oldest.max(self.first - q + 1)..=self.now {
+                let mut g = 0.0f32;
+                for t in s.max(self.first)..=(s + q - 1).min(self.now) {
+                    if !self.rings.observed[slot::<N>(t)] {
+                        continue;
+                    }
+                    let r = self.residual_now(&prims, t);
+                    g += dot(prims.column(p, (t - s) as usize), &r[..d]);
+                }
+                let k = slot::<N>(s);
+                let allowed = if self.rings.member[p][k] != 0 {
+                    0.0
+                } else {
+                    self.norms[p] * self.rings.drift[p][k]
+                };
+                let excess = (self.rings.gradients[p][k] - g).abs() - allowed;
+                worst = worst.max(excess);
+            }
+        }
+        worst
+    }
+
+    fn residual_now(&self, prims: &crate::model::Primitives<'_, f32>, t: i64) -> [f32; D] {
+        let d = prims.channels();
+        let mut r = [0.0f32; D];
+        for (rc, &y) in r[..d].iter_mut().zip(&self.rings.frames[slot::<N>(t)][..d]) {
+            *rc = -y;
+        }
+        for p in 0..prims.count() {
+            for q in 0..prims.length(p) {
+                let a = self.rings.activation(p, t - q as i64);
+                if a != 0.0 {
+                    for (rc, &w) in r[..d].iter_mut().zip(prims.column(p, q)) {
+                        *rc += a * w;
+                    }
+                }
+            }
+        }
+        r
+    }
+}
+
+/// Frame values beyond this are refused: the squared norm of a frame of
+/// `D ≤ 2¹⁶` such values, and of its residual, stays finite in `f32`.
+pub const MAX_VALUE: f32 = 1e15;

@@ -216,7 +216,8 @@ fn refusal(e: StreamError) -> (u8, u32) {
         | StreamError::Project(ProjectError::NoPreprocessing) => (code::NO_DICTIONARY, 0),
         StreamError::LatencyTooLong { .. }
         | StreamError::BadConfig
-        | StreamError::WindowNotPowerOfTwo => (code::BAD_CONFIG, 0),
+        | StreamError::WindowNotPowerOfTwo
+        | StreamError::WorkingSetTooLarge { .. } => (code::BAD_CONFIG, 0),
     }
 }
 
@@ -234,6 +235,9 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
     fn bind(&mut self) -> Result<(), StreamError> {
         let mut config = StreamConfig::for_dictionary(&self.dict, N);
         config.threshold = self.threshold;
+        let (free, held) = self.encoder.capacity();
+        config.free_limit = config.free_limit.min(free);
+        config.held_limit = config.held_limit.min(held);
         self.last = None;
         self.encoder.rebuild(&self.dict, config)
     }
@@ -475,7 +479,8 @@ fn send_event(seq: u32, e: Event, send: &mut impl FnMut(&[u8])) {
         &Message::Event {
             seq,
             primitive: saturating_u16(e.primitive),
-            onset: e.onset,
+            first: e.first,
+            centre: e.centre,
             strength: e.strength,
             observed: e.observed,
         },
@@ -625,7 +630,8 @@ mod tests {
                         expect.push(Message::Event {
                             seq: t as u32,
                             primitive: e.primitive as u16,
-                            onset: e.onset,
+                            first: e.first,
+                            centre: e.centre,
                             strength: e.strength,
                             observed: e.observed,
                         });
@@ -655,7 +661,8 @@ mod tests {
                 expect.push(Message::Event {
                     seq: 199,
                     primitive: e.primitive as u16,
-                    onset: e.onset,
+                    first: e.first,
+                    centre: e.centre,
                     strength: e.strength,
                     observed: e.observed,
                 })

@@ -43,7 +43,7 @@
 //! | kind | message | body |
 //! |---|---|---|
 //! | `0x81` | [`Message::Info`] | see [`Info`]: 2 + 9·2 + 3·4 bytes |
-//! | `0x82` | [`Message::Event`] | `seq: u32` (the frame that made it final), `primitive: u16`, `onset: f64` (strength-weighted mean), `strength: f32`, `observed: f32` |
+//! | `0x82` | [`Message::Event`] | `seq: u32` (the frame that made it final), `primitive: u16`, `first: i64` (first onset), `centre: f32` (strength-weighted mean onset after it), `strength: f32`, `observed: f32` |
 //! | `0x83` | [`Message::Status`] | `seq: u32`, `residual_norm: f32`, `finals: u16`, `events: u16`, then `u32` counters: frames, rejected, missing, corrupt, dropped |
 //! | `0x84` | [`Message::Ack`] | `request: u8` (the kind answered, 0 for a corrupt packet), `code: u8` ([`code`]), `detail: u32` |
 //!
@@ -277,8 +277,10 @@ pub enum Message<'a> {
         seq: u32,
         /// Primitive.
         primitive: u16,
-        /// Strength-weighted mean onset frame.
-        onset: f64,
+        /// First onset of the occurrence.
+        first: i64,
+        /// Its strength-weighted mean onset, after `first`.
+        centre: f32,
         /// Total strength.
         strength: f32,
         /// Strength-weighted share of its support in observed frames.
@@ -382,8 +384,8 @@ impl<'b> Reader<'b> {
     fn f32(&mut self) -> Result<f32, WireError> {
         Ok(f32::from_le_bytes(self.word()?))
     }
-    fn f64(&mut self) -> Result<f64, WireError> {
-        Ok(f64::from_le_bytes(self.word()?))
+    fn i64(&mut self) -> Result<i64, WireError> {
+        Ok(i64::from_le_bytes(self.word()?))
     }
     fn rest(&mut self) -> &'b [u8] {
         let r = self.body.get(self.at..).unwrap_or(&[]);
@@ -436,13 +438,15 @@ impl<'a> Message<'a> {
             Message::Event {
                 seq,
                 primitive,
-                onset,
+                first,
+                centre,
                 strength,
                 observed,
             } => Message::Event {
                 seq,
                 primitive,
-                onset,
+                first,
+                centre,
                 strength,
                 observed,
             },
@@ -524,13 +528,15 @@ impl<'a> Message<'a> {
             Message::Event {
                 seq,
                 primitive,
-                onset,
+                first,
+                centre,
                 strength,
                 observed,
             } => {
                 w.bytes(&seq.to_le_bytes())?;
                 w.bytes(&primitive.to_le_bytes())?;
-                w.bytes(&onset.to_le_bytes())?;
+                w.bytes(&first.to_le_bytes())?;
+                w.bytes(&centre.to_le_bytes())?;
                 w.bytes(&strength.to_le_bytes())?;
                 w.bytes(&observed.to_le_bytes())?;
             }
@@ -650,7 +656,8 @@ impl<'a> Message<'a> {
             kind::EVENT => Message::Event {
                 seq: r.u32()?,
                 primitive: r.u16()?,
-                onset: r.f64()?,
+                first: r.i64()?,
+                centre: r.f32()?,
                 strength: r.f32()?,
                 observed: r.f32()?,
             },
@@ -838,7 +845,8 @@ mod tests {
             Message::Event {
                 seq: 7,
                 primitive: 2,
-                onset: -40.25,
+                first: -40,
+                centre: 0.25,
                 strength: 0.75,
                 observed: 0.5,
             },

@@ -82,6 +82,11 @@ enum Command {
         /// rotation [default: the live ones every 8 frames].
         #[arg(long)]
         pricing: Option<usize>,
+        /// Most activations the solver moves at once (the free set; a
+        /// device's is fixed at build time) [default: window / 4, at least
+        /// 32: the reference device's at its 128-frame window].
+        #[arg(long)]
+        free_limit: Option<usize>,
         /// Certify every frame's receding-horizon optimum (exact pricing on
         /// every frame; slower).
         #[arg(long)]
@@ -307,6 +312,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
             latency,
             iterations,
             pricing,
+            free_limit,
             certify,
             threshold,
             min_observed,
@@ -320,6 +326,7 @@ fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Resul
                 latency,
                 iterations,
                 pricing,
+                free_limit,
                 certify,
                 threshold,
                 min_observed,
@@ -981,18 +988,11 @@ fn cmd_stream(
     }
     let frames = read_input(input, &accepted)?;
     let mut lines = Vec::new();
-    let run = stream_frames(
-        &dict,
-        &frames.values,
-        frames.channels,
-        None,
-        options,
-        |o| {
-            if let stprim_core::stream::Output::Event(e) = o {
-                lines.push(event_line(e));
-            }
-        },
-    )?;
+    let run = stream_frames(&dict, &frames.values, frames.channels, None, options, |o| {
+        if let stprim_core::stream::Output::Event(e) = o {
+            lines.push(event_line(e));
+        }
+    })?;
     for l in &lines {
         say(out, l.clone())?;
     }
@@ -1029,8 +1029,8 @@ fn cmd_stream(
                     "released": run.counters.solver.released,
                     "exact_gradients": run.counters.solver.exact_gradients,
                     "steps": run.counters.solver.steps,
-                    "bounced": run.counters.solver.bounced,
                     "largest_free": run.counters.solver.largest_free,
+                    "most_held": run.counters.solver.most_held,
                 },
             },
             "window": run.window,
@@ -1087,7 +1087,7 @@ fn window_solves(c: &stprim_core::stream::Counters) -> String {
 
 /// An event as a JSON line.
 pub(crate) fn event_line(e: &stprim_core::stream::Event) -> String {
-    event_json(e.primitive, e.onset, e.strength, e.observed)
+    event_json(e.primitive, e.onset(), e.strength, e.observed)
 }
 
 /// The JSON line of an event, the same for `stream`, `replay` and `listen`

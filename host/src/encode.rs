@@ -169,7 +169,9 @@ pub fn events(
             min_observed,
         };
         let items = mine.iter().map(|a| {
-            let seen = (a.onset..a.onset + q as isize).filter(|&t| observed(t)).count();
+            let seen = (a.onset..a.onset + q as isize)
+                .filter(|&t| observed(t))
+                .count();
             (a.onset as i64, a.strength as f32, seen as f32 / q as f32)
         });
         group(&config, items, |e, is_event| {
@@ -192,17 +194,19 @@ pub fn match_events(
     let mut used = vec![false; truth.len()];
     let (mut matched, mut extra) = (0, 0);
     for f in found {
-        let tolerance = lengths.get(f.primitive).map_or(1.0, |&q| (q as f64 / 10.0).max(1.0));
+        let tolerance = lengths
+            .get(f.primitive)
+            .map_or(1.0, |&q| (q as f64 / 10.0).max(1.0));
         let hit = (0..truth.len())
             .filter(|&i| {
                 !used[i]
                     && truth[i].primitive == f.primitive
-                    && (truth[i].onset - f.onset).abs() <= tolerance
+                    && (truth[i].onset() - f.onset()).abs() <= tolerance
             })
             .min_by(|&i, &j| {
-                (truth[i].onset - f.onset)
+                (truth[i].onset() - f.onset())
                     .abs()
-                    .total_cmp(&(truth[j].onset - f.onset).abs())
+                    .total_cmp(&(truth[j].onset() - f.onset()).abs())
             });
         match hit {
             Some(i) => {

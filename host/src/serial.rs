@@ -358,7 +358,8 @@ impl<P: Read + Write> Link<P> {
                 if let Message::Event {
                     seq,
                     primitive,
-                    onset,
+                    first,
+                    centre,
                     strength,
                     observed,
                 } = m
@@ -366,7 +367,7 @@ impl<P: Read + Write> Link<P> {
                     on_event(DeviceEvent {
                         seq,
                         primitive,
-                        onset,
+                        onset: first as f64 + f64::from(centre),
                         strength,
                         observed,
                     });

@@ -26,6 +26,8 @@ pub const MAX_WINDOW: usize = 1024;
 /// smooth primitives on real motion hold hundreds of nonzero live
 /// activations at long windows.
 pub const MAX_FREE: usize = 256;
+/// Held-frame capacity `H` of the host's encoder.
+pub const MAX_HELD: usize = 256;
 
 /// The longest default window.
 pub const DEFAULT_MAX_WINDOW: usize = MAX_WINDOW;
@@ -37,7 +39,8 @@ pub const DEFAULT_WINDOW_PRIMITIVES: usize = 8;
 /// The fixed-capacity dictionary the host streams with.
 pub type HostDictionary = Fixed<MAX_CHANNELS, MAX_PRIMITIVES, MAX_LENGTH, MAX_RAW>;
 /// The host's streaming encoder.
-pub type HostEncoder = StreamEncoder<MAX_CHANNELS, MAX_PRIMITIVES, MAX_LENGTH, MAX_WINDOW, MAX_FREE>;
+pub type HostEncoder =
+    StreamEncoder<MAX_CHANNELS, MAX_PRIMITIVES, MAX_LENGTH, MAX_WINDOW, MAX_FREE, MAX_HELD>;
 
 /// Streaming settings; `None` takes the default.
 #[derive(Debug, Clone, Default)]
@@ -51,6 +54,8 @@ pub struct StreamOptions {
     pub iterations: Option<usize>,
     /// Exact gradients renewed per frame in rotation.
     pub pricing: Option<usize>,
+    /// Most free activations [default: window / 4, at least 32].
+    pub free_limit: Option<usize>,
     /// Certify every frame's optimum (see [`StreamConfig::certify`]).
     pub certify: bool,
     /// Event threshold (on an occurrence's total strength).
@@ -131,6 +136,17 @@ pub fn config_for(
         }
         config.iterations = n;
     }
+    if let Some(n) = options.free_limit {
+        if n == 0 || n > MAX_FREE {
+            return Err(Error::new(format!(
+                "--free-limit {n}: between 1 and {MAX_FREE}"
+            )));
+        }
+        config.free_limit = n;
+        config.held_limit = (n / 2).max(1);
+    }
+    config.free_limit = config.free_limit.min(MAX_FREE);
+    config.held_limit = config.held_limit.min(MAX_HELD);
     if let Some(n) = options.pricing {
         config.pricing = n;
     }

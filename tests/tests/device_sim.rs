@@ -129,15 +129,22 @@ fn host_events(dict: &Dictionary, frames: &stprim::csv::Frames) -> Vec<EventBits
         threshold: Some(THRESHOLD),
         ..StreamOptions::default()
     };
-    let run = stream_frames(dict, &frames.values, frames.channels, None, &options, |_| {})
-        .unwrap();
+    let run = stream_frames(
+        dict,
+        &frames.values,
+        frames.channels,
+        None,
+        &options,
+        |_| {},
+    )
+    .unwrap();
     assert_eq!(run.counters.full, 0, "the device's capacities would differ");
     run.events
         .iter()
         .map(|e| {
             (
                 e.primitive as u16,
-                e.onset.to_bits(),
+                e.onset().to_bits(),
                 e.strength.to_bits(),
                 e.observed.to_bits(),
             )

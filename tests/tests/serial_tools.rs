@@ -249,7 +249,8 @@ fn run_scripted_device(path: &str, events: u16) -> std::thread::JoinHandle<()> {
             put(Message::Event {
                 seq: 100 + u32::from(k),
                 primitive: k % 3,
-                onset: 36.0 + f64::from(k),
+                first: 36 + i64::from(k),
+                centre: 0.5,
                 strength: 0.75,
                 observed: 1.0,
             });

@@ -4,9 +4,7 @@
 //! solver against each frame's window solved by Clarabel). CMU walking is
 //! in `stream_cmu.rs`.
 
-use stprim::stream::{
-    evaluate_activations, fixed_dictionary, stream_frames, StreamOptions,
-};
+use stprim::stream::{evaluate_activations, fixed_dictionary, stream_frames, StreamOptions};
 use stprim::synth::{generate, SynthSpec};
 use stprim_core::stream::{Output, StreamConfig, StreamError};
 
@@ -65,7 +63,11 @@ fn clean_separated_occurrences_become_events_at_their_onsets() {
     };
     let s = generate(&spec);
     let run = run_default(&s, 2);
-    let events: Vec<isize> = run.events.iter().map(|e| e.onset.round() as isize).collect();
+    let events: Vec<isize> = run
+        .events
+        .iter()
+        .map(|e| e.onset().round() as isize)
+        .collect();
     for t in &s.truth {
         assert!(
             events.iter().any(|&e| (e - t.onset).abs() <= 2),
@@ -214,32 +216,115 @@ fn configuration_and_dictionary_errors() {
     assert_eq!(enc.counters().rejected, 1);
 }
 
-/// The stored gradients are exact for the free set, and within the drift
-/// bound the encoder keeps for every other live activation: recomputed from
-/// the frames after every frame, with gaps and bad frames on the way.
+/// The free set's stored gradients are the exact gradients of the frames
+/// seen so far, recomputed here from the frames and every activation (the
+/// final ones as emitted, the live ones as the encoder holds them) after
+/// every frame, with gaps on the way.
 #[test]
-fn gradients_stay_within_their_bounds() {
-    for (seed, certify) in [(12, false), (13, true)] {
-        let s = generate(&spec(seed));
-        let fixed = fixed_dictionary(&s.dictionary).unwrap();
-        let mut config = StreamConfig::for_dictionary(&*fixed, 128);
-        config.certify = certify;
-        let mut enc = stprim::stream::new_encoder(&fixed, config).unwrap();
-        let scale = s.dictionary.weights.iter().map(|w| w * w).sum::<f64>().sqrt() as f32;
-        let mut worst = f32::MIN;
-        for (t, row) in s.frames.chunks_exact(3).enumerate() {
-            let y: Vec<f32> = row.iter().map(|&v| v as f32).collect();
-            if t % 50 == 25 || (200..230).contains(&t) {
-                continue;
-            }
-            enc.push(&fixed, t as i64, &y, |_| {}).unwrap();
-            let e = enc.gradient_bound_excess(&fixed);
-            worst = worst.max(e);
-            assert!(e <= 1e-4 * scale, "seed {seed} frame {t}: off by {e} beyond its bound");
+fn free_gradients_are_exact() {
+    check_bookkeeping(&spec(12));
+    check_bookkeeping(&SynthSpec {
+        channels: 2,
+        lengths: vec![30],
+        frames: 800,
+        noise: 0.05,
+        seed: 102,
+        ..Default::default()
+    });
+}
+
+fn check_bookkeeping(spec: &SynthSpec) {
+    let s = generate(spec);
+    let d = spec.channels;
+    let dict = &s.dictionary;
+    let fixed = fixed_dictionary(dict).unwrap();
+    let config = StreamConfig::for_dictionary(&*fixed, 128);
+    let latency = config.latency as i64;
+    let mut enc = stprim::stream::new_encoder(&fixed, config).unwrap();
+    let scale = dict.weights.iter().map(|w| w * w).sum::<f64>().sqrt();
+    let mut finals: Vec<(usize, i64, f64)> = Vec::new();
+    let mut observed = vec![false; spec.frames];
+    let (mut worst, mut checked) = (0.0f64, 0usize);
+    for (t, row) in s.frames.chunks_exact(d).enumerate() {
+        if t % 50 == 25 || (200..230).contains(&t) {
+            continue;
         }
-        println!("seed {seed}: worst excess {worst:.3e} (scale {scale:.3})");
-        assert!(enc.counters().solver.entered > 20);
+        observed[t] = true;
+        let y: Vec<f32> = row.iter().map(|&v| v as f32).collect();
+        enc.push(&fixed, t as i64, &y, |o| {
+            if let Output::Activation(a) = o {
+                finals.push((a.primitive, a.onset, f64::from(a.strength)));
+            }
+        })
+        .unwrap();
+        if t % 7 != 0 {
+            continue;
+        }
+        let now = t as i64;
+        let mut acts = finals.clone();
+        for p in 0..dict.lengths.len() {
+            for s0 in now - latency..=now {
+                if let Some(a) = enc.live(p, s0) {
+                    acts.push((p, s0, f64::from(a.strength)));
+                }
+            }
+        }
+        let residual = |tau: usize, c: usize| {
+            let mut r = -s.frames[tau * d + c];
+            for &(p, s0, a) in &acts {
+                let q = tau as i64 - s0;
+                if q >= 0 && (q as usize) < dict.lengths[p] {
+                    r += a * dict.weights[p * dict.stride() + q as usize * d + c];
+                }
+            }
+            r
+        };
+        for tau in (now - latency).max(0)..=now {
+            if let Some(r) = enc.residual(tau) {
+                if observed[tau as usize] {
+                    for (c, &rc) in r.iter().enumerate().take(d) {
+                        let e = (f64::from(rc) - residual(tau as usize, c)).abs();
+                        assert!(e <= 1e-4, "frame {t}: residual of {tau} off by {e}");
+                    }
+                }
+            }
+        }
+        for p in 0..dict.lengths.len() {
+            for s0 in now - latency..=now {
+                let Some(a) = enc.live(p, s0) else { continue };
+                if !a.free {
+                    // Outside the free set an activation sits on a bound.
+                    assert!(
+                        a.strength == 0.0 || a.strength == 1.0,
+                        "frame {t}: ({p}, {s0}) at {} but not free",
+                        a.strength
+                    );
+                    continue;
+                }
+                let mut g = 0.0;
+                for q in 0..dict.lengths[p] {
+                    let tau = s0 + q as i64;
+                    if tau < 0 || tau > now || !observed[tau as usize] {
+                        continue;
+                    }
+                    for c in 0..d {
+                        g +=
+                            dict.weights[p * dict.stride() + q * d + c] * residual(tau as usize, c);
+                    }
+                }
+                let error = (f64::from(a.gradient) - g).abs();
+                worst = worst.max(error);
+                checked += 1;
+                assert!(
+                    error <= 1e-4 * scale,
+                    "frame {t}, ({p}, {s0}): {} vs exact {g}",
+                    a.gradient
+                );
+            }
+        }
     }
+    println!("{checked} free gradients checked, worst error {worst:.3e} (scale {scale:.3})");
+    assert!(checked > 100);
 }
 
 fn streamed_and_batch(
@@ -448,7 +533,7 @@ fn capacities_do_not_change_a_single_bit() {
     for seed in base..base + 3 {
         let s = generate(&SynthSpec {
             channels: 8,
-            lengths: vec![64, 40, 64, 25],
+            lengths: vec![64; 4],
             frames: 700,
             noise: 0.05,
             seed,
@@ -478,6 +563,8 @@ fn capacities_do_not_change_a_single_bit() {
         }
         device.flush(&*small, |f| a.push(f));
         wide.flush(&*host, |f| b.push(f));
+        // The same limits, so the same stops at them too.
+        assert_eq!(device.counters(), wide.counters(), "seed {seed}");
         assert!(a.len() > 20);
         assert_eq!(a.len(), b.len(), "seed {seed}");
         assert_eq!(a, b, "seed {seed}");

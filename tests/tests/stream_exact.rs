@@ -59,19 +59,34 @@ fn certified_stream_is_the_exact_receding_horizon() {
         };
         let oracle = stprim_tests::oracle(&inst);
         let batch = oracle.objective;
-        let run = stream_frames(dict, &s.frames, 2, mask.as_deref(), &exact(256, None), |_| {})
-            .unwrap();
+        let run = stream_frames(
+            dict,
+            &s.frames,
+            2,
+            mask.as_deref(),
+            &exact(256, None),
+            |_| {},
+        )
+        .unwrap();
         let whole = inst.dense_objective(&as_vector(&acts, &run.finals));
         kkt_report(&inst, &as_vector(&acts, &run.finals));
         let ours = as_vector(&acts, &run.finals);
         for (k, &(p, s)) in acts.iter().enumerate() {
             if (ours[k] - oracle.activations[k]).abs() > 2e-3 {
-                println!("  ({p}, {s}): ours {:.4} oracle {:.4}", ours[k], oracle.activations[k]);
+                println!(
+                    "  ({p}, {s}): ours {:.4} oracle {:.4}",
+                    ours[k], oracle.activations[k]
+                );
             }
         }
-        println!("seed {seed}: all live {whole:.6e} batch {batch:.6e} {:?}", run.counters);
+        println!(
+            "seed {seed}: all live {whole:.6e} batch {batch:.6e} {:?}",
+            run.counters
+        );
+        // f32 residuals round at about 1e-7 of the data's energy.
+        let floor = 2e-7 * inst.energy();
         assert!(
-            (whole - batch).abs() <= 1e-5 * batch,
+            (whole - batch).abs() <= 1e-5 * batch + floor,
             "seed {seed}: all live {whole} vs batch {batch}"
         );
         let latency = 2 * qmax;
@@ -96,7 +111,7 @@ fn certified_stream_is_the_exact_receding_horizon() {
         // ours the lower).
         let tolerance = if mask.is_some() { 2e-3 } else { 1e-5 };
         assert!(
-            (streamed - receding).abs() <= tolerance * receding,
+            (streamed - receding).abs() <= tolerance * receding + floor,
             "seed {seed}: streamed {streamed} vs exact receding horizon {receding}"
         );
     }
@@ -141,8 +156,16 @@ fn kkt_report(inst: &Instance, a: &[f64]) {
             }
         }
         wn = wn.max(w2);
-        if tight { continue; }
-        if a[k] == 0.0 { zero = zero.max(-g); } else if a[k] >= 1.0 { one = one.max(g); } else { free = free.max(g.abs()); }
+        if tight {
+            continue;
+        }
+        if a[k] == 0.0 {
+            zero = zero.max(-g);
+        } else if a[k] >= 1.0 {
+            one = one.max(g);
+        } else {
+            free = free.max(g.abs());
+        }
     }
     let cmax = cov.iter().cloned().fold(0.0, f64::max);
     println!("kkt (frames not tight): at zero {zero:.3e}, free {free:.3e}, at one {one:.3e}; max coverage {cmax:.4}; max |w|^2 {wn:.3}");

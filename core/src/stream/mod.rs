@@ -36,7 +36,7 @@
 //!
 //! Capacities are const generics: `D` channels, `P` primitives of up to `Q`
 //! frames, a window of `N` frames (a power of two, `N ≥ Λ + max Q_p`), a
-//! free set of `F` activations. The encoder holds `N·(2D + 4P + 3)` scalars
+//! free set of `F` activations, `H` held frames. The encoder holds `N·(D + 3P + 3)` scalars
 //! of rings and `3F²` of working set; nothing allocates. A frame costs the
 //! `P·Q·D` of step 3 plus, per iteration, about `n³/6 + 4n²` for a free set
 //! of `n`, and pricing: a bound test for each of the `P·(Λ+1)` live
@@ -90,6 +90,10 @@ pub struct StreamConfig {
     /// An occurrence is an event only if at least this fraction of its
     /// support was observed.
     pub min_observed: f32,
+    /// Most free activations (at most the capacity `F`).
+    pub free_limit: usize,
+    /// Most frames held at δ (at most the capacity `H`).
+    pub held_limit: usize,
 }
 
 impl StreamConfig {
@@ -104,11 +108,14 @@ impl StreamConfig {
     ) -> Self {
         let prims = dict.primitives();
         let latency = window.saturating_sub(prims.max_length());
+        let free_limit = (window / FRAMES_PER_FREE).max(MIN_FREE);
         StreamConfig {
             latency,
             iterations: DEFAULT_ITERATIONS,
             pricing: (prims.count() * (latency + 1)).div_ceil(DEFAULT_ROTATION),
             certify: false,
+            free_limit,
+            held_limit: free_limit / 2,
             threshold: 0.5,
             delta: dict.delta(),
             min_observed: 0.5,
@@ -118,6 +125,14 @@ impl StreamConfig {
 
 /// Working-set iterations per frame by default.
 pub const DEFAULT_ITERATIONS: usize = 8;
+
+/// The default free-set limit grows with the window: one free activation
+/// for this many frames of window, ...
+pub const FRAMES_PER_FREE: usize = 4;
+
+/// ... and at least this many (the reference device's `F`, at its
+/// 128-frame window).
+pub const MIN_FREE: usize = 32;
 
 /// Frames over which the exact gradients of all live activations are
 /// renewed by default.
@@ -143,6 +158,13 @@ pub enum StreamError {
     BadConfig,
     /// The window capacity `N` is not a power of two.
     WindowNotPowerOfTwo,
+    /// The free-set or held-frame limit exceeds the capacity `F` or `H`.
+    WorkingSetTooLarge {
+        /// The free-set capacity `F`.
+        free: usize,
+        /// The held-frame capacity `H`.
+        held: usize,
+    },
     /// The dictionary has no primitives.
     EmptyDictionary,
     /// A frame does not have one value per channel.
@@ -225,8 +247,8 @@ pub struct Counters {
     /// Frames whose iterations ran out first (feasible, and no worse than
     /// where they started; the next frame goes on from there).
     pub unfinished: u64,
-    /// Frames that stopped because the free set (`F`) or the held frames
-    /// (also `F`) were at capacity.
+    /// Frames that stopped because the free set or the held frames were at
+    /// their limit ([`StreamConfig::free_limit`], [`StreamConfig::held_limit`]).
     pub full: u64,
     /// Working-set iterations of all frames.
     pub iterations: u64,
@@ -254,7 +276,7 @@ pub struct Counters {
 /// dict.load(&blob[..n]).unwrap();
 /// let mut enc = StreamEncoder::<1, 1, 4, 8>::new(&dict, StreamConfig::for_dictionary(&dict, 8)).unwrap();
 /// let mut events = Vec::new();
-/// let mut keep = |o: Output| if let Output::Event(e) = o { events.push(e.onset.round()) };
+/// let mut keep = |o: Output| if let Output::Event(e) = o { events.push(e.onset().round()) };
 /// for (t, y) in [0.0f32, 1.0, 2.0, 1.0, 0.0, 1.0, 2.0, 1.0, 0.0].iter().enumerate() {
 ///     enc.push(&dict, t as i64, &[*y], &mut keep).unwrap();
 /// }
@@ -268,6 +290,7 @@ pub struct StreamEncoder<
     const Q: usize,
     const N: usize,
     const F: usize = 32,
+    const H: usize = 16,
 > {
     config: StreamConfig,
     crc: u32,
@@ -276,7 +299,7 @@ pub struct StreamEncoder<
     norms: [f32; P],
     energies: [[f32; Q]; P],
     rings: Rings<D, P, N>,
-    set: WorkingSet<F>,
+    set: WorkingSet<F, H>,
     scratch: [f32; N],
     grouper: occurrence::Grouper<P>,
     // Where the rotation of exact gradients goes on.
@@ -287,8 +310,14 @@ pub struct StreamEncoder<
     counters: Counters,
 }
 
-impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: usize>
-    StreamEncoder<D, P, Q, N, F>
+impl<
+        const D: usize,
+        const P: usize,
+        const Q: usize,
+        const N: usize,
+        const F: usize,
+        const H: usize,
+    > StreamEncoder<D, P, Q, N, F, H>
 {
     /// A fresh encoder for `dict`; fails if the configuration does not fit
     /// the window.
@@ -315,6 +344,8 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
                 threshold: 0.0,
                 delta: 0.0,
                 min_observed: 0.0,
+                free_limit: 0,
+                held_limit: 0,
             },
             crc: 0,
             bound: false,
@@ -337,16 +368,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
                 full: 0,
                 iterations: 0,
                 dropped_occurrences: 0,
-                solver: SolverCounters {
-                    entered: 0,
-                    bounded: 0,
-                    held: 0,
-                    released: 0,
-                    exact_gradients: 0,
-                    steps: 0,
-                    bounced: 0,
-                    largest_free: 0,
-                },
+                solver: SolverCounters::ZERO,
             },
         }
     }
@@ -383,6 +405,9 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         if !N.is_power_of_two() {
             return Err(StreamError::WindowNotPowerOfTwo);
         }
+        if config.free_limit > F || config.held_limit > H {
+            return Err(StreamError::WorkingSetTooLarge { free: F, held: H });
+        }
         self.config = config;
         self.crc = dict.crc();
         self.norms = [0.0; P];
@@ -415,6 +440,12 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         }
         self.config.threshold = threshold;
         Ok(())
+    }
+
+    /// The working set's capacities `(F, H)`: free activations, held
+    /// frames.
+    pub const fn capacity(&self) -> (usize, usize) {
+        (F, H)
     }
 
     /// The configuration.
@@ -523,9 +554,10 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
             }
         }
         self.advance(&prims, index, Some(frame), &mut emit, &mut report);
-        let refresh = (self.counters.frames + 1) % REFRESH_FRAMES == 0;
+        let refresh = (self.counters.frames + 1).is_multiple_of(REFRESH_FRAMES);
         let iterations = self.config.iterations;
-        let (pricing, certify, mut cursor) = (self.config.pricing, self.config.certify, self.cursor);
+        let (pricing, certify, mut cursor) =
+            (self.config.pricing, self.config.certify, self.cursor);
         let (outcome, iterations) = {
             let mut solver = self.solver(&prims, false);
             if refresh {
@@ -555,7 +587,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         &'s mut self,
         prims: &'s crate::model::Primitives<'s, f32>,
         ended: bool,
-    ) -> Solver<'s, D, P, Q, N, F> {
+    ) -> Solver<'s, D, P, Q, N, F, H> {
         Solver {
             rings: &mut self.rings,
             set: &mut self.set,
@@ -566,6 +598,8 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
                 latency: self.config.latency as i64,
                 ended,
                 delta: self.config.delta,
+                free_limit: self.config.free_limit,
+                held_limit: self.config.held_limit,
             },
             norms: &self.norms,
             energies: &self.energies,
@@ -577,23 +611,8 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
 
     /// `‖ŷ_t − y_t‖` with the activations as they are now.
     fn residual_norm(&self, prims: &crate::model::Primitives<'_, f32>, t: i64) -> f32 {
-        let d = prims.channels();
-        let k = slot::<N>(t);
-        let mut r = [0.0f32; D];
-        for (rc, &y) in r[..d].iter_mut().zip(&self.rings.frames[k][..d]) {
-            *rc = -y;
-        }
-        for p in 0..prims.count() {
-            for q in 0..prims.length(p) {
-                let a = self.rings.activation(p, t - q as i64);
-                if a != 0.0 {
-                    for (rc, &w) in r[..d].iter_mut().zip(prims.column(p, q)) {
-                        *rc += a * w;
-                    }
-                }
-            }
-        }
-        libm::sqrtf(dot(&r[..d], &r[..d]))
+        let r = &self.rings.residuals[slot::<N>(t)][..prims.channels()];
+        libm::sqrtf(dot(r, r))
     }
 
     /// Emits every live activation as final (after bringing them to the
@@ -609,9 +628,9 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
             return;
         }
         let prims = dict.primitives();
-        let (outcome, iterations) = self
-            .solver(&prims, true)
-            .run(FLUSH_ITERATIONS, usize::MAX, true);
+        let (outcome, iterations) =
+            self.solver(&prims, true)
+                .run(FLUSH_ITERATIONS, usize::MAX, true);
         self.count(outcome, iterations);
         let mut report = FrameReport {
             index: self.now,
@@ -639,6 +658,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
 
     /// Emits the nonzero activations of onset `s` (now final) and passes
     /// them to the occurrence grouper.
+    #[inline(never)]
     fn finalize(
         &mut self,
         prims: &crate::model::Primitives<'_, f32>,
@@ -713,7 +733,12 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
     }
 
     /// The share of `a_p(s)`'s support in observed frames of the stream.
-    fn observed_fraction(&self, prims: &crate::model::Primitives<'_, f32>, p: usize, s: i64) -> f32 {
+    fn observed_fraction(
+        &self,
+        prims: &crate::model::Primitives<'_, f32>,
+        p: usize,
+        s: i64,
+    ) -> f32 {
         let q = prims.length(p) as i64;
         let mut seen = 0usize;
         for t in s.max(self.first)..=(s + q - 1).min(self.now) {
@@ -746,7 +771,6 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         for p in 0..prims.count() {
             self.rings.activations[p][k] = 0.0;
             self.rings.gradients[p][k] = 0.0;
-            self.rings.drift[p][k] = 0.0;
             self.rings.member[p][k] = 0;
         }
         let mut solver = self.solver(prims, false);
@@ -754,60 +778,50 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         solver.ingest(t, frame);
     }
 
-    /// The largest deviation of a stored gradient from the exact one (the
-    /// gradient of the objective of the frames seen so far, recomputed
-    /// from the frames), less the drift bound the encoder allows it:
-    /// positive only if the encoder's bookkeeping is wrong. For tests.
-    pub fn gradient_bound_excess<const M: usize>(&self, dict: &Dictionary<D, P, Q, M>) -> f32 {
-        if !self.started {
-            return 0.0;
-        }
-        let prims = dict.primitives();
-        let d = prims.channels();
+    /// The live activation `a_p(s)` as the encoder holds it now, with its
+    /// stored gradient and whether it is in the free set (`None` if it is
+    /// not live): for tests that check the bookkeeping from outside.
+    pub fn live(&self, p: usize, s: i64) -> Option<LiveActivation> {
         let oldest = self.now - self.config.latency as i64;
-        let mut worst = f32::MIN;
-        for p in 0..prims.count() {
-            let q = prims.length(p) as i64;
-            for s in oldest.max(self.first - q + 1)..=self.now {
-                let mut g = 0.0f32;
-                for t in s.max(self.first)..=(s + q - 1).min(self.now) {
-                    if !self.rings.observed[slot::<N>(t)] {
-                        continue;
-                    }
-                    let r = self.residual_now(&prims, t);
-                    g += dot(prims.column(p, (t - s) as usize), &r[..d]);
-                }
-                let k = slot::<N>(s);
-                let allowed = if self.rings.member[p][k] != 0 {
-                    0.0
-                } else {
-                    self.norms[p] * self.rings.drift[p][k]
-                };
-                let excess = (self.rings.gradients[p][k] - g).abs() - allowed;
-                worst = worst.max(excess);
-            }
+        if !self.started || p >= P || s < oldest || s > self.now {
+            return None;
         }
-        worst
+        let k = slot::<N>(s);
+        Some(LiveActivation {
+            strength: self.rings.activations[p][k],
+            gradient: self.rings.gradients[p][k],
+            free: self.rings.member[p][k] != 0,
+        })
     }
+}
 
-    fn residual_now(&self, prims: &crate::model::Primitives<'_, f32>, t: i64) -> [f32; D] {
-        let d = prims.channels();
-        let mut r = [0.0f32; D];
-        for (rc, &y) in r[..d].iter_mut().zip(&self.rings.frames[slot::<N>(t)][..d]) {
-            *rc = -y;
-        }
-        for p in 0..prims.count() {
-            for q in 0..prims.length(p) {
-                let a = self.rings.activation(p, t - q as i64);
-                if a != 0.0 {
-                    for (rc, &w) in r[..d].iter_mut().zip(prims.column(p, q)) {
-                        *rc += a * w;
-                    }
-                }
-            }
-        }
-        r
+impl<
+        const D: usize,
+        const P: usize,
+        const Q: usize,
+        const N: usize,
+        const F: usize,
+        const H: usize,
+    > StreamEncoder<D, P, Q, N, F, H>
+{
+    /// The residual `ŷ_τ − y_τ` of frame `τ` of the window as the encoder
+    /// keeps it (`None` outside the window): for tests.
+    pub fn residual(&self, t: i64) -> Option<&[f32; D]> {
+        let oldest = self.now - self.config.latency as i64;
+        (self.started && t >= oldest.max(self.first) && t <= self.now)
+            .then(|| &self.rings.residuals[slot::<N>(t)])
     }
+}
+
+/// A live activation as [`StreamEncoder::live`] reports it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LiveActivation {
+    /// `a_p(s)`.
+    pub strength: f32,
+    /// Its stored gradient: exact (up to rounding) for a free one.
+    pub gradient: f32,
+    /// In the free set.
+    pub free: bool,
 }
 
 /// Frame values beyond this are refused: the squared norm of a frame of

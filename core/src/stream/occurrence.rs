@@ -42,8 +42,9 @@ impl OccurrenceConfig {
 pub struct Event {
     /// Primitive index.
     pub primitive: usize,
-    /// Strength-weighted mean onset.
-    pub onset: f64,
+    /// The strength-weighted mean onset, after the run's first onset (so
+    /// that a device needs no `f64`: see [`Event::onset`]).
+    pub centre: f32,
     /// Total strength.
     pub strength: f32,
     /// Strength-weighted share of the supports in observed frames.
@@ -54,15 +55,22 @@ pub struct Event {
     pub last: i64,
 }
 
+impl Event {
+    /// The strength-weighted mean onset.
+    pub fn onset(&self) -> f64 {
+        self.first as f64 + f64::from(self.centre)
+    }
+}
+
 /// An occurrence being gathered.
 #[derive(Debug, Clone, Copy)]
 struct Run {
     open: bool,
     first: i64,
     last: i64,
-    strength: f64,
-    moment: f64,
-    observed: f64,
+    strength: f32,
+    moment: f32,
+    observed: f32,
 }
 
 impl Run {
@@ -84,11 +92,10 @@ impl Run {
             };
         }
         self.last = onset;
-        let a = f64::from(strength);
-        self.strength += a;
-        // Onsets relative to the first: f64 keeps them exact.
-        self.moment += a * (onset - self.first) as f64;
-        self.observed += a * f64::from(observed);
+        self.strength += strength;
+        // Onsets relative to the first: small, exact in f32.
+        self.moment += strength * (onset - self.first) as f32;
+        self.observed += strength * observed;
     }
 
     /// The run as an occurrence, and whether it is an event.
@@ -102,9 +109,9 @@ impl Run {
         }
         let event = Event {
             primitive: config.primitive,
-            onset: self.first as f64 + self.moment / self.strength,
-            strength: self.strength as f32,
-            observed: (self.observed / self.strength) as f32,
+            centre: self.moment / self.strength,
+            strength: self.strength,
+            observed: self.observed / self.strength,
             first: self.first,
             last: self.last,
         };

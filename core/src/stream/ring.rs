@@ -1,8 +1,8 @@
 //! The encoder's ring buffers: everything it keeps per frame and per onset,
 //! indexed by frame (or onset) modulo the window capacity `N`.
 //!
-//! The window of frame `t` at latency `Λ` holds the frames `t − Λ ..= t`
-//! (the supports of the live activations start there), the coverage of the
+//! The window of frame `t` at latency `Λ` holds the residuals of the frames
+//! `t − Λ ..= t` (the supports of the live activations start there), the coverage of the
 //! frames up to `t + max Q − 1` that live activations already cover, and the
 //! activations with onsets back to `t − Λ − max Q + 1` (final ones still
 //! reconstruct frames of the window). All of it fits in `N ≥ Λ + max Q`
@@ -19,8 +19,6 @@ pub(crate) fn slot<const N: usize>(index: i64) -> usize {
 /// Per-frame and per-onset state of a stream.
 #[derive(Debug, Clone)]
 pub(crate) struct Rings<const D: usize, const P: usize, const N: usize> {
-    /// The frames `y_τ` (projected), by frame slot.
-    pub frames: [[f32; D]; N],
     /// The residuals `ŷ_τ − y_τ`, by frame slot, kept up to date with
     /// every move.
     pub residuals: [[f32; D]; N],
@@ -35,12 +33,9 @@ pub(crate) struct Rings<const D: usize, const P: usize, const N: usize> {
     /// Activations `a_p(s)`, by onset slot.
     pub activations: [[f32; N]; P],
     /// The gradient of each live activation: exact for the working set's
-    /// free activations, and for the others exact up to [`Rings::drift`].
+    /// free activations; for the others as last computed exactly, plus the
+    /// data terms of the frames since.
     pub gradients: [[f32; N]; P],
-    /// For an activation outside the free set: the norm of all residual
-    /// changes since its gradient was last computed exactly (its gradient
-    /// is within `‖W_p‖ · drift` of the stored one, by Cauchy–Schwarz).
-    pub drift: [[f32; N]; P],
     /// Position + 1 in the free set, or 0.
     pub member: [[u16; N]; P],
 }
@@ -49,7 +44,6 @@ impl<const D: usize, const P: usize, const N: usize> Rings<D, P, N> {
     /// Every slot zero: a `static` holding it lives in `.bss`.
     pub const fn new() -> Self {
         Rings {
-            frames: [[0.0; D]; N],
             residuals: [[0.0; D]; N],
             observed: [false; N],
             observed_total: [0; N],
@@ -57,7 +51,6 @@ impl<const D: usize, const P: usize, const N: usize> Rings<D, P, N> {
             held: [false; N],
             activations: [[0.0; N]; P],
             gradients: [[0.0; N]; P],
-            drift: [[0.0; N]; P],
             member: [[0; N]; P],
         }
     }

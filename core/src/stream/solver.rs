@@ -27,14 +27,25 @@
 //! Pricing needs the gradient of every activation on a bound. Keeping them
 //! all exact would cost a correlation of every step's residual change with
 //! every shifted primitive. Instead each keeps the gradient last computed
-//! exactly plus the new frames' exact data terms, and a *drift*: the norm
-//! of all residual changes since (a step `αd` changes the residual by
-//! `‖Δr‖ = α·sqrt(dᵀHd)`). By Cauchy–Schwarz the true gradient is within
-//! `‖W_p‖·drift` of the stored one, so an activation whose bound clears the
-//! optimality test cannot enter, and only the others are computed exactly
-//! (from the residuals of the window, `Q_p·D` multiply-adds each). A
-//! periodic exact refresh of the free set's gradients bounds the rounding
-//! drift of `f32`.
+//! exactly (from the window's residuals, `Q_p·D` multiply-adds) plus the
+//! new frames' exact data terms; a rotation renews a share of them every
+//! frame, and pricing verifies a candidate exactly before it enters. With
+//! `certify` every pricing pass computes them all exactly, so that a frame
+//! that ends `Optimal` is at its receding-horizon optimum to the tolerance.
+//! A periodic refresh of the free set's gradients and of the coverage
+//! bounds the rounding drift of `f32`.
+//!
+//! # Memory
+//!
+//! The free set's Hessian lives in the upper triangle of one `F × F`
+//! matrix and its Cholesky factor in the strictly lower one (its diagonal
+//! apart): the factor is rebuilt from `H` every iteration. The held frames'
+//! Schur complement is `H × H`; the solves it needs are redone rather
+//! than stored. Functions called from several places are kept out of line
+//! (`#[inline(never)]`): one copy of each fits a device's flash.
+
+// Dense linear algebra over index ranges reads as the formulas do.
+#![allow(clippy::needless_range_loop)]
 
 use super::ring::{slot, Rings};
 use crate::model::{dot, Primitives};
@@ -50,9 +61,9 @@ const RIDGE: f32 = 1e-6;
 /// dependent when the free set changes).
 const DEPENDENT: f32 = 1e-5;
 
-/// Optimality tolerance of a gradient or multiplier, relative to
-/// `‖W_p‖²` (the curvature of a whole seen support): an activation's
-/// optimal move is then below this in strength units.
+/// Optimality tolerance of a gradient, relative to the activation's
+/// curvature over the frames seen: its optimal move is then below this in
+/// strength units.
 pub const OPTIMALITY: f32 = 1e-5;
 
 /// A step moving no activation by more than this is the working set's
@@ -63,7 +74,7 @@ const ROUNDING_MOVE: f32 = 1e-6;
 /// are satisfied to about this).
 const COVERAGE_ROUNDING: f32 = 1e-6;
 
-/// Activations on a bound verified per pricing pass, worst bound first.
+/// Activations on a bound verified per pricing pass, worst estimate first.
 const CANDIDATES: usize = 8;
 
 /// A step within this fraction of the full Newton step lands on the working
@@ -86,11 +97,24 @@ pub struct SolverCounters {
     pub exact_gradients: u64,
     /// Newton steps (factorisations).
     pub steps: u64,
-    /// Activations freed by pricing whose first step sent them back to
-    /// their bound.
-    pub bounced: u64,
     /// The largest free set.
     pub largest_free: u64,
+    /// The most frames held at once.
+    pub most_held: u64,
+}
+
+impl SolverCounters {
+    /// All zero.
+    pub const ZERO: SolverCounters = SolverCounters {
+        entered: 0,
+        bounded: 0,
+        held: 0,
+        released: 0,
+        exact_gradients: 0,
+        steps: 0,
+        largest_free: 0,
+        most_held: 0,
+    };
 }
 
 /// One activation `a_p(s)`.
@@ -103,7 +127,8 @@ pub(crate) struct Item {
 /// How a frame's iterations ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) enum Outcome {
-    /// At the receding-horizon optimum.
+    /// At the receding-horizon optimum (to the stored gradients; certified
+    /// with `certify`).
     Optimal,
     /// The iteration budget ran out first (feasible, and no worse than
     /// where it started).
@@ -125,6 +150,10 @@ pub(crate) struct Horizon {
     pub ended: bool,
     /// Coverage bound δ.
     pub delta: f32,
+    /// Most free activations (≤ `F`).
+    pub free_limit: usize,
+    /// Most held frames (≤ `H`).
+    pub held_limit: usize,
 }
 
 impl Horizon {
@@ -147,43 +176,45 @@ impl Horizon {
     }
 }
 
-/// The free set and the held frames, with the free set's Hessian.
+/// The free set (at most `F`) and the held frames (at most `H`), with the
+/// free set's Hessian.
 #[derive(Debug, Clone)]
-pub(crate) struct WorkingSet<const F: usize> {
+pub(crate) struct WorkingSet<const F: usize, const H: usize> {
     len: usize,
     items: [Item; F],
-    hessian: [[f32; F]; F],
-    factor: [[f32; F]; F],
+    // H in the upper triangle and on the diagonal, its Cholesky factor L
+    // strictly below (its diagonal in `pivots`).
+    matrix: [[f32; F]; F],
+    pivots: [f32; F],
     gradient: [f32; F],
     direction: [f32; F],
     correction: [f32; F],
     rhs: [f32; F],
     held_len: usize,
-    held: [i64; F],
-    multipliers: [f32; F],
-    multiplier_correction: [f32; F],
-    held_solves: [[f32; F]; F],
-    schur: [[f32; F]; F],
+    held: [i64; H],
+    multipliers: [f32; H],
+    multiplier_correction: [f32; H],
+    // The held frames' Schur complement `A K⁻¹ Aᵀ`, factored in place.
+    schur: [[f32; H]; H],
 }
 
-impl<const F: usize> WorkingSet<F> {
+impl<const F: usize, const H: usize> WorkingSet<F, H> {
     /// Empty: every field zero.
     pub const fn new() -> Self {
         WorkingSet {
             len: 0,
             items: [Item { p: 0, s: 0 }; F],
-            hessian: [[0.0; F]; F],
-            factor: [[0.0; F]; F],
+            matrix: [[0.0; F]; F],
+            pivots: [0.0; F],
             gradient: [0.0; F],
             direction: [0.0; F],
             correction: [0.0; F],
             rhs: [0.0; F],
             held_len: 0,
-            held: [0; F],
-            multipliers: [0.0; F],
-            multiplier_correction: [0.0; F],
-            held_solves: [[0.0; F]; F],
-            schur: [[0.0; F]; F],
+            held: [0; H],
+            multipliers: [0.0; H],
+            multiplier_correction: [0.0; H],
+            schur: [[0.0; H]; H],
         }
     }
 
@@ -191,6 +222,96 @@ impl<const F: usize> WorkingSet<F> {
     pub fn clear(&mut self) {
         self.len = 0;
         self.held_len = 0;
+    }
+
+    /// `H_ij`.
+    #[inline]
+    fn h(&self, i: usize, j: usize) -> f32 {
+        if i <= j {
+            self.matrix[i][j]
+        } else {
+            self.matrix[j][i]
+        }
+    }
+
+    /// `H_ij = H_ji = v`.
+    #[inline]
+    fn set_h(&mut self, i: usize, j: usize, v: f32) {
+        if i <= j {
+            self.matrix[i][j] = v;
+        } else {
+            self.matrix[j][i] = v;
+        }
+    }
+
+    /// `(H x)_i` over the free set.
+    #[inline(never)]
+    fn h_times(&self, i: usize, x: &[f32; F]) -> f32 {
+        let mut v = 0.0;
+        for j in 0..i {
+            v += self.matrix[j][i] * x[j];
+        }
+        for j in i..self.len {
+            v += self.matrix[i][j] * x[j];
+        }
+        v
+    }
+
+    /// `L_ij` for `j ≤ i`.
+    #[inline]
+    fn l(&self, i: usize, j: usize) -> f32 {
+        if i == j {
+            self.pivots[i]
+        } else {
+            self.matrix[i][j]
+        }
+    }
+
+    /// Solves `L Lᵀ x = b` in place over the free set.
+    #[inline(never)]
+    fn solve(&self, x: &mut [f32; F]) {
+        let n = self.len;
+        for i in 0..n {
+            let mut v = x[i];
+            for k in 0..i {
+                v -= self.matrix[i][k] * x[k];
+            }
+            x[i] = v / self.pivots[i];
+        }
+        for i in (0..n).rev() {
+            let mut v = x[i];
+            for k in i + 1..n {
+                v -= self.matrix[k][i] * x[k];
+            }
+            x[i] = v / self.pivots[i];
+        }
+    }
+
+    /// Cholesky of `H + ridge·I` into the lower triangle; `false` if it
+    /// fails.
+    #[inline(never)]
+    fn factorize(&mut self, ridge: f32) -> bool {
+        let n = self.len;
+        for i in 0..n {
+            for j in 0..=i {
+                let mut v = self.matrix[j][i];
+                if i == j {
+                    v += ridge;
+                }
+                for k in 0..j {
+                    v -= self.l(i, k) * self.l(j, k);
+                }
+                if i == j {
+                    if !(v > 0.0 && v.is_finite()) {
+                        return false;
+                    }
+                    self.pivots[i] = libm::sqrtf(v);
+                } else {
+                    self.matrix[i][j] = v / self.pivots[j];
+                }
+            }
+        }
+        true
     }
 }
 
@@ -202,9 +323,10 @@ pub(crate) struct Solver<
     const Q: usize,
     const N: usize,
     const F: usize,
+    const H: usize,
 > {
     pub rings: &'a mut Rings<D, P, N>,
-    pub set: &'a mut WorkingSet<F>,
+    pub set: &'a mut WorkingSet<F, H>,
     pub prims: &'a Primitives<'a, f32>,
     pub horizon: Horizon,
     /// `‖W_p‖_F` of each primitive.
@@ -229,18 +351,62 @@ enum Block {
     Frame(i64),
 }
 
-impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: usize>
-    Solver<'_, D, P, Q, N, F>
+/// Where [`Solver::kkt_solve`] writes.
+#[derive(Clone, Copy)]
+enum Target {
+    Step,
+    Correction,
+}
+
+impl<
+        const D: usize,
+        const P: usize,
+        const Q: usize,
+        const N: usize,
+        const F: usize,
+        const H: usize,
+    > Solver<'_, D, P, Q, N, F, H>
 {
     fn end(&self, item: Item) -> i64 {
         item.s + self.prims.length(item.p) as i64 - 1
     }
 
+    fn covers(&self, it: Item, t: i64) -> bool {
+        it.s <= t && t <= self.end(it)
+    }
+
+    /// Every frame in `a ..= b` was observed (`a > b`: none to check).
+    fn all_observed(&self, a: i64, b: i64) -> bool {
+        if a > b {
+            return true;
+        }
+        let total = |t: i64| {
+            if t < self.horizon.first {
+                0
+            } else {
+                self.rings.observed_total[slot::<N>(t)]
+            }
+        };
+        a >= self.horizon.first && total(b).wrapping_sub(total(a - 1)) as i64 == b - a + 1
+    }
+
     /// The exact Hessian entry of two activations: their shifted
     /// primitives' inner product over the objective's frames.
+    #[inline(never)]
     fn hessian_entry(&self, a: Item, b: Item) -> f32 {
         let lo = a.s.max(b.s).max(self.horizon.first);
         let hi = self.end(a).min(self.end(b)).min(self.horizon.now);
+        if lo > hi {
+            return 0.0;
+        }
+        if self.all_observed(lo, hi) {
+            // Columns are contiguous, frame-major: one long dot product.
+            let d = self.prims.channels();
+            let (wa, wb) = (self.prims.primitive(a.p), self.prims.primitive(b.p));
+            let (qa, qb) = ((lo - a.s) as usize * d, (lo - b.s) as usize * d);
+            let len = (hi - lo + 1) as usize * d;
+            return dot(&wa[qa..qa + len], &wb[qb..qb + len]);
+        }
         let mut h = 0.0;
         for t in lo..=hi {
             if self.rings.observed[slot::<N>(t)] {
@@ -254,50 +420,21 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
     }
 
     /// The exact gradient of `a_p(s)` from the window's residuals.
+    #[inline(never)]
     fn exact_gradient(&self, p: usize, s: i64) -> f32 {
         let hi = (s + self.prims.length(p) as i64 - 1).min(self.horizon.now);
+        let d = self.prims.channels();
         let mut g = 0.0;
         for t in s.max(self.horizon.first)..=hi {
             let k = slot::<N>(t);
             if self.rings.observed[k] {
                 g += dot(
                     self.prims.column(p, (t - s) as usize),
-                    &self.rings.residuals[k][..self.prims.channels()],
+                    &self.rings.residuals[k][..d],
                 );
             }
         }
         g
-    }
-
-    /// Recomputes the residuals of the window's frames from the frames and
-    /// every activation that covers them.
-    pub fn rebuild_residuals(&mut self) {
-        let d = self.prims.channels();
-        let lo = self.horizon.oldest().max(self.horizon.first);
-        let now = self.horizon.now;
-        for t in lo..=now {
-            let k = slot::<N>(t);
-            let (r, y) = (&mut self.rings.residuals[k], &self.rings.frames[k]);
-            for c in 0..d {
-                r[c] = -y[c];
-            }
-        }
-        let qmax = self.prims.max_length() as i64;
-        for p in 0..self.prims.count() {
-            let q = self.prims.length(p) as i64;
-            for s in (lo - qmax + 1).max(self.horizon.first - q + 1)..=now {
-                let a = self.rings.activation(p, s);
-                if a == 0.0 {
-                    continue;
-                }
-                for t in s.max(lo)..=(s + q - 1).min(now) {
-                    let r = &mut self.rings.residuals[slot::<N>(t)];
-                    for (rc, &w) in r[..d].iter_mut().zip(self.prims.column(p, (t - s) as usize)) {
-                        *rc += a * w;
-                    }
-                }
-            }
-        }
     }
 
     /// The coverage of the frames live activations cover, summed afresh.
@@ -322,10 +459,10 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         }
     }
 
-    /// The residuals, the coverage and the free set's gradients computed
-    /// afresh (bounds the rounding drift of `f32`).
+    /// The coverage and the free set's gradients computed afresh (bounds
+    /// the rounding drift of `f32`; the residuals of a frame are only
+    /// updated while it is in the window, a bounded number of times).
     pub fn refresh(&mut self) {
-        self.rebuild_residuals();
         self.rebuild_coverage();
         for m in 0..self.set.len {
             let it = self.set.items[m];
@@ -352,7 +489,6 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
             self.rings.residuals[k] = [0.0; D];
             return;
         };
-        self.rings.frames[k][..d].copy_from_slice(y);
         let mut r = [0.0f32; D];
         for (rc, &yc) in r[..d].iter_mut().zip(y) {
             *rc = -yc;
@@ -380,26 +516,23 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         for m in 0..self.set.len {
             let it = self.set.items[m];
             self.set.gradient[m] = self.rings.gradients[it.p][slot::<N>(it.s)];
-            if it.s > t || self.end(it) < t {
+            if !self.covers(it, t) {
                 continue;
             }
             let wm = self.prims.column(it.p, (t - it.s) as usize);
-            for n in 0..=m {
+            for n in m..self.set.len {
                 let jt = self.set.items[n];
-                if jt.s > t || self.end(jt) < t {
+                if !self.covers(jt, t) {
                     continue;
                 }
-                let h = dot(wm, self.prims.column(jt.p, (t - jt.s) as usize));
-                self.set.hessian[m][n] += h;
-                if n != m {
-                    self.set.hessian[n][m] += h;
-                }
+                self.set.matrix[m][n] += dot(wm, self.prims.column(jt.p, (t - jt.s) as usize));
             }
         }
     }
 
     /// Drops `a_p(s)` from the free set (it became final, or reached a
     /// bound); its gradient stays exact as of now.
+    #[inline(never)]
     pub fn remove(&mut self, p: usize, s: i64) {
         let k = slot::<N>(s);
         let position = usize::from(self.rings.member[p][k]);
@@ -407,7 +540,6 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
             return;
         }
         self.rings.member[p][k] = 0;
-        self.rings.drift[p][k] = 0.0;
         let m = position - 1;
         let last = self.set.len - 1;
         if m != last {
@@ -415,12 +547,13 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
             self.set.items[m] = moved;
             self.set.gradient[m] = self.set.gradient[last];
             for n in 0..self.set.len {
-                self.set.hessian[m][n] = self.set.hessian[last][n];
+                if n != m {
+                    let v = self.set.h(last, n);
+                    self.set.set_h(m, n, v);
+                }
             }
-            for n in 0..self.set.len {
-                self.set.hessian[n][m] = self.set.hessian[n][last];
-            }
-            self.set.hessian[m][m] = self.set.hessian[last][last];
+            let v = self.set.h(last, last);
+            self.set.set_h(m, m, v);
             self.rings.member[moved.p][slot::<N>(moved.s)] = (m + 1) as u16;
         }
         self.set.len = last;
@@ -430,16 +563,16 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
     /// the set is full.
     fn add(&mut self, p: usize, s: i64) -> bool {
         let m = self.set.len;
-        if m >= F || F >= usize::from(u16::MAX) {
+        if m >= F.min(self.horizon.free_limit) || F >= usize::from(u16::MAX) {
             return false;
         }
         let item = Item { p, s };
         for n in 0..m {
             let h = self.hessian_entry(item, self.set.items[n]);
-            self.set.hessian[m][n] = h;
-            self.set.hessian[n][m] = h;
+            self.set.set_h(n, m, h);
         }
-        self.set.hessian[m][m] = self.hessian_entry(item, item);
+        let h = self.hessian_entry(item, item);
+        self.set.set_h(m, m, h);
         self.set.items[m] = item;
         self.set.gradient[m] = self.rings.gradients[p][slot::<N>(s)];
         self.set.len = m + 1;
@@ -465,86 +598,43 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         self.set.held_len = kept;
     }
 
-    fn covers(&self, it: Item, t: i64) -> bool {
-        it.s <= t && t <= self.end(it)
+    /// `a_k`, the indicator over the free set of the activations covering
+    /// held frame `k`.
+    fn held_row(&self, k: usize, out: &mut [f32; F]) -> bool {
+        let t = self.set.held[k];
+        let mut covered = false;
+        for m in 0..self.set.len {
+            let c = self.covers(self.set.items[m], t);
+            covered |= c;
+            out[m] = if c { 1.0 } else { 0.0 };
+        }
+        covered
     }
 
-    /// Cholesky of `H + ridge·I` into `factor`; `false` if it fails.
-    fn factorize(&mut self, ridge: f32) -> bool {
-        let n = self.set.len;
-        let set = &mut *self.set;
-        for i in 0..n {
-            for j in 0..=i {
-                let mut v = set.hessian[i][j];
-                if i == j {
-                    v += ridge;
-                }
-                for k in 0..j {
-                    v -= set.factor[i][k] * set.factor[j][k];
-                }
-                if i == j {
-                    if !(v > 0.0 && v.is_finite()) {
-                        return false;
-                    }
-                    set.factor[i][i] = libm::sqrtf(v);
-                } else {
-                    set.factor[i][j] = v / set.factor[j][j];
-                }
-            }
-        }
-        true
-    }
-
-    /// Solves `(LLᵀ) x = b` in place.
-    fn cholesky_solve<const K: usize>(factor: &[[f32; K]; K], n: usize, x: &mut [f32]) {
-        for i in 0..n {
-            let mut v = x[i];
-            for k in 0..i {
-                v -= factor[i][k] * x[k];
-            }
-            x[i] = v / factor[i][i];
-        }
-        for i in (0..n).rev() {
-            let mut v = x[i];
-            for k in i + 1..n {
-                v -= factor[k][i] * x[k];
-            }
-            x[i] = v / factor[i][i];
-        }
-    }
-
-    /// Prepares the held frames' part of the KKT system: `Y = K⁻¹Aᵀ` and
-    /// the Schur complement `S = AY`, factored in place. A held frame whose
-    /// row depends on the others' (no free activation tells them apart, or
-    /// none covers it) is released: the others hold it where it is.
+    /// Factors the held frames' Schur complement `S = A K⁻¹ Aᵀ` in place.
+    /// A held frame whose row depends on the others' (no free activation
+    /// tells them apart, or none covers it) is released: the others hold
+    /// it where it is.
+    #[inline(never)]
     fn factorize_held(&mut self) {
         let n = self.set.len;
         let mut k = 0;
+        let mut y = [0.0f32; F];
         while k < self.set.held_len {
-            let t = self.set.held[k];
-            let mut covered = false;
-            for m in 0..n {
-                let c = self.covers(self.set.items[m], t);
-                covered |= c;
-                self.set.held_solves[k][m] = if c { 1.0 } else { 0.0 };
-            }
-            let (factor, solves) = (&self.set.factor, &mut self.set.held_solves[k]);
-            Self::cholesky_solve(factor, n, &mut solves[..n]);
+            let covered = self.held_row(k, &mut y);
+            self.set.solve(&mut y);
             // Row k of S, then of its Cholesky factor.
-            let mut diagonal = 0.0;
             for l in 0..=k {
                 let tl = self.set.held[l];
                 let mut v = 0.0;
                 for m in 0..n {
                     if self.covers(self.set.items[m], tl) {
-                        v += self.set.held_solves[k][m];
+                        v += y[m];
                     }
-                }
-                if l == k {
-                    diagonal = v;
                 }
                 self.set.schur[k][l] = v;
             }
+            let diagonal = self.set.schur[k][k];
             let s = &mut self.set.schur;
             for l in 0..k {
                 let mut v = s[k][l];
@@ -564,6 +654,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
             }
             // Dependent: release it; the last held frame takes its place.
             self.counters.released += 1;
+            let t = self.set.held[k];
             self.rings.held[slot::<N>(t)] = false;
             self.set.held_len -= 1;
             let last = self.set.held_len;
@@ -572,14 +663,13 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
     }
 
     /// Solves the working set's KKT system `[K Aᵀ; A 0] [x; λ] = [b; c]`
-    /// with the factors of `factorize` and `factorize_held`; `b` in `rhs`,
-    /// `x` into `out`, `λ` into `lambda`.
-    fn kkt_solve(&mut self, c: &[f32], out: Target) {
+    /// with the factors of `factorize` and `factorize_held`; `b` in `rhs`.
+    fn kkt_solve(&mut self, c: &[f32; H], out: Target) {
         let n = self.set.len;
         let h = self.set.held_len;
         let mut x = self.set.rhs;
-        Self::cholesky_solve(&self.set.factor, n, &mut x[..n]);
-        let mut lambda = [0.0f32; F];
+        self.set.solve(&mut x);
+        let mut lambda = [0.0f32; H];
         for k in 0..h {
             let t = self.set.held[k];
             let mut v = -c[k];
@@ -590,10 +680,35 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
             }
             lambda[k] = v;
         }
-        Self::cholesky_solve(&self.set.schur, h, &mut lambda[..h]);
-        for k in 0..h {
+        // S λ = A x₀ − c, then x = x₀ − K⁻¹ Aᵀ λ.
+        let s = &self.set.schur;
+        for i in 0..h {
+            let mut v = lambda[i];
+            for k in 0..i {
+                v -= s[i][k] * lambda[k];
+            }
+            lambda[i] = v / s[i][i];
+        }
+        for i in (0..h).rev() {
+            let mut v = lambda[i];
+            for k in i + 1..h {
+                v -= s[k][i] * lambda[k];
+            }
+            lambda[i] = v / s[i][i];
+        }
+        if h > 0 {
+            let mut w = [0.0f32; F];
             for m in 0..n {
-                x[m] -= self.set.held_solves[k][m] * lambda[k];
+                let it = self.set.items[m];
+                for k in 0..h {
+                    if self.covers(it, self.set.held[k]) {
+                        w[m] += lambda[k];
+                    }
+                }
+            }
+            self.set.solve(&mut w);
+            for m in 0..n {
+                x[m] -= w[m];
             }
         }
         match out {
@@ -611,17 +726,18 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
     /// The working set's step `d` (towards its optimum) and multipliers,
     /// refined once against the unridged system; `false` if the system
     /// will not factor.
+    #[inline(never)]
     fn newton_step(&mut self) -> bool {
         self.counters.steps += 1;
         let n = self.set.len;
         let mut largest = 0.0f32;
         for m in 0..n {
-            largest = largest.max(self.set.hessian[m][m]);
+            largest = largest.max(self.set.h(m, m));
         }
         let mut ridge = RIDGE * largest.max(f32::MIN_POSITIVE);
         let mut factored = false;
         for _ in 0..4 {
-            if self.factorize(ridge) {
+            if self.set.factorize(ridge) {
                 self.factorize_held();
                 factored = true;
                 break;
@@ -634,15 +750,11 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         for m in 0..n {
             self.set.rhs[m] = -self.set.gradient[m];
         }
-        let zeros = [0.0f32; F];
-        self.kkt_solve(&zeros, Target::Step);
+        self.kkt_solve(&[0.0; H], Target::Step);
         // One step of refinement: the residual of the unridged system.
         let h = self.set.held_len;
         for m in 0..n {
-            let mut v = -self.set.gradient[m];
-            for l in 0..n {
-                v -= self.set.hessian[m][l] * self.set.direction[l];
-            }
+            let mut v = -self.set.gradient[m] - self.set.h_times(m, &self.set.direction);
             let it = self.set.items[m];
             for k in 0..h {
                 if self.covers(it, self.set.held[k]) {
@@ -651,8 +763,8 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
             }
             self.set.rhs[m] = v;
         }
-        let mut c = [0.0f32; F];
-        for k in 0..h {
+        let mut c = [0.0f32; H];
+        for (k, ck) in c.iter_mut().enumerate().take(h) {
             let t = self.set.held[k];
             let mut v = 0.0;
             for m in 0..n {
@@ -660,7 +772,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
                     v -= self.set.direction[m];
                 }
             }
-            c[k] = v;
+            *ck = v;
         }
         self.kkt_solve(&c, Target::Correction);
         for m in 0..n {
@@ -675,6 +787,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
     /// Steps along `direction` by the exact line minimum or as far as
     /// feasibility allows; returns what blocked (if anything) and whether
     /// anything moved.
+    #[inline(never)]
     fn line_step(&mut self) -> (Option<Block>, bool) {
         let n = self.set.len;
         let mut slope = 0.0f32;
@@ -683,12 +796,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         for m in 0..n {
             let dm = self.set.direction[m];
             slope += self.set.gradient[m] * dm;
-            let mut hd = 0.0;
-            for l in 0..n {
-                hd += self.set.hessian[m][l] * self.set.direction[l];
-            }
-            self.set.rhs[m] = hd;
-            curvature += dm * hd;
+            curvature += dm * self.set.h_times(m, &self.set.direction);
             largest_move = largest_move.max(dm.abs());
         }
         if largest_move <= ROUNDING_MOVE || slope >= 0.0 {
@@ -730,17 +838,22 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
             }
         }
         let delta = self.horizon.delta;
+        let slack = COVERAGE_ROUNDING * delta.max(1.0);
         for t in lo..=hi {
             let k = slot::<N>(t);
             let dc = self.scratch[k];
-            if dc <= COVERAGE_ROUNDING || self.rings.held[k] || !self.horizon.constrained(t) {
+            if dc <= 0.0 || !self.horizon.constrained(t) {
                 continue;
             }
-            let limit = ((delta - self.rings.coverage[k]) / dc).max(0.0);
-            if limit < alpha {
-                alpha = limit;
-                block = Some(Block::Frame(t));
+            // A move that keeps the frame within δ up to rounding does not
+            // block (a held frame's own change is rounding: its row is in
+            // the step's equations; so is a dependent one's).
+            let room = delta - self.rings.coverage[k];
+            if alpha * dc <= room + slack {
+                continue;
             }
+            alpha = (room / dc).max(0.0);
+            block = Some(Block::Frame(t));
         }
         if alpha == f32::MAX {
             // No curvature and nothing blocks: cannot happen with a bounded
@@ -748,7 +861,6 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
             return (None, false);
         }
         // Move; the blocking activation lands exactly on its bound.
-        let n = self.set.len;
         for m in 0..n {
             let it = self.set.items[m];
             let x = self.rings.activation_mut(it.p, it.s);
@@ -760,8 +872,11 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
             self.set.correction[m] = *x - old;
         }
         self.apply_moves();
-        self.restore_coverage(lo, hi);
         self.last_alpha = alpha;
+        if self.restore_coverage(lo, hi) > ROUNDING_MOVE {
+            // Off the working set's optimum: another step is needed.
+            self.last_alpha = 0.0;
+        }
         (block, alpha * largest_move > ROUNDING_MOVE)
     }
 
@@ -769,19 +884,25 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
     /// left a frame over δ, the free activations covering it give back the
     /// excess (in equal shares, each at most what it has), so that what is
     /// emitted is feasible.
-    fn restore_coverage(&mut self, lo: i64, hi: i64) {
+    #[inline(never)]
+    fn restore_coverage(&mut self, lo: i64, hi: i64) -> f32 {
         let delta = self.horizon.delta;
         let n = self.set.len;
         let mut any = false;
         for m in 0..n {
             self.set.correction[m] = 0.0;
         }
+        // Within rounding of δ is feasible enough (and common: held
+        // frames sit there).
+        let slack = COVERAGE_ROUNDING * delta.max(1.0);
         for t in lo..=hi {
             let excess = self.rings.coverage[slot::<N>(t)] - delta;
-            if excess <= 0.0 || !self.horizon.constrained(t) {
+            if excess <= slack || !self.horizon.constrained(t) {
                 continue;
             }
-            let covering = (0..n).filter(|&m| self.covers(self.set.items[m], t)).count();
+            let covering = (0..n)
+                .filter(|&m| self.covers(self.set.items[m], t))
+                .count();
             if covering == 0 {
                 continue;
             }
@@ -795,25 +916,28 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
             any = true;
         }
         if !any {
-            return;
+            return 0.0;
         }
+        let mut largest = 0.0f32;
         for m in 0..n {
             let it = self.set.items[m];
             let x = self.rings.activation_mut(it.p, it.s);
             let old = *x;
             *x = (old + self.set.correction[m]).max(0.0);
             self.set.correction[m] = *x - old;
+            largest = largest.max(self.set.correction[m].abs());
         }
         self.apply_moves();
+        largest
     }
 
-    /// Brings the coverage, the residuals, the free set's gradients and
-    /// the others' drift up to date with the moves in `correction`.
+    /// Brings the coverage, the residuals and the free set's gradients up
+    /// to date with the moves in `correction`.
+    #[inline(never)]
     fn apply_moves(&mut self) {
         let n = self.set.len;
         let d = self.prims.channels();
         let now = self.horizon.now;
-        let mut energy = 0.0f32;
         for m in 0..n {
             let dx = self.set.correction[m];
             if dx == 0.0 {
@@ -824,32 +948,28 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
             for t in it.s..=end {
                 self.rings.coverage[slot::<N>(t)] += dx;
             }
-            for t in it.s.max(self.horizon.first)..=end.min(now) {
+            let (lo, hi) = (it.s.max(self.horizon.first), end.min(now));
+            if lo > hi {
+                continue;
+            }
+            let columns = &self.prims.primitive(it.p)[(lo - it.s) as usize * d..];
+            for (t, w) in (lo..=hi).zip(columns.chunks_exact(d)) {
                 let k = slot::<N>(t);
-                if !self.rings.observed[k] {
-                    continue;
-                }
-                let w = self.prims.column(it.p, (t - it.s) as usize);
-                for (r, &wc) in self.rings.residuals[k][..d].iter_mut().zip(w) {
-                    *r += dx * wc;
+                if self.rings.observed[k] {
+                    for (r, &wc) in self.rings.residuals[k][..d].iter_mut().zip(w) {
+                        *r += dx * wc;
+                    }
                 }
             }
-            let mut hdx = 0.0;
-            for l in 0..n {
-                hdx += self.set.hessian[m][l] * self.set.correction[l];
-            }
-            energy += dx * hdx;
         }
         for m in 0..n {
-            let mut hdx = 0.0;
-            for l in 0..n {
-                hdx += self.set.hessian[m][l] * self.set.correction[l];
-            }
-            self.set.gradient[m] += hdx;
+            self.set.rhs[m] = self.set.h_times(m, &self.set.correction);
+        }
+        for m in 0..n {
+            self.set.gradient[m] += self.set.rhs[m];
             let it = self.set.items[m];
             self.rings.gradients[it.p][slot::<N>(it.s)] = self.set.gradient[m];
         }
-        self.add_drift(libm::sqrtf(energy.max(0.0)));
     }
 
     /// The frames the free set covers.
@@ -864,34 +984,46 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         (lo, hi)
     }
 
-    fn add_drift(&mut self, change: f32) {
-        if change == 0.0 {
-            return;
-        }
-        for p in 0..self.prims.count() {
-            for s in self.horizon.oldest()..=self.horizon.now {
-                self.rings.drift[p][slot::<N>(s)] += change;
+    /// The free set's reduced gradient `g + Aᵀλ` is within each
+    /// activation's tolerance.
+    fn stationary(&self) -> bool {
+        for m in 0..self.set.len {
+            let it = self.set.items[m];
+            let mut r = self.set.gradient[m];
+            for k in 0..self.set.held_len {
+                if self.covers(it, self.set.held[k]) {
+                    r += self.set.multipliers[k];
+                }
+            }
+            if r.abs() > OPTIMALITY * self.set.h(m, m).max(f32::MIN_POSITIVE) {
+                return false;
             }
         }
+        true
     }
 
     /// Applies a blocking constraint; `false` if there is no room for it.
     fn apply_block(&mut self, block: Block) -> bool {
         match block {
-            Block::Bound(m, _) => {
+            Block::Bound(m, bound) => {
                 let it = self.set.items[m];
-                self.remove(it.p, it.s);
-                self.counters.bounded += 1;
+                // Restoring the coverage may have moved it off its bound:
+                // then it stays free.
+                if self.rings.activation(it.p, it.s) == bound {
+                    self.remove(it.p, it.s);
+                    self.counters.bounded += 1;
+                }
                 true
             }
             Block::Frame(t) => {
-                if self.set.held_len >= F {
+                if self.set.held_len >= H.min(self.horizon.held_limit) {
                     return false;
                 }
                 self.set.held[self.set.held_len] = t;
                 self.set.held_len += 1;
-                self.counters.held += 1;
                 self.rings.held[slot::<N>(t)] = true;
+                self.counters.held += 1;
+                self.counters.most_held = self.counters.most_held.max(self.set.held_len as u64);
                 true
             }
         }
@@ -928,6 +1060,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
     /// times its curvature over the frames seen (so that its optimal move
     /// is below [`OPTIMALITY`] in strength), at least [`OPTIMALITY`]² of
     /// the whole primitive's.
+    #[inline(never)]
     fn tolerance(&self, p: usize, s: i64) -> f32 {
         let q0 = (self.horizon.first - s).max(0);
         let q1 = (self.horizon.now - s).min(self.prims.length(p) as i64 - 1);
@@ -938,15 +1071,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         }
         // With frames missing in the range the curvature is smaller than
         // the lags' energy: only the floor is safe.
-        let (a, b) = (s + q0, s + q1);
-        let total = |t: i64| {
-            if t < self.horizon.first {
-                0
-            } else {
-                self.rings.observed_total[slot::<N>(t)]
-            }
-        };
-        if total(b).wrapping_sub(total(a - 1)) as i64 != b - a + 1 {
+        if !self.all_observed(s + q0, s + q1) {
             return floor;
         }
         let energy = &self.energies[p];
@@ -964,10 +1089,40 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         s
     }
 
+    /// How far `a_p(s)` (on a bound) is from optimal by its stored
+    /// gradient and the held frames' multipliers (`cumulative`: their
+    /// prefix sums over frames from `lo`); positive when it should move.
+    #[inline(never)]
+    fn violation(&self, p: usize, s: i64, held: Option<(i64, i64)>) -> f32 {
+        let k = slot::<N>(s);
+        let sign = if self.rings.activations[p][k] == 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
+        let multiplier = match held {
+            Some((lo, hi)) => {
+                let cumulative = |t: i64| {
+                    if t < lo {
+                        0.0
+                    } else {
+                        self.scratch[slot::<N>(t.min(hi))]
+                    }
+                };
+                let q = self.prims.length(p) as i64;
+                cumulative(s + q - 1) - cumulative(s - 1)
+            }
+            None => 0.0,
+        };
+        sign * (self.rings.gradients[p][k] + multiplier)
+    }
+
     /// The activation on a bound whose exact gradient most violates
-    /// optimality, if any: `Ok(Some)` to free, `Ok(None)` when every bound
-    /// activation is optimal, `Err(())` when the exact-gradient budget ran
-    /// out before every candidate was verified.
+    /// optimality, if any: `Ok(Some)` to free, `Ok(None)` when no stored
+    /// gradient violates (every one exact first, with `certify`), `Err(())`
+    /// when the exact-gradient budget ran out before every candidate was
+    /// verified.
+    #[inline(never)]
     fn price(
         &mut self,
         exact_budget: &mut usize,
@@ -977,8 +1132,8 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         // sums over the frames the live activations cover.
         let lo = self.horizon.oldest();
         let hi = self.horizon.now + self.prims.max_length() as i64 - 1;
-        let held = self.set.held_len > 0;
-        if held {
+        let held = (self.set.held_len > 0).then_some((lo, hi));
+        if held.is_some() {
             for t in lo..=hi {
                 self.scratch[slot::<N>(t)] = 0.0;
             }
@@ -991,20 +1146,19 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
                 self.scratch[slot::<N>(t)] = sum;
             }
         }
-        let cumulative = |scratch: &[f32; N], t: i64| {
-            if t < lo {
-                0.0
-            } else {
-                scratch[slot::<N>(t.min(hi))]
-            }
-        };
+        if certify {
+            self.renew_all();
+        }
+        let mut floor = [0.0f32; P];
+        for (p, f) in floor.iter_mut().enumerate().take(self.prims.count()) {
+            *f = OPTIMALITY * OPTIMALITY * self.norms[p] * self.norms[p];
+        }
         loop {
-            // The worst bound violations, of activations whose gradient is
-            // not known exactly; and the worst exact violation.
+            // The worst violations by stored gradient: verified exactly
+            // (unless just computed) before one enters.
             let mut candidates = [(0.0f32, 0usize, 0i64); CANDIDATES];
             let mut found = 0;
             let mut overflow = false;
-            let mut best: Option<(f32, usize, i64)> = None;
             for p in 0..self.prims.count() {
                 let q = self.prims.length(p);
                 for s in self.horizon.oldest()..=self.horizon.now {
@@ -1012,99 +1166,80 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
                         continue;
                     }
                     let k = slot::<N>(s);
-                    if self.rings.member[p][k] != 0 {
-                        continue;
-                    }
                     let x = self.rings.activations[p][k];
-                    let sign = if x == 0.0 {
-                        -1.0
-                    } else if x == 1.0 {
-                        1.0
-                    } else {
-                        // Strictly inside the box but not free: the free
-                        // set was full. It stays where it is.
-                        continue;
-                    };
-                    let multiplier = if held {
-                        cumulative(self.scratch, s + q as i64 - 1)
-                            - cumulative(self.scratch, s - 1)
-                    } else {
-                        0.0
-                    };
-                    let violation = sign * (self.rings.gradients[p][k] + multiplier);
-                    let tol = self.tolerance(p, s);
-                    let drift = self.rings.drift[p][k];
-                    if drift == 0.0 {
-                        if violation > tol && best.is_none_or(|b| violation > b.0) {
-                            best = Some((violation, p, s));
-                        }
+                    if self.rings.member[p][k] != 0 || (x != 0.0 && x != 1.0) {
+                        // Free, or strictly inside the box but not free
+                        // (the free set was full): it stays where it is.
                         continue;
                     }
-                    let bound = if certify {
-                        violation + self.norms[p] * drift
-                    } else {
-                        violation
-                    };
-                    if bound <= tol {
+                    let violation = self.violation(p, s, held);
+                    // The cheap test first: no tolerance is below the floor.
+                    if violation <= floor[p] || violation <= self.tolerance(p, s) {
                         continue;
                     }
-                    // Keep the CANDIDATES largest bounds, sorted.
                     if found < CANDIDATES {
                         found += 1;
-                    } else if bound <= candidates[CANDIDATES - 1].0 {
+                    } else if violation <= candidates[CANDIDATES - 1].0 {
                         overflow = true;
                         continue;
                     } else {
                         overflow = true;
                     }
                     let mut at = found - 1;
-                    while at > 0 && candidates[at - 1].0 < bound {
+                    while at > 0 && candidates[at - 1].0 < violation {
                         candidates[at] = candidates[at - 1];
                         at -= 1;
                     }
-                    candidates[at] = (bound, p, s);
+                    candidates[at] = (violation, p, s);
                 }
             }
-            let mut unverified = overflow;
-            for &(bound, p, s) in &candidates[..found] {
-                if best.is_some_and(|b| b.0 >= bound) {
-                    // No better than what is known exactly.
+            if found == 0 {
+                return Ok(None);
+            }
+            if certify {
+                // Every gradient is exact: the worst enters.
+                let (_, p, s) = candidates[0];
+                return Ok(Some((p, s)));
+            }
+            let mut best: Option<(f32, usize, i64)> = None;
+            for &(estimate, p, s) in &candidates[..found] {
+                if best.is_some_and(|b| b.0 >= estimate) {
                     break;
                 }
                 if *exact_budget == 0 {
-                    unverified = true;
-                    break;
+                    return match best {
+                        Some((_, p, s)) => Ok(Some((p, s))),
+                        None => Err(()),
+                    };
                 }
                 *exact_budget -= 1;
                 self.counters.exact_gradients += 1;
-                let k = slot::<N>(s);
-                self.rings.gradients[p][k] = self.exact_gradient(p, s);
-                self.rings.drift[p][k] = 0.0;
-                let q = self.prims.length(p);
-                let multiplier = if held {
-                    cumulative(self.scratch, s + q as i64 - 1) - cumulative(self.scratch, s - 1)
-                } else {
-                    0.0
-                };
-                let sign = if self.rings.activations[p][k] == 0.0 {
-                    -1.0
-                } else {
-                    1.0
-                };
-                let violation = sign * (self.rings.gradients[p][k] + multiplier);
-                let tol = self.tolerance(p, s);
-                if violation > tol && best.is_none_or(|b| violation > b.0) {
+                self.rings.gradients[p][slot::<N>(s)] = self.exact_gradient(p, s);
+                let violation = self.violation(p, s, held);
+                if violation > self.tolerance(p, s) && best.is_none_or(|b| violation > b.0) {
                     best = Some((violation, p, s));
                 }
             }
             if let Some((_, p, s)) = best {
                 return Ok(Some((p, s)));
             }
-            if !unverified {
+            if !overflow {
                 return Ok(None);
             }
-            if *exact_budget == 0 {
-                return Err(());
+        }
+    }
+
+    /// Every live activation on a bound gets its exact gradient.
+    #[inline(never)]
+    fn renew_all(&mut self) {
+        for p in 0..self.prims.count() {
+            let q = self.prims.length(p);
+            for s in self.horizon.oldest()..=self.horizon.now {
+                let k = slot::<N>(s);
+                if self.horizon.live(q, s) && self.rings.member[p][k] == 0 {
+                    self.rings.gradients[p][k] = self.exact_gradient(p, s);
+                    self.counters.exact_gradients += 1;
+                }
             }
         }
     }
@@ -1113,6 +1248,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
     /// bound, going on from `cursor` (a position among the live onsets,
     /// primitive-major), so that every stored gradient is at most a few
     /// frames old.
+    #[inline(never)]
     pub fn rotate(&mut self, count: usize, cursor: &mut usize) {
         let span = (self.horizon.latency + 1) as usize;
         let total = span * self.prims.count();
@@ -1133,7 +1269,6 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
                 continue;
             }
             self.rings.gradients[p][k] = self.exact_gradient(p, s);
-            self.rings.drift[p][k] = 0.0;
             self.counters.exact_gradients += 1;
             done += 1;
         }
@@ -1141,14 +1276,13 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
 
     /// Up to `iterations` active-set iterations towards the frame's
     /// optimum, with at most `exact` exact gradients computed for pricing;
-    /// `certify` prices with the drift bounds (every activation on a bound
-    /// provably optimal at `Optimal`), else with the stored gradients.
-    /// Returns how they ended and how many ran.
+    /// `certify` renews every gradient on a bound before each pricing pass
+    /// (so that `Optimal` is the receding-horizon optimum to the
+    /// tolerance). Returns how they ended and how many ran.
     pub fn run(&mut self, iterations: usize, exact: usize, certify: bool) -> (Outcome, usize) {
         self.prune_held();
         let mut exact_budget = exact;
         let mut last_held: Option<i64> = None;
-        let mut entering: Option<usize> = None;
         for it in 0..iterations {
             let mut at_optimum = true;
             if self.set.len > 0 {
@@ -1156,12 +1290,6 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
                     return (Outcome::Full, it);
                 }
                 let (block, moved) = self.line_step();
-                if let (Some(Block::Bound(m, _)), Some(e)) = (block, entering) {
-                    if m == e {
-                        self.counters.bounced += 1;
-                    }
-                }
-                entering = None;
                 if let Some(block) = block {
                     if let Block::Frame(t) = block {
                         last_held = Some(t);
@@ -1172,9 +1300,11 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
                     continue;
                 }
                 // A full Newton step lands on the working set's optimum, with
-                // the multipliers just computed; a shorter line minimum (the
-                // ridge, rounding) needs another step.
-                at_optimum = !moved || (self.last_alpha - 1.0).abs() <= FULL_STEP;
+                // the multipliers just computed, when the reduced gradient
+                // is within the tolerance there; a shorter line minimum, or
+                // a step that rounding spoilt, needs another.
+                at_optimum =
+                    !moved || ((self.last_alpha - 1.0).abs() <= FULL_STEP && self.stationary());
             }
             if at_optimum {
                 if self.release_held(last_held) {
@@ -1186,7 +1316,6 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
                         if !self.add(p, s) {
                             return (Outcome::Full, it + 1);
                         }
-                        entering = Some(self.set.len - 1);
                         last_held = None;
                     }
                     Ok(None) => return (Outcome::Optimal, it + 1),
@@ -1196,11 +1325,4 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const F: us
         }
         (Outcome::Budget, iterations)
     }
-}
-
-/// Where [`Solver::kkt_solve`] writes.
-#[derive(Clone, Copy)]
-enum Target {
-    Step,
-    Correction,
 }

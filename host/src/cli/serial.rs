@@ -272,10 +272,12 @@ impl Printer<'_> {
             Message::Event {
                 seq,
                 primitive,
-                onset,
+                first,
+                centre,
                 strength,
                 observed,
             } => {
+                let onset = first as f64 + f64::from(centre);
                 self.events += 1;
                 if self.json {
                     say(

@@ -216,8 +216,7 @@ fn refusal(e: StreamError) -> (u8, u32) {
         | StreamError::Project(ProjectError::NoPreprocessing) => (code::NO_DICTIONARY, 0),
         StreamError::LatencyTooLong { .. }
         | StreamError::BadConfig
-        | StreamError::WindowNotPowerOfTwo
-        | StreamError::WorkingSetTooLarge { .. } => (code::BAD_CONFIG, 0),
+        | StreamError::WindowNotPowerOfTwo => (code::BAD_CONFIG, 0),
     }
 }
 
@@ -235,9 +234,6 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
     fn bind(&mut self) -> Result<(), StreamError> {
         let mut config = StreamConfig::for_dictionary(&self.dict, N);
         config.threshold = self.threshold;
-        let (free, held) = self.encoder.capacity();
-        config.free_limit = config.free_limit.min(free);
-        config.held_limit = config.held_limit.min(held);
         self.last = None;
         self.encoder.rebuild(&self.dict, config)
     }

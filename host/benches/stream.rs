@@ -15,7 +15,8 @@ use stprim_core::stream::{StreamConfig, StreamEncoder};
 fn bench_window<const N: usize>(c: &mut Criterion, frames: &[f32], dict: &Dictionary<8, 4, 64, 0>) {
     let config = StreamConfig::for_dictionary(dict, N);
     // The free set grows with the window (see `StreamConfig::free_limit`).
-    let encoder = Box::new(StreamEncoder::<8, 4, 64, N, 64, 32>::new(dict, config).expect("config"));
+    let encoder =
+        Box::new(StreamEncoder::<8, 4, 64, N, 64, 32>::new(dict, config).expect("config"));
     let mut group = c.benchmark_group("stream_D8_P4_Q64");
     group.sample_size(10);
     group.throughput(Throughput::Elements((frames.len() / 8) as u64));

@@ -83,8 +83,9 @@ enum Command {
         #[arg(long)]
         pricing: Option<usize>,
         /// Most activations the solver moves at once (the free set; a
-        /// device's is fixed at build time) [default: window / 4, at least
-        /// 32: the reference device's at its 128-frame window].
+        /// device's is fixed at build time: 32 for the reference firmware,
+        /// whose events `--free-limit 32` reproduces bit for bit; held
+        /// frames: half as many) [default: 256, the host's capacity].
         #[arg(long)]
         free_limit: Option<usize>,
         /// Certify every frame's receding-horizon optimum (exact pricing on

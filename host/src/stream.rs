@@ -54,7 +54,7 @@ pub struct StreamOptions {
     pub iterations: Option<usize>,
     /// Exact gradients renewed per frame in rotation.
     pub pricing: Option<usize>,
-    /// Most free activations [default: window / 4, at least 32].
+    /// Most free activations [default: the host's capacity, MAX_FREE].
     pub free_limit: Option<usize>,
     /// Certify every frame's optimum (see [`StreamConfig::certify`]).
     pub certify: bool,
@@ -144,6 +144,9 @@ pub fn config_for(
         }
         config.free_limit = n;
         config.held_limit = (n / 2).max(1);
+    } else {
+        config.free_limit = MAX_FREE;
+        config.held_limit = MAX_HELD;
     }
     config.free_limit = config.free_limit.min(MAX_FREE);
     config.held_limit = config.held_limit.min(MAX_HELD);

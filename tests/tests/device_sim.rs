@@ -127,6 +127,7 @@ fn host_events(dict: &Dictionary, frames: &stprim::csv::Frames) -> Vec<EventBits
     let options = StreamOptions {
         window: Some(128),
         threshold: Some(THRESHOLD),
+        free_limit: Some(32),
         ..StreamOptions::default()
     };
     let run = stream_frames(
@@ -138,7 +139,9 @@ fn host_events(dict: &Dictionary, frames: &stprim::csv::Frames) -> Vec<EventBits
         |_| {},
     )
     .unwrap();
-    assert_eq!(run.counters.full, 0, "the device's capacities would differ");
+    // The same limits as the device's (the free set, the held frames), so
+    // the same stops at them: the events must agree bit for bit even so.
+    assert_eq!((run.config.free_limit, run.config.held_limit), (32, 16));
     run.events
         .iter()
         .map(|e| {

@@ -133,6 +133,9 @@ fn replay_over_a_pty_gives_the_events_stream_gives() {
         input.to_str().unwrap(),
         "--window",
         "128",
+        // The reference firmware's free set.
+        "--free-limit",
+        "32",
         "--threshold",
         "0",
         "--no-batch",
@@ -195,6 +198,9 @@ fn replay_can_upload_the_dictionary_first() {
         frames.to_str().unwrap(),
         "--window",
         "128",
+        // The reference firmware's free set.
+        "--free-limit",
+        "32",
         "--threshold",
         "0",
         "--no-batch",

@@ -543,7 +543,9 @@ fn capacities_do_not_change_a_single_bit() {
         let mut small = Box::new(Fixed::<8, 4, 64, 0>::new());
         small.load(&blob).unwrap();
         let host = fixed_dictionary(&s.dictionary).unwrap();
-        let config = StreamConfig::for_dictionary(&*small, 128);
+        let mut config = StreamConfig::for_dictionary(&*small, 128);
+        // The device's working set (its capacities), for the host too.
+        (config.free_limit, config.held_limit) = (32, 16);
         let mut device = Box::new(StreamEncoder::<8, 4, 64, 128>::new(&*small, config).unwrap());
         let mut wide = stprim::stream::new_encoder(&host, config).unwrap();
         let (mut a, mut b) = (Vec::new(), Vec::new());
@@ -569,4 +571,66 @@ fn capacities_do_not_change_a_single_bit() {
         assert_eq!(a.len(), b.len(), "seed {seed}");
         assert_eq!(a, b, "seed {seed}");
     }
+}
+
+/// The firmware's reference configuration (D = 8, P = 4, Q = 64, a window
+/// of N = 128 frames, latency 64) on `stprim synth --channels 8 --lengths
+/// 64,64,64,64 --frames 2000` sequences: within 1 % of the batch optimum,
+/// and every true occurrence an event (onset within ±3 frames, the same
+/// primitive) with F1 ≥ 0.95; no event at the sequence's edges.
+#[test]
+fn reference_configuration_is_within_one_percent_and_finds_the_occurrences() {
+    let base = stprim_tests::seed_base(1);
+    let (mut tp, mut fp, mut fneg) = (0, 0, 0);
+    for seed in base..base + 3 {
+        let spec = SynthSpec {
+            channels: 8,
+            lengths: vec![64; 4],
+            frames: 2000,
+            noise: 0.05,
+            seed,
+            ..Default::default()
+        };
+        let options = StreamOptions {
+            window: Some(128),
+            ..Default::default()
+        };
+        let (streamed, batch, run, ..) = streamed_and_batch(&spec, &options);
+        let ratio = streamed / batch;
+        let truth: Vec<(usize, isize)> = generate(&spec)
+            .truth
+            .iter()
+            .map(|t| (t.primitive, t.onset))
+            .collect();
+        let found: Vec<(usize, isize)> = run
+            .events
+            .iter()
+            .map(|e| (e.primitive, e.onset().round() as isize))
+            .collect();
+        let (m, e, missed) = stprim::synth::match_onsets(&truth, &found, 3);
+        println!(
+            "seed {seed}: ratio {ratio:.5}; events {m} matched, {e} extra, {missed} missed; {:?}",
+            run.counters
+        );
+        assert!(ratio <= 1.01, "seed {seed}: ratio {ratio}");
+        // Near the edges a partly seen support is easy to fit by chance:
+        // every event there must be a true occurrence.
+        for &(p, onset) in &found {
+            if (32..2000 - 64).contains(&onset) {
+                continue;
+            }
+            assert!(
+                truth
+                    .iter()
+                    .any(|&(tp, to)| tp == p && (to - onset).abs() <= 3),
+                "seed {seed}: a false event at the edge, primitive {p} onset {onset}"
+            );
+        }
+        tp += m;
+        fp += e;
+        fneg += missed;
+    }
+    let f1 = stprim::synth::f1((tp, fp, fneg));
+    println!("events against the truth: F1 {f1:.3}");
+    assert!(f1 >= 0.95, "F1 {f1}");
 }

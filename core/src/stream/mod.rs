@@ -90,9 +90,10 @@ pub struct StreamConfig {
     /// An occurrence is an event only if at least this fraction of its
     /// support was observed.
     pub min_observed: f32,
-    /// Most free activations (at most the capacity `F`).
+    /// Most free activations: the capacity `F` if larger (so that a host
+    /// can stop where a device with a smaller `F` stops).
     pub free_limit: usize,
-    /// Most frames held at δ (at most the capacity `H`).
+    /// Most frames held at δ: the capacity `H` if larger.
     pub held_limit: usize,
 }
 
@@ -101,21 +102,21 @@ impl StreamConfig {
     /// longest latency the window allows, `Λ = window − max Q_p`,
     /// [`DEFAULT_ITERATIONS`], the live activations' exact gradients
     /// renewed every [`DEFAULT_ROTATION`] frames, threshold 0.5, the
-    /// dictionary's δ, events observed at least half.
+    /// dictionary's δ, events observed at least half, the working set as
+    /// large as the encoder's capacities.
     pub fn for_dictionary<const D: usize, const P: usize, const Q: usize, const M: usize>(
         dict: &Dictionary<D, P, Q, M>,
         window: usize,
     ) -> Self {
         let prims = dict.primitives();
         let latency = window.saturating_sub(prims.max_length());
-        let free_limit = (window / FRAMES_PER_FREE).max(MIN_FREE);
         StreamConfig {
             latency,
             iterations: DEFAULT_ITERATIONS,
             pricing: (prims.count() * (latency + 1)).div_ceil(DEFAULT_ROTATION),
             certify: false,
-            free_limit,
-            held_limit: free_limit / 2,
+            free_limit: usize::MAX,
+            held_limit: usize::MAX,
             threshold: 0.5,
             delta: dict.delta(),
             min_observed: 0.5,
@@ -125,14 +126,6 @@ impl StreamConfig {
 
 /// Working-set iterations per frame by default.
 pub const DEFAULT_ITERATIONS: usize = 8;
-
-/// The default free-set limit grows with the window: one free activation
-/// for this many frames of window, ...
-pub const FRAMES_PER_FREE: usize = 4;
-
-/// ... and at least this many (the reference device's `F`, at its
-/// 128-frame window).
-pub const MIN_FREE: usize = 32;
 
 /// Frames over which the exact gradients of all live activations are
 /// renewed by default.
@@ -158,13 +151,6 @@ pub enum StreamError {
     BadConfig,
     /// The window capacity `N` is not a power of two.
     WindowNotPowerOfTwo,
-    /// The free-set or held-frame limit exceeds the capacity `F` or `H`.
-    WorkingSetTooLarge {
-        /// The free-set capacity `F`.
-        free: usize,
-        /// The held-frame capacity `H`.
-        held: usize,
-    },
     /// The dictionary has no primitives.
     EmptyDictionary,
     /// A frame does not have one value per channel.
@@ -405,9 +391,9 @@ impl<
         if !N.is_power_of_two() {
             return Err(StreamError::WindowNotPowerOfTwo);
         }
-        if config.free_limit > F || config.held_limit > H {
-            return Err(StreamError::WorkingSetTooLarge { free: F, held: H });
-        }
+        let mut config = config;
+        config.free_limit = config.free_limit.min(F);
+        config.held_limit = config.held_limit.min(H);
         self.config = config;
         self.crc = dict.crc();
         self.norms = [0.0; P];

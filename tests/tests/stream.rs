@@ -190,6 +190,36 @@ fn rerun_is_bit_identical() {
     assert_eq!(na, nb);
 }
 
+/// One encoder, two streams (a device serves one after another): the
+/// second is the first again, bit for bit.
+#[test]
+fn a_second_stream_through_the_same_encoder_is_the_first() {
+    let s = generate(&spec(14));
+    let fixed = fixed_dictionary(&s.dictionary).unwrap();
+    let config = StreamConfig::for_dictionary(&*fixed, 128);
+    let mut enc = stprim::stream::new_encoder(&fixed, config).unwrap();
+    let mut once = || {
+        let mut out = Vec::new();
+        for (t, row) in s.frames.chunks_exact(3).enumerate().take(300) {
+            let y: Vec<f32> = row.iter().map(|&v| v as f32).collect();
+            let r = enc
+                .push(&fixed, 1000 + t as i64, &y, |o| out.push(o))
+                .unwrap();
+            out.push(Output::Activation(stprim_core::stream::FinalActivation {
+                primitive: usize::MAX,
+                onset: r.index,
+                strength: r.residual_norm,
+            }));
+        }
+        enc.flush(&fixed, |o| out.push(o));
+        out
+    };
+    let first = once();
+    let second = once();
+    assert!(first.len() > 300);
+    assert_eq!(first, second);
+}
+
 #[test]
 fn configuration_and_dictionary_errors() {
     let s = generate(&spec(10));

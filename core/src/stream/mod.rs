@@ -540,7 +540,9 @@ impl<
             }
         }
         self.advance(&prims, index, Some(frame), &mut emit, &mut report);
-        let refresh = (self.counters.frames + 1).is_multiple_of(REFRESH_FRAMES);
+        // Phased by the stream, not the encoder's life: a stream's result
+        // must not depend on what came before it.
+        let refresh = ((self.now - self.first + 1) as u64).is_multiple_of(REFRESH_FRAMES);
         let iterations = self.config.iterations;
         let (pricing, certify, mut cursor) =
             (self.config.pricing, self.config.certify, self.cursor);
@@ -640,6 +642,7 @@ impl<
         self.rings.clear();
         self.set.clear();
         self.grouper.clear();
+        self.cursor = 0;
     }
 
     /// Emits the nonzero activations of onset `s` (now final) and passes

@@ -190,6 +190,8 @@ pub(crate) struct WorkingSet<const F: usize, const H: usize> {
     direction: [f32; F],
     correction: [f32; F],
     rhs: [f32; F],
+    // Moves not yet applied to the residuals.
+    pending: [f32; F],
     held_len: usize,
     held: [i64; H],
     multipliers: [f32; H],
@@ -210,6 +212,7 @@ impl<const F: usize, const H: usize> WorkingSet<F, H> {
             direction: [0.0; F],
             correction: [0.0; F],
             rhs: [0.0; F],
+            pending: [0.0; F],
             held_len: 0,
             held: [0; H],
             multipliers: [0.0; H],
@@ -463,6 +466,7 @@ impl<
     /// the rounding drift of `f32`; the residuals of a frame are only
     /// updated while it is in the window, a bounded number of times).
     pub fn refresh(&mut self) {
+        self.flush_residuals();
         self.rebuild_coverage();
         for m in 0..self.set.len {
             let it = self.set.items[m];
@@ -539,13 +543,15 @@ impl<
         if position == 0 {
             return;
         }
-        self.rings.member[p][k] = 0;
         let m = position - 1;
+        self.flush_one(m);
+        self.rings.member[p][k] = 0;
         let last = self.set.len - 1;
         if m != last {
             let moved = self.set.items[last];
             self.set.items[m] = moved;
             self.set.gradient[m] = self.set.gradient[last];
+            self.set.pending[m] = self.set.pending[last];
             for n in 0..self.set.len {
                 if n != m {
                     let v = self.set.h(last, n);
@@ -575,6 +581,7 @@ impl<
         self.set.set_h(m, m, h);
         self.set.items[m] = item;
         self.set.gradient[m] = self.rings.gradients[p][slot::<N>(s)];
+        self.set.pending[m] = 0.0;
         self.set.len = m + 1;
         self.rings.member[p][slot::<N>(s)] = (m + 1) as u16;
         self.counters.entered += 1;
@@ -931,36 +938,22 @@ impl<
         largest
     }
 
-    /// Brings the coverage, the residuals and the free set's gradients up
-    /// to date with the moves in `correction`.
-    #[inline(never)]
+    /// Brings the coverage and the free set's gradients up to date with the
+    /// moves in `correction`; the residuals' share waits in `pending` until
+    /// an exact gradient needs them ([`Solver::flush_residuals`]): most
+    /// steps are followed by another step, not by a look at the residuals.
     fn apply_moves(&mut self) {
         let n = self.set.len;
-        let d = self.prims.channels();
-        let now = self.horizon.now;
         for m in 0..n {
             let dx = self.set.correction[m];
             if dx == 0.0 {
                 continue;
             }
             let it = self.set.items[m];
-            let end = self.end(it);
-            for t in it.s..=end {
+            for t in it.s..=self.end(it) {
                 self.rings.coverage[slot::<N>(t)] += dx;
             }
-            let (lo, hi) = (it.s.max(self.horizon.first), end.min(now));
-            if lo > hi {
-                continue;
-            }
-            let columns = &self.prims.primitive(it.p)[(lo - it.s) as usize * d..];
-            for (t, w) in (lo..=hi).zip(columns.chunks_exact(d)) {
-                let k = slot::<N>(t);
-                if self.rings.observed[k] {
-                    for (r, &wc) in self.rings.residuals[k][..d].iter_mut().zip(w) {
-                        *r += dx * wc;
-                    }
-                }
-            }
+            self.set.pending[m] += dx;
         }
         for m in 0..n {
             self.set.rhs[m] = self.set.h_times(m, &self.set.correction);
@@ -969,6 +962,38 @@ impl<
             self.set.gradient[m] += self.set.rhs[m];
             let it = self.set.items[m];
             self.rings.gradients[it.p][slot::<N>(it.s)] = self.set.gradient[m];
+        }
+    }
+
+    /// Applies free activation `m`'s pending moves to the residuals.
+    fn flush_one(&mut self, m: usize) {
+        let dx = self.set.pending[m];
+        if dx == 0.0 {
+            return;
+        }
+        self.set.pending[m] = 0.0;
+        let d = self.prims.channels();
+        let it = self.set.items[m];
+        let (lo, hi) = (it.s.max(self.horizon.first), self.end(it).min(self.horizon.now));
+        if lo > hi {
+            return;
+        }
+        let columns = &self.prims.primitive(it.p)[(lo - it.s) as usize * d..];
+        for (t, w) in (lo..=hi).zip(columns.chunks_exact(d)) {
+            let k = slot::<N>(t);
+            if self.rings.observed[k] {
+                for (r, &wc) in self.rings.residuals[k][..d].iter_mut().zip(w) {
+                    *r += dx * wc;
+                }
+            }
+        }
+    }
+
+    /// Brings the residuals of the window up to date with every pending
+    /// move.
+    pub fn flush_residuals(&mut self) {
+        for m in 0..self.set.len {
+            self.flush_one(m);
         }
     }
 
@@ -1214,6 +1239,7 @@ impl<
                 }
                 *exact_budget -= 1;
                 self.counters.exact_gradients += 1;
+                self.flush_residuals();
                 self.rings.gradients[p][slot::<N>(s)] = self.exact_gradient(p, s);
                 let violation = self.violation(p, s, held);
                 if violation > self.tolerance(p, s) && best.is_none_or(|b| violation > b.0) {
@@ -1232,6 +1258,7 @@ impl<
     /// Every live activation on a bound gets its exact gradient.
     #[inline(never)]
     fn renew_all(&mut self) {
+        self.flush_residuals();
         for p in 0..self.prims.count() {
             let q = self.prims.length(p);
             for s in self.horizon.oldest()..=self.horizon.now {
@@ -1255,6 +1282,7 @@ impl<
         if total == 0 {
             return;
         }
+        self.flush_residuals();
         let mut done = 0;
         for _ in 0..total {
             if done >= count {
@@ -1280,6 +1308,13 @@ impl<
     /// (so that `Optimal` is the receding-horizon optimum to the
     /// tolerance). Returns how they ended and how many ran.
     pub fn run(&mut self, iterations: usize, exact: usize, certify: bool) -> (Outcome, usize) {
+        let result = self.iterate(iterations, exact, certify);
+        // Between frames the residuals are exact.
+        self.flush_residuals();
+        result
+    }
+
+    fn iterate(&mut self, iterations: usize, exact: usize, certify: bool) -> (Outcome, usize) {
         self.prune_held();
         let mut exact_budget = exact;
         let mut last_held: Option<i64> = None;

@@ -1117,7 +1117,7 @@ impl<
     /// How far `a_p(s)` (on a bound) is from optimal by its stored
     /// gradient and the held frames' multipliers (`cumulative`: their
     /// prefix sums over frames from `lo`); positive when it should move.
-    #[inline(never)]
+    #[inline]
     fn violation(&self, p: usize, s: i64, held: Option<(i64, i64)>) -> f32 {
         let k = slot::<N>(s);
         let sign = if self.rings.activations[p][k] == 0.0 {

@@ -974,7 +974,10 @@ impl<
         self.set.pending[m] = 0.0;
         let d = self.prims.channels();
         let it = self.set.items[m];
-        let (lo, hi) = (it.s.max(self.horizon.first), self.end(it).min(self.horizon.now));
+        let (lo, hi) = (
+            it.s.max(self.horizon.first),
+            self.end(it).min(self.horizon.now),
+        );
         if lo > hi {
             return;
         }

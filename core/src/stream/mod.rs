@@ -1,8 +1,8 @@
 //! The streaming encoder (SPEC §8): frames arrive one at a time, activations
 //! come out at a fixed latency, with fixed memory and bounded work per frame.
 //!
-//! - [`ring`](self) (private): the ring buffers of frames, residuals,
-//!   coverage and activations, by frame or onset modulo `N`.
+//! - `ring` (private): the ring buffers of residuals, coverage and
+//!   activations, by frame or onset modulo `N`.
 //! - `solver` (private): the working-set method that brings each frame to
 //!   its receding-horizon optimum.
 //! - [`occurrence`]: final activations grouped into occurrences, the
@@ -36,12 +36,15 @@
 //!
 //! Capacities are const generics: `D` channels, `P` primitives of up to `Q`
 //! frames, a window of `N` frames (a power of two, `N ≥ Λ + max Q_p`), a
-//! free set of `F` activations, `H` held frames. The encoder holds `N·(D + 3P + 3)` scalars
-//! of rings and `3F²` of working set; nothing allocates. A frame costs the
-//! `P·Q·D` of step 3 plus, per iteration, about `n³/6 + 4n²` for a free set
-//! of `n`, and pricing: a bound test for each of the `P·(Λ+1)` live
-//! activations, and `Q·D` for each whose bound does not clear it (at most
-//! `4 × iterations` of them a frame).
+//! free set of `F` activations, `H` held frames. The encoder holds about
+//! `N·(D + 3P + 3)` scalars of rings, `F²` of working set (the free set's
+//! Hessian and its factor) and `H²` for the held frames; nothing
+//! allocates. A frame costs the `P·Q·D` of step 3 plus, per iteration,
+//! about `n³/6 + 4n²` for a free set of `n` and its moves' coverage, and
+//! pricing: a test for each of the `P·(Λ+1)` live activations, and `Q·D`
+//! for each exact gradient (the rotation's `P·(Λ+1) / 8`, and at most
+//! `4 × iterations` candidates a frame), with the residual updates they
+//! wait for.
 //!
 //! # Bad input
 //!

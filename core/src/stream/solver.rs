@@ -74,6 +74,9 @@ const ROUNDING_MOVE: f32 = 1e-6;
 /// are satisfied to about this).
 const COVERAGE_ROUNDING: f32 = 1e-6;
 
+/// The coverage the solver keeps is this fraction inside δ.
+const COVERAGE_MARGIN: f32 = 3e-5;
+
 /// Activations on a bound verified per pricing pass, worst estimate first.
 const CANDIDATES: usize = 8;
 
@@ -157,6 +160,15 @@ pub(crate) struct Horizon {
 }
 
 impl Horizon {
+    /// The coverage bound the solver keeps: δ less a margin for the `f32`
+    /// rounding of sums over hundreds of activations (measured 1e-5 of δ
+    /// on CMU walking), so that what is emitted is feasible in exact
+    /// arithmetic too.
+    #[inline]
+    pub fn bound(&self) -> f32 {
+        self.delta * (1.0 - COVERAGE_MARGIN)
+    }
+
     /// The oldest live onset.
     #[inline]
     pub fn oldest(&self) -> i64 {
@@ -844,7 +856,7 @@ impl<
                 self.scratch[slot::<N>(t)] += dm;
             }
         }
-        let delta = self.horizon.delta;
+        let delta = self.horizon.bound();
         let slack = COVERAGE_ROUNDING * delta.max(1.0);
         for t in lo..=hi {
             let k = slot::<N>(t);
@@ -893,7 +905,7 @@ impl<
     /// emitted is feasible.
     #[inline(never)]
     fn restore_coverage(&mut self, lo: i64, hi: i64) -> f32 {
-        let delta = self.horizon.delta;
+        let delta = self.horizon.bound();
         let n = self.set.len;
         let mut any = false;
         for m in 0..n {

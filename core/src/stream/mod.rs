@@ -785,17 +785,7 @@ impl<
             free: self.rings.member[p][k] != 0,
         })
     }
-}
 
-impl<
-        const D: usize,
-        const P: usize,
-        const Q: usize,
-        const N: usize,
-        const F: usize,
-        const H: usize,
-    > StreamEncoder<D, P, Q, N, F, H>
-{
     /// The residual `ŷ_τ − y_τ` of frame `τ` of the window as the encoder
     /// keeps it (`None` outside the window): for tests.
     pub fn residual(&self, t: i64) -> Option<&[f32; D]> {

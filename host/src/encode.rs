@@ -191,30 +191,11 @@ pub fn match_events(
     found: &[stprim_core::stream::Event],
     lengths: &[usize],
 ) -> (usize, usize, usize) {
-    let mut used = vec![false; truth.len()];
-    let (mut matched, mut extra) = (0, 0);
-    for f in found {
+    crate::synth::match_nearest(truth, found, |t, f| {
         let tolerance = lengths
             .get(f.primitive)
             .map_or(1.0, |&q| (q as f64 / 10.0).max(1.0));
-        let hit = (0..truth.len())
-            .filter(|&i| {
-                !used[i]
-                    && truth[i].primitive == f.primitive
-                    && (truth[i].onset() - f.onset()).abs() <= tolerance
-            })
-            .min_by(|&i, &j| {
-                (truth[i].onset() - f.onset())
-                    .abs()
-                    .total_cmp(&(truth[j].onset() - f.onset()).abs())
-            });
-        match hit {
-            Some(i) => {
-                used[i] = true;
-                matched += 1;
-            }
-            None => extra += 1,
-        }
-    }
-    (matched, extra, used.iter().filter(|u| !**u).count())
+        let d = (t.onset() - f.onset()).abs();
+        (t.primitive == f.primitive && d <= tolerance).then_some(d)
+    })
 }

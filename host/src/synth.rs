@@ -199,14 +199,29 @@ pub fn match_onsets(
     found: &[(usize, isize)],
     tolerance: isize,
 ) -> (usize, usize, usize) {
+    match_nearest(truth, found, |t, f| {
+        let d = (t.1 - f.1).abs();
+        (t.0 == f.0 && d <= tolerance).then_some(d as f64)
+    })
+}
+
+/// One-to-one matching of `found` to `truth`, greedily in `found`'s order,
+/// each to the nearest unused truth that `distance` accepts (`None`: not a
+/// match): (matched, extra, missed).
+pub fn match_nearest<T, U>(
+    truth: &[T],
+    found: &[U],
+    distance: impl Fn(&T, &U) -> Option<f64>,
+) -> (usize, usize, usize) {
     let mut used = vec![false; truth.len()];
     let (mut matched, mut extra) = (0, 0);
-    for &(p, s) in found {
+    for f in found {
         let hit = (0..truth.len())
-            .filter(|&i| !used[i] && truth[i].0 == p && (truth[i].1 - s).abs() <= tolerance)
-            .min_by_key(|&i| (truth[i].1 - s).abs());
+            .filter(|&i| !used[i])
+            .filter_map(|i| distance(&truth[i], f).map(|d| (i, d)))
+            .min_by(|a, b| a.1.total_cmp(&b.1));
         match hit {
-            Some(i) => {
+            Some((i, _)) => {
                 used[i] = true;
                 matched += 1;
             }

@@ -666,7 +666,12 @@ impl<
                 self.solver(prims, false).remove(p, s);
             }
             let a = self.rings.activation(p, s);
-            let observed = self.observed_fraction(prims, p, s);
+            // Only a nonzero activation joins an occurrence.
+            let observed = if a != 0.0 {
+                self.observed_fraction(prims, p, s)
+            } else {
+                0.0
+            };
             if a != 0.0 {
                 report.finals += 1;
                 emit(Output::Activation(FinalActivation {
@@ -676,17 +681,10 @@ impl<
                 }));
             }
             let config = self.occurrence_config(prims, p);
-            let mut dropped = 0u64;
-            let mut events = 0usize;
-            self.grouper.push(&config, s, a, observed, |o| match o {
-                Some(e) => {
-                    events += 1;
-                    emit(Output::Event(e));
-                }
-                None => dropped += 1,
+            let counters = &mut self.counters;
+            self.grouper.push(&config, s, a, observed, |o| {
+                deliver(o, report, counters, emit)
             });
-            report.events += events;
-            self.counters.dropped_occurrences += dropped;
         }
     }
 
@@ -712,15 +710,9 @@ impl<
     ) {
         for p in 0..prims.count() {
             let config = self.occurrence_config(prims, p);
-            let mut dropped = 0u64;
-            self.grouper.close(&config, |o| match o {
-                Some(e) => {
-                    report.events += 1;
-                    emit(Output::Event(e));
-                }
-                None => dropped += 1,
-            });
-            self.counters.dropped_occurrences += dropped;
+            let counters = &mut self.counters;
+            self.grouper
+                .close(&config, |o| deliver(o, report, counters, emit));
         }
     }
 
@@ -792,6 +784,23 @@ impl<
         let oldest = self.now - self.config.latency as i64;
         (self.started && t >= oldest.max(self.first) && t <= self.now)
             .then(|| &self.rings.residuals[slot::<N>(t)])
+    }
+}
+
+/// An occurrence that closed: an event is emitted and counted, one that is
+/// not is counted as dropped.
+fn deliver(
+    occurrence: Option<Event>,
+    report: &mut FrameReport,
+    counters: &mut Counters,
+    emit: &mut impl FnMut(Output),
+) {
+    match occurrence {
+        Some(e) => {
+            report.events += 1;
+            emit(Output::Event(e));
+        }
+        None => counters.dropped_occurrences += 1,
     }
 }
 

@@ -87,6 +87,17 @@ pub enum StartError {
     Stream(StreamError),
 }
 
+impl core::fmt::Display for StartError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            StartError::Blob(e) => write!(f, "dictionary blob refused: {e}"),
+            StartError::Stream(e) => write!(f, "the encoder refused the dictionary: {e}"),
+        }
+    }
+}
+
+impl core::error::Error for StartError {}
+
 impl<'b, const D: usize, const P: usize, const Q: usize, const N: usize, const M: usize>
     Device<'b, D, P, Q, N, M>
 {

@@ -31,6 +31,22 @@ pub enum ProjectError {
     },
 }
 
+impl core::fmt::Display for ProjectError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            ProjectError::NoPreprocessing => f.write_str("the dictionary stores no projection"),
+            ProjectError::WrongLength { expected, actual } => {
+                write!(f, "a raw frame of {actual} values, expected {expected}")
+            }
+            ProjectError::NonFinite { channel } => {
+                write!(f, "raw channel {channel} is not a finite number")
+            }
+        }
+    }
+}
+
+impl core::error::Error for ProjectError {}
+
 /// A dictionary with capacity in its type.
 ///
 /// # Examples

@@ -7,9 +7,9 @@
 //!
 //! - [`model`]: primitives, activations, reconstruction and the other linear
 //!   maps of SPEC §1.
-//! - [`solver`]: the exact activation solver of SPEC §2 with its certificate.
-//! - [`descent`]: projected coordinate descent, the feasible monotone
-//!   building block for polishing and bounded-work updates.
+//! - [`problem`]: one activation problem of SPEC §2 and its validation.
+//! - [`solver`]: the exact activation solver of SPEC §2 with its
+//!   certificate, and the projected coordinate descent that polishes it.
 //! - [`blob`]: the versioned little-endian binary dictionary format.
 //! - [`dictionary`]: a fixed-capacity dictionary (shapes in const generics)
 //!   loaded from a blob, with its stored preprocessing.
@@ -30,10 +30,10 @@
 )]
 
 pub mod blob;
-pub mod descent;
 pub mod device;
 pub mod dictionary;
 pub mod model;
+pub mod problem;
 pub mod real;
 pub mod solver;
 pub mod stream;

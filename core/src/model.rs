@@ -79,6 +79,8 @@ impl core::fmt::Display for ModelError {
     }
 }
 
+impl core::error::Error for ModelError {}
+
 /// A borrowed, validated set of primitives: `P` primitives, primitive `p` of
 /// `Q_p` frames of `D` channels.
 ///

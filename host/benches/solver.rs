@@ -8,18 +8,12 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
 use stprim::synth::{generate, SynthSpec};
 use stprim_core::model::Primitives;
-use stprim_core::solver::{solve, Outcome, Problem, Settings, Workspace};
+use stprim_core::problem::Problem;
+use stprim_core::solver::{solve, Outcome, Settings, Workspace};
 use stprim_core::Real;
 
 fn reference() -> stprim::synth::Synthetic {
-    generate(&SynthSpec {
-        channels: 8,
-        lengths: vec![64; 4],
-        frames: 2000,
-        noise: 0.05,
-        seed: 1,
-        ..Default::default()
-    })
+    generate(&SynthSpec::reference(1))
 }
 
 fn bench_type<T: Real>(c: &mut Criterion, name: &str) {

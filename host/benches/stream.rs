@@ -35,14 +35,7 @@ fn bench_window<const N: usize>(c: &mut Criterion, frames: &[f32], dict: &Dictio
 }
 
 fn benches(c: &mut Criterion) {
-    let s = generate(&SynthSpec {
-        channels: 8,
-        lengths: vec![64; 4],
-        frames: 2000,
-        noise: 0.05,
-        seed: 1,
-        ..Default::default()
-    });
+    let s = generate(&SynthSpec::reference(1));
     let blob = s.dictionary.to_blob().expect("blob");
     let mut dict = Box::new(Dictionary::<8, 4, 64, 0>::new());
     dict.load(&blob).expect("blob");

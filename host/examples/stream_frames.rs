@@ -40,14 +40,7 @@ fn main() {
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(128);
-    let s = generate(&SynthSpec {
-        channels: 8,
-        lengths: vec![64; 4],
-        frames: 2000,
-        noise: 0.05,
-        seed: 1,
-        ..Default::default()
-    });
+    let s = generate(&SynthSpec::reference(1));
     let blob = s.dictionary.to_blob().expect("blob");
     let frames: Vec<f32> = s.frames.iter().map(|&v| v as f32).collect();
     let repeat: usize = std::env::args()

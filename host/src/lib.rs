@@ -1,28 +1,31 @@
-//! `stprim`, the host side: dictionary formats; CSV, AMC and BVH input;
-//! batch encoding with the exact solver of `stprim-core` and streaming
-//! through its streaming encoder; PCA and training (ours and the paper's
-//! baselines, [`baselines`], [`mp`], [`sc`]); the serial tools that talk to
-//! a device ([`serial`]); synthetic ground truth; and the `stprim` command
-//! line with the paper's experiments.
+//! `stprim`, the host side. The folders say what the parts are; a frame
+//! goes one way through them, `io` → `infer` → `stprim-core` → output:
+//!
+//! - [`io`]: the file formats (frames and activations as CSV, CMU ASF/AMC,
+//!   BVH, the dictionary's JSON and blob) and the one place an input's
+//!   format is told and its frames read.
+//! - [`learn`]: training (ours, SPEC §4), its dictionary update, PCA.
+//! - [`infer`]: batch encoding with the exact solver, streaming through the
+//!   device's streaming encoder, the paper's relaxed (soft) model.
+//! - [`baselines`]: the paper's baselines, matching pursuit and sparse coding.
+//! - [`link`]: the serial link to a device: replay, listen, captures.
+//! - [`report`]: SVG plots and HTML training reports.
+//! - [`experiments`]: the paper's experiments on CMU data and the
+//!   reproduction report.
+//! - [`synth`]: seeded synthetic ground truth.
+//! - [`cli`]: the `stprim` command line, one module a command: parse, call
+//!   the library, print.
 
 pub mod baselines;
-pub mod bvh;
 pub mod cli;
-pub mod csv;
-pub mod dictionary;
-pub mod encode;
 pub mod error;
-pub mod mocap;
-pub mod mp;
-pub mod pca;
+pub mod experiments;
+pub mod infer;
+pub mod io;
+pub mod learn;
+pub mod link;
 pub mod report;
-pub mod sc;
-pub mod serial;
-pub mod soft;
-pub mod stream;
 pub mod synth;
-pub mod train;
-pub mod wstep;
 
-pub use dictionary::Dictionary;
 pub use error::{Error, Result};
+pub use io::dictionary::Dictionary;

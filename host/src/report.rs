@@ -2,9 +2,10 @@
 //! shows them with the summary numbers. Plain SVG written by hand: line
 //! plots with axes, tick labels and a legend, no dependencies.
 
-use crate::dictionary::Dictionary;
 use crate::error::{write_file, Error, Result};
-use crate::train::TrainReport;
+use crate::infer::encode::encode;
+use crate::io::dictionary::Dictionary;
+use crate::learn::train::TrainReport;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -274,4 +275,25 @@ pub fn write_report(
         report.scale
     );
     write_file(&dir.join("index.html"), html.as_bytes())
+}
+
+/// The report of a training run, on its first sequence (re-encoded with the
+/// final dictionary at δ_train).
+pub fn write_training_report(
+    dir: &Path,
+    dict: &Dictionary,
+    report: &crate::learn::train::TrainReport,
+    frames: &[f64],
+    delta: f64,
+    mocap: bool,
+) -> Result<()> {
+    let enc = encode(dict, frames, None, delta)?;
+    write_report(
+        dir,
+        dict,
+        report,
+        frames,
+        &enc.activations,
+        mocap.then_some(crate::io::mocap::CMU_RATE),
+    )
 }

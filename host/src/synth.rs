@@ -1,8 +1,8 @@
 //! Synthetic ground truth: smooth random primitives, non-overlapping onsets,
 //! noise. Seeded and deterministic, for examples, tests and benchmarks.
 
-use crate::csv::Activation;
-use crate::dictionary::Dictionary;
+use crate::io::csv::Activation;
+use crate::io::dictionary::Dictionary;
 
 /// SplitMix64: a tiny, well-known, seedable generator (enough for test data).
 #[derive(Debug, Clone)]
@@ -69,6 +69,23 @@ impl Default for SynthSpec {
             noise: 0.05,
             seed: 1,
             taper: 0.5,
+        }
+    }
+}
+
+impl SynthSpec {
+    /// The firmware's reference configuration (D = 8, P = 4 primitives of
+    /// Q = 64 frames, 2000 frames, 5 % noise) at `seed`: what
+    /// `stprim synth --channels 8 --lengths 64,64,64,64 --frames 2000 --seed S`
+    /// writes, and what the benchmarks and the streaming figures use.
+    pub fn reference(seed: u64) -> SynthSpec {
+        SynthSpec {
+            channels: 8,
+            lengths: vec![64; 4],
+            frames: 2000,
+            noise: 0.05,
+            seed,
+            ..Default::default()
         }
     }
 }

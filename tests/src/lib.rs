@@ -72,8 +72,8 @@ impl Instance {
     }
 
     /// The core problem.
-    pub fn problem(&self) -> stprim_core::solver::Problem<'_, f64> {
-        stprim_core::solver::Problem {
+    pub fn problem(&self) -> stprim_core::problem::Problem<'_, f64> {
+        stprim_core::problem::Problem {
             primitives: self.primitives(),
             frames: &self.frames,
             mask: self.mask.as_deref(),
@@ -384,6 +384,22 @@ pub fn seed_base(default: u64) -> u64 {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(default)
+}
+
+/// A path inside the repository (`data/cmu/35.asf`, `firmware/data/...`).
+pub fn repo(path: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(path)
+}
+
+/// The event lines (`{"event": ...}`) of a command's output, in order:
+/// what `stream`, `replay` and `listen` print alike.
+pub fn event_lines(out: &str) -> Vec<String> {
+    out.lines()
+        .filter(|l| l.starts_with("{\"event\""))
+        .map(str::to_string)
+        .collect()
 }
 
 /// A fresh empty directory under the system temp dir.

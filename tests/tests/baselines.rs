@@ -4,11 +4,11 @@
 //! JSON alone reproduce the reported objective (one meaning of the CSV for
 //! every method).
 
-use stprim::csv::read_activations;
+use stprim::io::csv::read_activations;
 use stprim::Dictionary;
 use stprim_tests::{run_cli, temp_dir};
 
-fn recomputed(dict: &Dictionary, frames: &[f64], acts: &[stprim::csv::Activation]) -> f64 {
+fn recomputed(dict: &Dictionary, frames: &[f64], acts: &[stprim::io::csv::Activation]) -> f64 {
     let d = dict.channels;
     let mut yhat = vec![0.0; frames.len()];
     for a in acts {
@@ -49,7 +49,9 @@ fn every_method_trains_encodes_and_means_the_same_by_its_csv() {
     ]);
     assert_eq!(code, 0, "{err}");
     let frames_path = dir.join("frames.csv");
-    let frames = stprim::csv::read_frames(&frames_path, &[3]).unwrap().values;
+    let frames = stprim::io::csv::read_frames(&frames_path, &[3])
+        .unwrap()
+        .values;
     for (method, lengths) in [("mp", "20,30"), ("mp-refractory", "20,30"), ("sc", "3,4")] {
         let dict_path = dir.join(format!("{method}.json"));
         let (code, out, err) = run_cli(&[
@@ -191,8 +193,11 @@ fn the_primitives_experiment_writes_results_and_figures() {
         );
     }
     let (code, _, err) = run_cli(&["experiment", "nope", "--out", dir.to_str().unwrap()]);
-    assert_eq!(code, 1);
-    assert!(err.contains("expected primitives, denoise"), "{err}");
+    assert_eq!(code, 2, "a usage error");
+    assert!(
+        err.contains("'nope'") && err.contains("primitives, denoise"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -19,7 +19,7 @@ fn sample(seed: u64, preprocessing: bool) -> Dictionary {
     d.delta = Some(1.25);
     d.scale = Some(2.5);
     if preprocessing {
-        d.preprocessing = Some(stprim::dictionary::Preprocessing {
+        d.preprocessing = Some(stprim::io::dictionary::Preprocessing {
             mean: vec![0.5, -1.0, 2.0, 0.25],
             basis: (0..12).map(|k| k as f64 * 0.1 - 0.5).collect(),
             raw_channel_names: None,

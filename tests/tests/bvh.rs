@@ -2,7 +2,7 @@
 //! file and line.
 
 use std::path::Path;
-use stprim::bvh::parse_bvh;
+use stprim::io::bvh::parse_bvh;
 
 const SAMPLE: &str = "HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n  JOINT Knee\n  {\n    OFFSET 0 -1 0\n    CHANNELS 1 Xrotation\n    End Site\n    {\n      OFFSET 0 -1 0\n    }\n  }\n}\nMOTION\nFrames: 3\nFrame Time: 0.0083333\n0 1 2 3 4 5 6\n1 1 2 3 4 5 7\n2 1 2 3 4 5 8\n";
 

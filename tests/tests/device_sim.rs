@@ -7,10 +7,11 @@
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
-use stprim::serial::{frames_for_device, replay_frames, Link};
-use stprim::stream::{stream_frames, StreamOptions};
+use stprim::infer::stream::{stream_frames, StreamOptions};
+use stprim::link::{frames_for_device, replay_frames, Link};
 use stprim::Dictionary;
 use stprim_core::device::Device;
+use stprim_tests::repo;
 
 /// The firmware's configuration (checked against `firmware/src/lib.rs`).
 type FirmwareDevice = Device<'static, 8, 4, 64, 128, 0>;
@@ -19,10 +20,6 @@ fn firmware(path: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../firmware")
         .join(path)
-}
-
-fn repo(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(path)
 }
 
 /// The device side of an in-memory serial line (embedded-io).
@@ -103,12 +100,12 @@ fn simulated() -> Simulated {
     }
 }
 
-fn walk(trial: &str) -> stprim::csv::Frames {
-    let sk = stprim::mocap::read_asf(&repo("data/cmu/35.asf")).unwrap();
-    let m = stprim::mocap::read_amc(&repo(&format!("data/cmu/{trial}.amc")), &sk)
+fn walk(trial: &str) -> stprim::io::csv::Frames {
+    let sk = stprim::io::mocap::read_asf(&repo("data/cmu/35.asf")).unwrap();
+    let m = stprim::io::mocap::read_amc(&repo(&format!("data/cmu/{trial}.amc")), &sk)
         .unwrap()
         .without_root_translation();
-    stprim::csv::Frames {
+    stprim::io::csv::Frames {
         channels: m.channels.len(),
         values: m.values,
         names: None,
@@ -122,7 +119,7 @@ const THRESHOLD: f32 = 0.0;
 /// An event as bits: primitive, onset, strength, observed fraction.
 type EventBits = (u16, u64, u32, u32);
 
-fn host_events(dict: &Dictionary, frames: &stprim::csv::Frames) -> Vec<EventBits> {
+fn host_events(dict: &Dictionary, frames: &stprim::io::csv::Frames) -> Vec<EventBits> {
     // The host runs the device's solver with the device's settings.
     let options = StreamOptions {
         window: Some(128),
@@ -158,7 +155,7 @@ fn host_events(dict: &Dictionary, frames: &stprim::csv::Frames) -> Vec<EventBits
 fn device_events(
     trial: &str,
     corrupt: Option<(f64, u64)>,
-) -> (Vec<EventBits>, stprim::serial::ReplayRun, u64, u64) {
+) -> (Vec<EventBits>, stprim::link::ReplayRun, u64, u64) {
     let dict = Dictionary::load(&firmware("data/cmu35.json")).unwrap();
     let frames = walk(trial);
     let mut link = Link::new(simulated(), "simulated device");
@@ -243,14 +240,7 @@ fn the_firmware_data_files_are_reproducible() {
         bare.to_blob().unwrap(),
         std::fs::read(firmware("data/cmu35.bin")).unwrap()
     );
-    let s = stprim::synth::generate(&stprim::synth::SynthSpec {
-        channels: 8,
-        lengths: vec![64; 4],
-        frames: 2000,
-        noise: 0.05,
-        seed: 1,
-        ..Default::default()
-    });
+    let s = stprim::synth::generate(&stprim::synth::SynthSpec::reference(1));
     assert_eq!(
         s.dictionary.to_blob().unwrap(),
         std::fs::read(firmware("data/reference.bin")).unwrap()

@@ -1,12 +1,9 @@
 //! CMU ASF/AMC loading: every trial loads with 62 channels; malformed files
 //! give errors naming the file and line.
 
-use std::path::{Path, PathBuf};
-use stprim::mocap::{parse_amc, parse_asf, read_amc, read_asf};
-
-fn repo(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(p)
-}
+use std::path::Path;
+use stprim::io::mocap::{parse_amc, parse_asf, read_amc, read_asf};
+use stprim_tests::repo;
 
 #[test]
 fn bundled_and_shared_trials_load() {

@@ -4,7 +4,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use stprim::mp::pursuit;
+use stprim::baselines::mp::pursuit;
 use stprim_core::model::Primitives;
 
 #[allow(clippy::too_many_arguments)] // a reference implementation, spelled out
@@ -125,7 +125,7 @@ fn pursuit_matches_a_naive_reference() {
 /// method (proximal gradient), and its gradient vanishes.
 #[test]
 fn the_least_squares_w_step_is_optimal() {
-    use stprim::wstep::{solve, GroupNorm, Sequence, WProblem};
+    use stprim::learn::wstep::{solve, GroupNorm, Sequence, WProblem};
     let base = stprim_tests::seed_base(1200);
     for case in 0..8u64 {
         let mut rng = ChaCha8Rng::seed_from_u64(base + case);
@@ -156,7 +156,7 @@ fn the_least_squares_w_step_is_optimal() {
             .map(|(f, a)| (f.as_slice(), a.as_slice()))
             .collect();
         let mut w = vec![0.1; 2 * stride];
-        stprim::mp::least_squares_w(&lengths, d, &pairs, &mut w);
+        stprim::baselines::mp::least_squares_w(&lengths, d, &pairs, &mut w);
         let seqs: Vec<Sequence> = seqs_data
             .iter()
             .map(|(f, a)| Sequence {

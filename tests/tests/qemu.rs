@@ -8,13 +8,9 @@
 //! ELF they say so and pass, unless that variable is set (CI sets it).
 
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
-use stprim_tests::run_cli;
-
-fn repo(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(path)
-}
+use stprim_tests::{event_lines, repo, run_cli};
 
 struct Qemu {
     child: Child,
@@ -75,13 +71,6 @@ fn boot() -> Option<Qemu> {
     };
     std::thread::spawn(move || for _ in lines {});
     Some(Qemu { child, pty })
-}
-
-fn event_lines(out: &str) -> Vec<String> {
-    out.lines()
-        .filter(|l| l.starts_with("{\"event\""))
-        .map(str::to_string)
-        .collect()
 }
 
 fn stream(trial: &str) -> Vec<String> {

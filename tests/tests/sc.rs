@@ -9,7 +9,7 @@ use clarabel::solver::{
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use stprim::sc::{dictionary_dual, feature_sign};
+use stprim::baselines::sc::{dictionary_dual, feature_sign};
 use stprim_tests::csc;
 
 fn settings() -> clarabel::solver::DefaultSettings<f64> {
@@ -125,7 +125,7 @@ fn feature_sign_from_any_start_matches_clarabel() {
                 }
             })
             .collect();
-        let coder = stprim::sc::SparseCoder::new(&atoms, d);
+        let coder = stprim::baselines::sc::SparseCoder::new(&atoms, d);
         let x = coder.code_from(&y, beta, &start);
         let ours = lasso_objective(&atoms, d, &y, beta, &x);
         let orc = lasso_oracle(&atoms, d, &y, beta);
@@ -227,7 +227,9 @@ fn the_lagrange_dual_dictionary_matches_clarabel() {
         );
         // Started from stale multipliers, the same optimum.
         let mut stale: Vec<f64> = (0..k).map(|_| rng.random::<f64>() * 10.0).collect();
-        let warm = stprim::sc::dictionary_dual_from(&frames, d, &codes, k, c, &mut stale).unwrap();
+        let warm =
+            stprim::baselines::sc::dictionary_dual_from(&frames, d, &codes, k, c, &mut stale)
+                .unwrap();
         for (a, b) in warm.iter().zip(&atoms) {
             assert!(
                 (a - b).abs() <= 1e-6 * (1.0 + b.abs()),

@@ -6,15 +6,10 @@
 //! `STPRIM_REQUIRE_SERIAL=1` (CI sets it), where its absence fails them.
 
 use std::io::{BufRead, BufReader, Read, Write};
-use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use stprim_core::device::Device;
 use stprim_core::wire::{Decoder, DeviceCounters, Info, Message, MAX_PACKET};
-use stprim_tests::{run_cli, temp_dir};
-
-fn repo(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(path)
-}
+use stprim_tests::{event_lines, repo, run_cli, temp_dir};
 
 /// A connected pair of ptys; killing socat closes both.
 struct PtyPair {
@@ -95,12 +90,6 @@ fn run_device(path: &str) -> std::thread::JoinHandle<u64> {
             }
         }
     })
-}
-
-fn event_lines(out: &str) -> Vec<&str> {
-    out.lines()
-        .filter(|l| l.starts_with("{\"event\""))
-        .collect()
 }
 
 #[test]
@@ -351,7 +340,7 @@ fn no_such_port_is_a_clear_error() {
         serialport::ErrorKind::Io(std::io::ErrorKind::PermissionDenied),
         "Permission denied",
     );
-    let msg = stprim::serial::port_error("/dev/ttyUSB0", &e).to_string();
+    let msg = stprim::link::port_error("/dev/ttyUSB0", &e).to_string();
     assert!(msg.contains("/dev/ttyUSB0: permission denied"), "{msg}");
 }
 

@@ -2,7 +2,7 @@
 //! at α = 0 they are the same problem; relaxing can only lower the
 //! objective, and the solution uses the room it is given.
 
-use stprim::soft::encode_soft;
+use stprim::infer::soft::encode_soft;
 use stprim::synth::{generate, SynthSpec};
 
 fn case(
@@ -32,7 +32,8 @@ fn alpha_zero_is_the_exact_h_step() {
             (k % 2 == 1).then(|| (0..l).map(|t| !(20..27).contains(&t)).collect());
         for delta in [1.0, 1.3] {
             let hard =
-                stprim::encode::encode(&s.dictionary, &s.frames, mask.as_deref(), delta).unwrap();
+                stprim::infer::encode::encode(&s.dictionary, &s.frames, mask.as_deref(), delta)
+                    .unwrap();
             let soft = encode_soft(&s.dictionary, &s.frames, mask.as_deref(), delta, 0.0).unwrap();
             let (h, f) = (hard.certificate.objective, soft.objective);
             assert!(

@@ -1,6 +1,6 @@
 //! The exact activation solver against Clarabel on random instances.
 
-use stprim::encode::solve_allocated;
+use stprim::infer::encode::solve_allocated;
 use stprim_core::solver::{solve, Outcome, Settings, Workspace};
 use stprim_tests::{oracle, random_instance, Instance, Shape};
 
@@ -56,7 +56,7 @@ fn ours_f32(inst: &Instance) -> (stprim_core::solver::Certificate<f32>, Vec<f64>
     let y: Vec<f32> = inst.frames.iter().map(|&v| v as f32).collect();
     let prims =
         stprim_core::model::Primitives::new(inst.channels, &inst.lengths, &w, inst.stride).unwrap();
-    let problem = stprim_core::solver::Problem {
+    let problem = stprim_core::problem::Problem {
         primitives: prims,
         frames: &y,
         mask: inst.mask.as_deref(),
@@ -250,7 +250,7 @@ fn certificate_bounds_the_true_gap() {
 
 #[test]
 fn bad_input_is_an_outcome_not_a_panic() {
-    use stprim_core::solver::{InputError, Problem};
+    use stprim_core::problem::{InputError, Problem};
     let mut inst = random_instance(1, &shape(2, vec![3], 10, 1.0));
     let run = |p: &Problem<'_, f64>, a: &mut Vec<f64>| solve_allocated(p, &Settings::default(), a);
     let mut a = vec![7.0; inst.problem().activation_len()];

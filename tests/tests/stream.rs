@@ -4,7 +4,7 @@
 //! solver against each frame's window solved by Clarabel). CMU walking is
 //! in `stream_cmu.rs`.
 
-use stprim::stream::{evaluate_activations, fixed_dictionary, stream_frames, StreamOptions};
+use stprim::infer::stream::{evaluate_activations, fixed_dictionary, stream_frames, StreamOptions};
 use stprim::synth::{generate, SynthSpec};
 use stprim_core::stream::{Output, StreamConfig, StreamError};
 
@@ -20,7 +20,7 @@ fn spec(seed: u64) -> SynthSpec {
 }
 
 /// Streams a synthetic sequence with the default options.
-fn run_default(s: &stprim::synth::Synthetic, channels: usize) -> stprim::stream::StreamRun {
+fn run_default(s: &stprim::synth::Synthetic, channels: usize) -> stprim::infer::stream::StreamRun {
     stream_frames(
         &s.dictionary,
         &s.frames,
@@ -89,7 +89,7 @@ fn bad_frames_are_rejected_counted_and_change_nothing() {
     let fixed = fixed_dictionary(&s.dictionary).unwrap();
     let config = StreamConfig::for_dictionary(&*fixed, 120);
     let run = |inject: bool| {
-        let mut enc = stprim::stream::new_encoder(&fixed, config).unwrap();
+        let mut enc = stprim::infer::stream::new_encoder(&fixed, config).unwrap();
         let mut out = Vec::new();
         for (t, row) in s.frames.chunks_exact(3).enumerate() {
             let y: Vec<f32> = row.iter().map(|&v| v as f32).collect();
@@ -197,7 +197,7 @@ fn a_second_stream_through_the_same_encoder_is_the_first() {
     let s = generate(&spec(14));
     let fixed = fixed_dictionary(&s.dictionary).unwrap();
     let config = StreamConfig::for_dictionary(&*fixed, 128);
-    let mut enc = stprim::stream::new_encoder(&fixed, config).unwrap();
+    let mut enc = stprim::infer::stream::new_encoder(&fixed, config).unwrap();
     let mut once = || {
         let mut out = Vec::new();
         for (t, row) in s.frames.chunks_exact(3).enumerate().take(300) {
@@ -227,17 +227,17 @@ fn configuration_and_dictionary_errors() {
     let mut config = StreamConfig::for_dictionary(&*fixed, 120);
     config.latency = 2000;
     assert!(matches!(
-        stprim::stream::boxed_encoder(&fixed, config),
+        stprim::infer::stream::boxed_encoder(&fixed, config),
         Err(StreamError::LatencyTooLong { .. })
     ));
     config.latency = 10;
     config.delta = f32::NAN;
     assert_eq!(
-        stprim::stream::boxed_encoder(&fixed, config).err(),
+        stprim::infer::stream::boxed_encoder(&fixed, config).err(),
         Some(StreamError::BadConfig)
     );
     config.delta = 1.3;
-    let mut enc = stprim::stream::new_encoder(&fixed, config).unwrap();
+    let mut enc = stprim::infer::stream::new_encoder(&fixed, config).unwrap();
     let other = fixed_dictionary(&generate(&spec(11)).dictionary).unwrap();
     assert_eq!(
         enc.push(&other, 0, &[0.0; 3], |_| {}),
@@ -270,7 +270,7 @@ fn check_bookkeeping(spec: &SynthSpec) {
     let fixed = fixed_dictionary(dict).unwrap();
     let config = StreamConfig::for_dictionary(&*fixed, 128);
     let latency = config.latency as i64;
-    let mut enc = stprim::stream::new_encoder(&fixed, config).unwrap();
+    let mut enc = stprim::infer::stream::new_encoder(&fixed, config).unwrap();
     let scale = dict.weights.iter().map(|w| w * w).sum::<f64>().sqrt();
     let mut finals: Vec<(usize, i64, f64)> = Vec::new();
     let mut observed = vec![false; spec.frames];
@@ -363,8 +363,8 @@ fn streamed_and_batch(
 ) -> (
     f64,
     f64,
-    stprim::stream::StreamRun,
-    stprim::encode::Encoding,
+    stprim::infer::stream::StreamRun,
+    stprim::infer::encode::Encoding,
     stprim::Dictionary,
 ) {
     let s = generate(spec);
@@ -382,7 +382,7 @@ fn streamed_and_batch(
         violation <= 1e-5,
         "streamed activations infeasible by {violation}"
     );
-    let enc = stprim::encode::encode(&s.dictionary, &s.frames, None, 1.3).unwrap();
+    let enc = stprim::infer::encode::encode(&s.dictionary, &s.frames, None, 1.3).unwrap();
     (streamed, enc.certificate.objective, run, enc, s.dictionary)
 }
 
@@ -462,8 +462,9 @@ fn events_agree_with_batch_occurrences() {
             ..Default::default()
         };
         let (_, _, run, enc, dict) = streamed_and_batch(&spec, &StreamOptions::default());
-        let batch = stprim::encode::events(&dict, &enc.nonzero(&dict), 1200, None, 0.5, 0.5);
-        let (m, e, missed) = stprim::encode::match_events(&batch, &run.events, &dict.lengths);
+        let batch = stprim::infer::encode::events(&dict, &enc.nonzero(&dict), 1200, None, 0.5, 0.5);
+        let (m, e, missed) =
+            stprim::infer::encode::match_events(&batch, &run.events, &dict.lengths);
         tp += m;
         fp += e;
         fneg += missed;
@@ -577,7 +578,7 @@ fn capacities_do_not_change_a_single_bit() {
         // The device's working set (its capacities), for the host too.
         (config.free_limit, config.held_limit) = (32, 16);
         let mut device = Box::new(StreamEncoder::<8, 4, 64, 128>::new(&*small, config).unwrap());
-        let mut wide = stprim::stream::new_encoder(&host, config).unwrap();
+        let mut wide = stprim::infer::stream::new_encoder(&host, config).unwrap();
         let (mut a, mut b) = (Vec::new(), Vec::new());
         for (t, y) in s.frames.chunks_exact(8).enumerate() {
             let y: Vec<f32> = y.iter().map(|&v| v as f32).collect();
@@ -613,14 +614,7 @@ fn reference_configuration_is_within_one_percent_and_finds_the_occurrences() {
     let base = stprim_tests::seed_base(1);
     let (mut tp, mut fp, mut fneg) = (0, 0, 0);
     for seed in base..base + 3 {
-        let spec = SynthSpec {
-            channels: 8,
-            lengths: vec![64; 4],
-            frames: 2000,
-            noise: 0.05,
-            seed,
-            ..Default::default()
-        };
+        let spec = SynthSpec::reference(seed);
         let options = StreamOptions {
             window: Some(128),
             ..Default::default()

@@ -4,16 +4,11 @@
 //! with the dictionary `stprim demo` trains on it, on each of the 12
 //! held-out walks 35_02-35_13 and on all of them one after another.
 
-use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
-use stprim::mocap::{read_amc, read_asf};
-use stprim::stream::{evaluate_activations, stream_frames, StreamOptions};
+use stprim::infer::stream::{evaluate_activations, stream_frames, StreamOptions};
+use stprim::io::mocap::{read_amc, read_asf};
 use stprim::Dictionary;
-use stprim_tests::{run_cli, temp_dir, Instance};
-
-fn repo(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(p)
-}
+use stprim_tests::{repo, run_cli, temp_dir, Instance};
 
 /// Period of a signal: the lag of the autocorrelation peak in `lo..hi`.
 fn period(x: &[f64], lo: usize, hi: usize) -> usize {
@@ -68,7 +63,7 @@ fn streamed_ratio_of(
     let early: usize = run.reports.iter().map(|r| r.finals).sum();
     let (streamed, violation) = evaluate_activations(dict, v, &run.finals, delta);
     assert!(violation <= 1e-5, "{name}: infeasible by {violation}");
-    let batch = stprim::encode::encode(dict, v, None, delta)
+    let batch = stprim::infer::encode::encode(dict, v, None, delta)
         .unwrap()
         .certificate
         .objective;
@@ -88,7 +83,7 @@ fn one_cycle() -> Dictionary {
     let train = read_amc(&repo("data/cmu/35_01.amc"), &sk)
         .unwrap()
         .without_root_translation();
-    let pre = stprim::pca::fit(&train.values, 59, 2);
+    let pre = stprim::learn::pca::fit(&train.values, 59, 2);
     let y = pre.project(&train.values, 2);
     let pc1: Vec<f64> = y.chunks_exact(2).map(|f| f[0]).collect();
     let q = period(&pc1, 60, 200);

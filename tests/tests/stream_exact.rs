@@ -2,11 +2,11 @@
 //! every frame the window problem solved by Clarabel, the final
 //! activations fixed (`stprim_tests::receding_horizon`).
 
-use stprim::stream::{stream_frames, StreamOptions};
+use stprim::infer::stream::{stream_frames, StreamOptions};
 use stprim::synth::{generate, SynthSpec};
 use stprim_tests::Instance;
 
-fn as_vector(acts: &[(usize, isize)], finals: &[stprim::csv::Activation]) -> Vec<f64> {
+fn as_vector(acts: &[(usize, isize)], finals: &[stprim::io::csv::Activation]) -> Vec<f64> {
     let mut a = vec![0.0; acts.len()];
     for f in finals {
         let k = acts

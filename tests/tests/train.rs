@@ -1,8 +1,8 @@
 //! Training: the objective never increases from one alternating iteration
 //! to the next (each step is an exact or monotone convex minimization).
 
+use stprim::learn::train::{train, TrainOptions};
 use stprim::synth::{generate, SynthSpec};
-use stprim::train::{train, TrainOptions};
 
 #[test]
 fn objective_never_increases() {
@@ -26,9 +26,9 @@ fn objective_never_increases() {
             seed: base + k,
             // The paper's unsquared loss on every other sequence.
             loss: if paper {
-                stprim::wstep::Loss::Paper
+                stprim::learn::wstep::Loss::Paper
             } else {
-                stprim::wstep::Loss::Squared
+                stprim::learn::wstep::Loss::Squared
             },
             ..Default::default()
         };
@@ -104,7 +104,7 @@ fn recovers_synthetic_primitives() {
             ..Default::default()
         };
         let (dict, report) = train(&[train_frames.to_vec()], d, &options, |_, _, _| {}).unwrap();
-        let columns = |dict: &stprim::dictionary::Dictionary, p: usize| -> Vec<Vec<f64>> {
+        let columns = |dict: &stprim::io::dictionary::Dictionary, p: usize| -> Vec<Vec<f64>> {
             let prims = dict.primitives();
             (0..prims.length(p))
                 .map(|q| prims.column(p, q).to_vec())
@@ -124,12 +124,12 @@ fn recovers_synthetic_primitives() {
                     )
             })
             .collect();
-        let enc = stprim::encode::encode(&dict, test_frames, None, 1.0).unwrap();
+        let enc = stprim::infer::encode::encode(&dict, test_frames, None, 1.0).unwrap();
         // Occurrences with at least 3 frames inside the held-out half, true
         // and found alike (fewer cannot be told from noise).
         let visible =
             |&(p, o): &(usize, isize)| o > 3 - truth_lengths[p] as isize && o < half as isize - 3;
-        let found: Vec<(usize, isize)> = stprim::encode::occurrences(&enc.nonzero(&dict), 2)
+        let found: Vec<(usize, isize)> = stprim::infer::encode::occurrences(&enc.nonzero(&dict), 2)
             .iter()
             .filter(|a| a.strength >= 0.3)
             .map(|a| (matches[a.primitive].0, a.onset - matches[a.primitive].2))

@@ -7,7 +7,7 @@ use clarabel::solver::{
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use stprim::wstep::{solve, GroupNorm, Sequence, WProblem};
+use stprim::learn::wstep::{solve, GroupNorm, Sequence, WProblem};
 use stprim_tests::csc;
 
 struct Data {
@@ -281,7 +281,7 @@ fn paper_loss_w_step_matches_clarabel() {
                 *v = 0.0;
             }
         }
-        let report = stprim::wstep::solve_paper(&problem, &mut w, 1e-4, 300);
+        let report = stprim::learn::wstep::solve_paper(&problem, &mut w, 1e-4, 300);
         let orc = oracle(&data, lambda, eta, norm, true);
         let rel = (report.objective - orc) / orc.abs().max(1e-12);
         println!(

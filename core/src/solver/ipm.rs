@@ -2,15 +2,15 @@
 //! its workspace layout, and the final certification (with the polish of
 //! [`polish`] when rounding stalls the interior-point iterations).
 
-use super::band::{band_solve, cholesky_band};
+use super::descent::{self, DescentState};
+use super::workspace::{Carver, Layout};
 use super::{
-    linearized_gap, max_violation, polish_band_len, take, Certificate, Order, Outcome, Problem,
-    Settings, Workspace,
+    linearized_gap, max_violation, Certificate, Order, Outcome, Problem, Settings, Workspace,
 };
-use crate::descent::{self, DescentState};
-use crate::model::{dot, masked_half_sq_error, prefix_sums};
+use crate::model::{dot, masked_half_sq_error};
 use crate::real::Real;
 
+mod newton;
 mod polish;
 
 pub(super) struct Ipm<'p, 'a, 'w, T> {
@@ -74,52 +74,55 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         work: Workspace<'w, T>,
     ) -> Self {
         let l = problem.frame_count();
-        let d = problem.primitives.channels();
         let order = Order::new(&problem.primitives, l);
-        let n = order.n;
-        let band = n * (order.bandwidth + 1);
-        let chol = polish_band_len(n, l, order.bandwidth, problem.primitives.max_length());
-        let mut r = work.reals;
-        let mut k = work.indices;
-        Ipm {
+        let layout = Layout::new(problem, &order);
+        let mut r = Carver::new(work.reals, &layout.reals);
+        let mut k = Carver::new(work.indices, &layout.indices);
+        let ipm = Ipm {
             problem,
             settings,
             l,
-            hess: take(&mut r, band),
-            chol: take(&mut r, chol),
-            x: take(&mut r, n),
-            z0: take(&mut r, n),
-            z1: take(&mut r, n),
-            grad: take(&mut r, n),
-            dx: take(&mut r, n),
-            dxa: take(&mut r, n),
-            rhs: take(&mut r, n),
-            tmp: take(&mut r, n),
-            aux: take(&mut r, n),
-            best: take(&mut r, n),
-            best_alt: take(&mut r, n),
-            rhs_int: take(&mut r, n),
-            sol: take(&mut r, n),
-            kdiag: take(&mut r, n),
-            pol_rhs: take(&mut r, n + l),
-            pol_sol: take(&mut r, n + l),
-            pol_res: take(&mut r, n + l),
-            u: take(&mut r, l),
-            slack: take(&mut r, l),
-            adx: take(&mut r, l),
-            adxa: take(&mut r, l),
-            weight: take(&mut r, l),
-            tmp_l: take(&mut r, l),
-            prefix: take(&mut r, l + 1),
-            frames_buf: take(&mut r, l * d),
-            public: take(&mut k, n),
-            free: take(&mut k, n),
-            covering: take(&mut k, problem.primitives.lengths().iter().sum()),
-            items: take(&mut k, n + l),
-            var_state: take(&mut k, n),
-            frame_tight: take(&mut k, l),
+            hess: r.next(),
+            chol: r.next(),
+            x: r.next(),
+            z0: r.next(),
+            z1: r.next(),
+            grad: r.next(),
+            dx: r.next(),
+            dxa: r.next(),
+            rhs: r.next(),
+            tmp: r.next(),
+            aux: r.next(),
+            best: r.next(),
+            best_alt: r.next(),
+            rhs_int: r.next(),
+            sol: r.next(),
+            kdiag: r.next(),
+            pol_rhs: r.next(),
+            pol_sol: r.next(),
+            pol_res: r.next(),
+            u: r.next(),
+            slack: r.next(),
+            adx: r.next(),
+            adxa: r.next(),
+            weight: r.next(),
+            tmp_l: r.next(),
+            prefix: r.next(),
+            frames_buf: r.next(),
+            public: k.next(),
+            free: k.next(),
+            covering: k.next(),
+            items: k.next(),
+            var_state: k.next(),
+            frame_tight: k.next(),
             order,
-        }
+        };
+        debug_assert_eq!(
+            (r.left(), k.left()),
+            (0, 0),
+            "the layout lists every buffer"
+        );
+        ipm
     }
 
     fn n(&self) -> usize {
@@ -354,254 +357,6 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         self.finish(activations, iterations, converged, energy, lower)
     }
 
-    /// Writes the public-order index of every activation and marks the ones
-    /// whose support contains an observed frame.
-    fn build_indices(&mut self) {
-        let prims = self.problem.primitives;
-        let l = self.l;
-        let mut i = 0;
-        let problem = self.problem;
-        let public = &mut *self.public;
-        let free = &mut *self.free;
-        self.order.for_each(|p, s| {
-            public[i] = prims.activation_index(p, s, l);
-            let lo = s.max(0) as usize;
-            let hi = ((s + prims.length(p) as isize) as usize).min(l);
-            free[i] = usize::from((lo..hi).any(|t| problem.observed(t)));
-            i += 1;
-        });
-        // `free` is read by public index below; permute it.
-        for k in 0..self.n() {
-            self.tmp[self.public[k]] = T::of_usize(self.free[k]);
-        }
-        for k in 0..self.n() {
-            self.free[k] = usize::from(self.tmp[k] != T::ZERO);
-        }
-    }
-
-    /// `H = Φᵀ M Φ` in band storage (interior-point order).
-    fn assemble_hessian(&mut self) {
-        let prims = self.problem.primitives;
-        let b = self.b();
-        let w = b + 1;
-        self.hess.iter_mut().for_each(|v| *v = T::ZERO);
-        for t in 0..self.l {
-            if !self.problem.observed(t) {
-                continue;
-            }
-            let mut m = 0;
-            for p in 0..prims.count() {
-                for q in 0..prims.length(p) {
-                    let s = t as isize - q as isize;
-                    self.covering[m] = self.order.index(p, s);
-                    m += 1;
-                }
-            }
-            // Pair (p, q) ↔ covering[k]; walk the pairs.
-            let mut ka = 0;
-            for pa in 0..prims.count() {
-                for qa in 0..prims.length(pa) {
-                    let ia = self.covering[ka];
-                    let wa = prims.column(pa, qa);
-                    let mut kb = 0;
-                    for pb in 0..prims.count() {
-                        for qb in 0..prims.length(pb) {
-                            let ib = self.covering[kb];
-                            if ib <= ia {
-                                let v = dot(wa, prims.column(pb, qb));
-                                self.hess[ia * w + ib + b - ia] += v;
-                            }
-                            kb += 1;
-                        }
-                    }
-                    ka += 1;
-                }
-            }
-        }
-    }
-
-    /// `(AᵀWA)_ii` for the weights last factored.
-    fn cov_diag(&self, i: usize) -> T {
-        if self.free[self.public[i]] == 0 {
-            return T::ZERO;
-        }
-        let (lo, hi) = self.support(i);
-        self.prefix[hi] - self.prefix[lo]
-    }
-
-    /// Support `[lo, hi)` of the activation at interior-point position `i`.
-    fn support(&self, i: usize) -> (usize, usize) {
-        let (p, s) = self.position(i);
-        let lo = s.max(0) as usize;
-        let hi = ((s + self.problem.primitives.length(p) as isize) as usize).min(self.l);
-        (lo, hi)
-    }
-
-    /// `(p, s)` of interior-point position `i`.
-    fn position(&self, i: usize) -> (usize, isize) {
-        let prims = &self.problem.primitives;
-        let k = self.public[i];
-        let mut offset = 0;
-        for p in 0..prims.count() {
-            let m = prims.onsets(p, self.l);
-            if k < offset + m {
-                return (p, prims.first_onset(p) + (k - offset) as isize);
-            }
-            offset += m;
-        }
-        (0, 0)
-    }
-
-    /// Forms `K = H + diag(z0/x + z1/(1−x)) + Aᵀ diag(u/s_c) A + ρI` and
-    /// factors it; `false` if a pivot is not positive.
-    fn factor(&mut self, rho: T) -> bool {
-        let n = self.n();
-        let b = self.b();
-        let w = b + 1;
-        for t in 0..self.l {
-            self.weight[t] = self.u[t] / self.slack[t];
-        }
-        prefix_sums(self.weight, self.prefix);
-        let mut max_diag = T::ZERO;
-        for i in 0..n {
-            let (lo_i, hi_i) = self.support(i);
-            let pi = self.public[i];
-            let j0 = i.saturating_sub(b);
-            for j in j0..=i {
-                let (lo_j, hi_j) = self.support(j);
-                let lo = lo_i.max(lo_j);
-                let hi = hi_i.min(hi_j);
-                let cov = if lo < hi {
-                    self.prefix[hi] - self.prefix[lo]
-                } else {
-                    T::ZERO
-                };
-                let k = i * w + j + b - i;
-                self.chol[k] = self.hess[k] + cov;
-            }
-            let k = i * w + b;
-            if self.free[pi] == 1 {
-                let x = self.x[pi];
-                self.chol[k] += self.z0[pi] / x + self.z1[pi] / (T::ONE - x);
-            } else {
-                // A fixed activation: decouple it (its row is zeroed below).
-                for j in j0..i {
-                    self.chol[i * w + j + b - i] = T::ZERO;
-                }
-                self.chol[k] = T::ONE;
-            }
-            max_diag = max_diag.max(self.hess[k]);
-        }
-        // Fixed activations: zero their column too.
-        for i in 0..n {
-            if self.free[self.public[i]] == 0 {
-                for r in i + 1..(i + b + 1).min(n) {
-                    self.chol[r * w + i + b - r] = T::ZERO;
-                }
-            }
-        }
-        // Relative to H, not to the barrier terms, which grow without bound
-        // near the solution and would bias the Newton step.
-        let ridge = rho * max_diag;
-        for i in 0..n {
-            self.chol[i * w + b] += ridge;
-            let h = if self.free[self.public[i]] == 1 {
-                self.hess[i * w + b]
-            } else {
-                T::ZERO
-            };
-            self.kdiag[i] = self.chol[i * w + b] - h - self.cov_diag(i);
-        }
-        cholesky_band(self.chol, n, b)
-    }
-
-    /// Solves `K dx = rhs` (public layout) into `dxa` (affine) or `dx`, with
-    /// two rounds of iterative refinement: near the solution `K` mixes
-    /// barrier terms of very different sizes, and without refinement the
-    /// residual of the solve would show up as dual infeasibility.
-    fn newton_solve(&mut self, affine: bool) {
-        let n = self.n();
-        let b = self.b();
-        for i in 0..n {
-            let k = self.public[i];
-            let v = if self.free[k] == 1 {
-                self.rhs[k]
-            } else {
-                T::ZERO
-            };
-            self.rhs_int[i] = v;
-            self.sol[i] = v;
-        }
-        band_solve(self.chol, n, b, self.sol);
-        for _ in 0..REFINEMENT_ROUNDS {
-            self.apply_newton_matrix();
-            for i in 0..n {
-                self.tmp[i] = self.rhs_int[i] - self.tmp[i];
-            }
-            band_solve(self.chol, n, b, self.tmp);
-            for i in 0..n {
-                self.sol[i] += self.tmp[i];
-            }
-        }
-        let out = if affine {
-            &mut *self.dxa
-        } else {
-            &mut *self.dx
-        };
-        for i in 0..n {
-            out[self.public[i]] = self.sol[i];
-        }
-    }
-
-    /// `tmp = K sol` (interior-point order) for the matrix last factored.
-    fn apply_newton_matrix(&mut self) {
-        let n = self.n();
-        let b = self.b();
-        let w = b + 1;
-        for i in 0..n {
-            self.tmp[i] = self.kdiag[i] * self.sol[i];
-        }
-        for i in 0..n {
-            if self.free[self.public[i]] == 0 {
-                continue;
-            }
-            let j0 = i.saturating_sub(b);
-            let row = &self.hess[i * w..i * w + w];
-            let mut acc = row[b] * self.sol[i];
-            for j in j0..i {
-                if self.free[self.public[j]] == 0 {
-                    continue;
-                }
-                let h = row[j + b - i];
-                acc += h * self.sol[j];
-                self.tmp[j] += h * self.sol[i];
-            }
-            self.tmp[i] += acc;
-        }
-        // Aᵀ W A sol through a difference array over frames.
-        let l = self.l;
-        self.prefix.iter_mut().for_each(|v| *v = T::ZERO);
-        for i in 0..n {
-            if self.free[self.public[i]] == 1 {
-                let (lo, hi) = self.support(i);
-                self.prefix[lo] += self.sol[i];
-                self.prefix[hi] -= self.sol[i];
-            }
-        }
-        let mut run = T::ZERO;
-        for t in 0..l {
-            run += self.prefix[t];
-            self.adx[t] = run * self.weight[t];
-        }
-        prefix_sums(self.adx, self.prefix);
-        for i in 0..n {
-            if self.free[self.public[i]] == 1 {
-                let (lo, hi) = self.support(i);
-                self.tmp[i] += self.prefix[hi] - self.prefix[lo];
-            }
-        }
-    }
-
     /// Largest step in `[0, 1]` along the affine direction keeping all
     /// slacks and duals nonnegative.
     fn step_length(&self, _affine: bool) -> T {
@@ -708,24 +463,6 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         self.problem.primitives.coverage(self.x, self.slack);
         for s in self.slack.iter_mut() {
             *s = self.problem.delta - *s;
-        }
-    }
-
-    /// `sol = H rhs_int` (interior-point order, free activations only).
-    fn hess_matvec(&mut self) {
-        let n = self.n();
-        let b = self.b();
-        let w = b + 1;
-        self.sol[..n].iter_mut().for_each(|v| *v = T::ZERO);
-        for i in 0..n {
-            let row = &self.hess[i * w..i * w + w];
-            let mut acc = row[b] * self.rhs_int[i];
-            for j in i.saturating_sub(b)..i {
-                let h = row[j + b - i];
-                acc += h * self.rhs_int[j];
-                self.sol[j] += h * self.rhs_int[i];
-            }
-            self.sol[i] += acc;
         }
     }
 

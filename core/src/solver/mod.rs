@@ -21,89 +21,15 @@
 //! [`Problem::workspace_len`], and bad input is an [`Outcome::BadInput`].
 
 use crate::model::{masked_half_sq_error, Primitives};
+use crate::problem::{InputError, Problem};
 
 pub(crate) mod band;
+pub mod descent;
 mod ipm;
+mod workspace;
 
 use crate::real::Real;
 use ipm::Ipm;
-
-/// Why a problem was not solved.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub enum InputError {
-    /// `frames.len()` is not a multiple of the channel count.
-    FramesLength {
-        /// Number of scalars given.
-        len: usize,
-        /// Channels `D`.
-        channels: usize,
-    },
-    /// The mask does not have one entry per frame.
-    MaskLength {
-        /// Frames `L`.
-        expected: usize,
-        /// Entries given.
-        actual: usize,
-    },
-    /// A frame value is NaN or infinite.
-    NonFiniteFrame {
-        /// Frame index `t`.
-        frame: usize,
-        /// Channel.
-        channel: usize,
-    },
-    /// δ is negative, NaN or infinite.
-    BadDelta,
-    /// The activation buffer does not have `Σ_p (L + Q_p − 1)` entries.
-    ActivationsLength {
-        /// Entries needed.
-        expected: usize,
-        /// Entries given.
-        actual: usize,
-    },
-    /// A workspace buffer is shorter than [`Problem::workspace_len`].
-    WorkspaceTooSmall {
-        /// Scalars needed.
-        reals: usize,
-        /// Indices needed.
-        indices: usize,
-    },
-    /// A sequence with no frames.
-    NoFrames,
-}
-
-impl core::fmt::Display for InputError {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        match *self {
-            InputError::FramesLength { len, channels } => write!(
-                f,
-                "{len} frame values are not a whole number of {channels}-channel frames"
-            ),
-            InputError::MaskLength { expected, actual } => {
-                write!(
-                    f,
-                    "mask has {actual} entries, expected one per frame ({expected})"
-                )
-            }
-            InputError::NonFiniteFrame { frame, channel } => {
-                write!(f, "frame {frame}, channel {channel} is not a finite number")
-            }
-            InputError::BadDelta => write!(f, "the coverage bound δ must be finite and ≥ 0"),
-            InputError::ActivationsLength { expected, actual } => {
-                write!(
-                    f,
-                    "activation buffer has {actual} entries, expected {expected}"
-                )
-            }
-            InputError::WorkspaceTooSmall { reals, indices } => write!(
-                f,
-                "workspace too small: needs {reals} scalars and {indices} indices"
-            ),
-            InputError::NoFrames => write!(f, "the sequence has no frames"),
-        }
-    }
-}
 
 /// How a solve ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -180,19 +106,6 @@ impl<T: Real> Default for Settings<T> {
     }
 }
 
-/// One activation problem (SPEC §2).
-#[derive(Debug, Clone, Copy)]
-pub struct Problem<'a, T> {
-    /// The dictionary.
-    pub primitives: Primitives<'a, T>,
-    /// `L` frames of `D` channels, frame-major (`L · D` scalars).
-    pub frames: &'a [T],
-    /// `mask[t] == false` marks frame `t` as missing; `None`: all observed.
-    pub mask: Option<&'a [bool]>,
-    /// The coverage bound δ.
-    pub delta: T,
-}
-
 /// Sizes of the two workspace buffers a solve needs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct WorkspaceLen {
@@ -211,67 +124,11 @@ pub struct Workspace<'w, T> {
     pub indices: &'w mut [usize],
 }
 
-impl<'a, T: Real> Problem<'a, T> {
-    /// Number of frames `L`.
-    pub fn frame_count(&self) -> usize {
-        self.frames.len() / self.primitives.channels()
-    }
-
-    /// Number of activations `n = Σ_p (L + Q_p − 1)`.
-    pub fn activation_len(&self) -> usize {
-        self.primitives.activation_len(self.frame_count())
-    }
-
+impl<T: Real> Problem<'_, T> {
     /// Workspace [`solve`] needs for this problem.
     pub fn workspace_len(&self) -> WorkspaceLen {
         let order = Order::new(&self.primitives, self.frame_count());
-        let n = order.n;
-        let l = self.frame_count();
-        let d = self.primitives.channels();
-        let band = n.saturating_mul(order.bandwidth + 1);
-        let qmax = self.primitives.max_length();
-        let chol = polish_band_len(n, l, order.bandwidth, qmax);
-        WorkspaceLen {
-            reals: band + chol + 14 * n + 7 * l + 1 + l * d + 3 * (n + l),
-            indices: 4 * n + 2 * l + self.primitives.lengths().iter().sum::<usize>(),
-        }
-    }
-
-    /// Checks everything [`solve`] relies on.
-    pub fn validate(&self) -> Result<(), InputError> {
-        let d = self.primitives.channels();
-        if !self.frames.len().is_multiple_of(d) {
-            return Err(InputError::FramesLength {
-                len: self.frames.len(),
-                channels: d,
-            });
-        }
-        let l = self.frames.len() / d;
-        if l == 0 {
-            return Err(InputError::NoFrames);
-        }
-        if let Some(m) = self.mask {
-            if m.len() != l {
-                return Err(InputError::MaskLength {
-                    expected: l,
-                    actual: m.len(),
-                });
-            }
-        }
-        if let Some(k) = self.frames.iter().position(|v| !v.is_finite()) {
-            return Err(InputError::NonFiniteFrame {
-                frame: k / d,
-                channel: k % d,
-            });
-        }
-        if !(self.delta.is_finite() && self.delta >= T::ZERO) {
-            return Err(InputError::BadDelta);
-        }
-        Ok(())
-    }
-
-    pub(super) fn observed(&self, t: usize) -> bool {
-        self.mask.is_none_or(|m| m[t])
+        workspace::Layout::new(self, &order).len()
     }
 }
 
@@ -461,7 +318,8 @@ pub fn max_violation<T: Real>(
 /// # Examples
 /// ```
 /// use stprim_core::model::Primitives;
-/// use stprim_core::solver::{solve, Problem, Settings, Workspace, Outcome};
+/// use stprim_core::problem::Problem;
+/// use stprim_core::solver::{solve, Settings, Workspace, Outcome};
 /// // One 1-channel primitive [1, 1]; the data is that primitive at onset 1.
 /// let prims = Primitives::new(1, &[2], &[1.0f64, 1.0], 2).unwrap();
 /// let frames = [0.0, 1.0, 1.0, 0.0];

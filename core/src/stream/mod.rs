@@ -55,197 +55,24 @@
 //! data term, as a mask does in the batch problem). Nothing here allocates
 //! or panics.
 
+mod config;
 pub mod occurrence;
+mod report;
 mod ring;
 mod solver;
 
-use crate::dictionary::{Dictionary, ProjectError};
+use crate::dictionary::Dictionary;
 use crate::model::dot;
 use ring::{slot, Rings};
 use solver::{Horizon, Outcome, Solver, WorkingSet};
 
+pub use config::{
+    StreamConfig, StreamError, DEFAULT_ITERATIONS, DEFAULT_ROTATION, FLUSH_ITERATIONS, MAX_VALUE,
+    REFRESH_FRAMES,
+};
 pub use occurrence::{Event, OccurrenceConfig};
+pub use report::{Counters, FinalActivation, FrameReport, Output};
 pub use solver::{SolverCounters, OPTIMALITY};
-
-/// Run-time settings of a [`StreamEncoder`].
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub struct StreamConfig {
-    /// Latency `Λ` in frames: an activation is final once its onset is more
-    /// than `Λ` frames old. Needs `Λ + max Q_p ≤ N`.
-    pub latency: usize,
-    /// Working-set iterations per frame at most (the frame's optimum is
-    /// usually reached in one or two; what is left carries over).
-    pub iterations: usize,
-    /// Exact gradients of activations on a bound recomputed each frame, in
-    /// rotation over the live ones (the new frames' data terms keep them
-    /// exact in between; the moves of the free set do not).
-    pub pricing: usize,
-    /// Price with certified bounds: every activation on a bound whose
-    /// gradient could violate optimality gets its exact gradient, so that a
-    /// frame ends at its receding-horizon optimum (or is counted
-    /// unfinished). Costs a correlation of the window on most frames.
-    pub certify: bool,
-    /// Occurrences at least this strong are events.
-    pub threshold: f32,
-    /// Coverage bound δ.
-    pub delta: f32,
-    /// An occurrence is an event only if at least this fraction of its
-    /// support was observed.
-    pub min_observed: f32,
-    /// Most free activations: the capacity `F` if larger (so that a host
-    /// can stop where a device with a smaller `F` stops).
-    pub free_limit: usize,
-    /// Most frames held at δ: the capacity `H` if larger.
-    pub held_limit: usize,
-}
-
-impl StreamConfig {
-    /// Defaults for a dictionary and a window of `window` frames: the
-    /// longest latency the window allows, `Λ = window − max Q_p`,
-    /// [`DEFAULT_ITERATIONS`], the live activations' exact gradients
-    /// renewed every [`DEFAULT_ROTATION`] frames, threshold 0.5, the
-    /// dictionary's δ, events observed at least half, the working set as
-    /// large as the encoder's capacities.
-    pub fn for_dictionary<const D: usize, const P: usize, const Q: usize, const M: usize>(
-        dict: &Dictionary<D, P, Q, M>,
-        window: usize,
-    ) -> Self {
-        let prims = dict.primitives();
-        let latency = window.saturating_sub(prims.max_length());
-        StreamConfig {
-            latency,
-            iterations: DEFAULT_ITERATIONS,
-            pricing: (prims.count() * (latency + 1)).div_ceil(DEFAULT_ROTATION),
-            certify: false,
-            free_limit: usize::MAX,
-            held_limit: usize::MAX,
-            threshold: 0.5,
-            delta: dict.delta(),
-            min_observed: 0.5,
-        }
-    }
-}
-
-/// Working-set iterations per frame by default.
-pub const DEFAULT_ITERATIONS: usize = 8;
-
-/// Frames over which the exact gradients of all live activations are
-/// renewed by default.
-pub const DEFAULT_ROTATION: usize = 8;
-
-/// Most iterations a stream's end gives the live activations.
-pub const FLUSH_ITERATIONS: usize = 4000;
-
-/// The free set's gradients are computed afresh every this many frames.
-pub const REFRESH_FRAMES: u64 = 32;
-
-/// Why the encoder refused a configuration or a frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub enum StreamError {
-    /// `Λ + max Q_p` exceeds the window capacity `N`.
-    LatencyTooLong {
-        /// Largest latency the window allows.
-        max: usize,
-    },
-    /// δ, the threshold or the observed fraction is not a finite number
-    /// (or δ < 0), or no iterations.
-    BadConfig,
-    /// The window capacity `N` is not a power of two.
-    WindowNotPowerOfTwo,
-    /// The dictionary has no primitives.
-    EmptyDictionary,
-    /// A frame does not have one value per channel.
-    WrongLength {
-        /// Values expected.
-        expected: usize,
-        /// Values given.
-        actual: usize,
-    },
-    /// A frame value is NaN or infinite, or so large that the frame's
-    /// energy overflows.
-    NonFinite {
-        /// Channel of the first such value.
-        channel: usize,
-    },
-    /// A frame index not after the previous one.
-    OutOfOrder {
-        /// Index of the previous frame.
-        previous: i64,
-        /// Index given.
-        index: i64,
-    },
-    /// The dictionary passed is not the one the encoder was built for.
-    DictionaryMismatch,
-    /// A raw frame could not be projected.
-    Project(ProjectError),
-}
-
-/// A final activation: `ŷ_t += strength · w_{primitive, t − onset}`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub struct FinalActivation {
-    /// Primitive index.
-    pub primitive: usize,
-    /// Onset frame index `s`.
-    pub onset: i64,
-    /// Strength `a_p(s)` (nonzero).
-    pub strength: f32,
-}
-
-/// What the encoder emits: every nonzero final activation, and the events
-/// (occurrences) once final.
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub enum Output {
-    /// A nonzero activation became final.
-    Activation(FinalActivation),
-    /// An occurrence reached the threshold and is final.
-    Event(Event),
-}
-
-/// What one frame did.
-#[derive(Debug, Clone, Copy, PartialEq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub struct FrameReport {
-    /// Index of the frame.
-    pub index: i64,
-    /// `‖ŷ_t − y_t‖` after this frame's iterations (novelty).
-    pub residual_norm: f32,
-    /// Working-set iterations taken.
-    pub iterations: usize,
-    /// Nonzero activations that became final.
-    pub finals: usize,
-    /// Events emitted.
-    pub events: usize,
-}
-
-/// Counters over the encoder's life.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub struct Counters {
-    /// Frames accepted.
-    pub frames: u64,
-    /// Frames rejected (wrong length, not finite, out of order).
-    pub rejected: u64,
-    /// Frames marked missing because their indices were skipped.
-    pub missing: u64,
-    /// Frames that reached their receding-horizon optimum.
-    pub optimal: u64,
-    /// Frames whose iterations ran out first (feasible, and no worse than
-    /// where they started; the next frame goes on from there).
-    pub unfinished: u64,
-    /// Frames that stopped because the free set or the held frames were at
-    /// their limit ([`StreamConfig::free_limit`], [`StreamConfig::held_limit`]).
-    pub full: u64,
-    /// Working-set iterations of all frames.
-    pub iterations: u64,
-    /// Occurrences under the threshold or observed too little: not events.
-    pub dropped_occurrences: u64,
-    /// What the working set did.
-    pub solver: SolverCounters,
-}
 
 /// The encoder: capacity `D` channels, `P` primitives of up to `Q`
 /// frames, a window of `N` frames, a free set of `F` activations.
@@ -814,7 +641,3 @@ pub struct LiveActivation {
     /// In the free set.
     pub free: bool,
 }
-
-/// Frame values beyond this are refused: the squared norm of a frame of
-/// `D ≤ 2¹⁶` such values, and of its residual, stays finite in `f32`.
-pub const MAX_VALUE: f32 = 1e15;

@@ -206,3 +206,99 @@ pub fn group(
         out(e, q);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(length: usize) -> OccurrenceConfig {
+        OccurrenceConfig {
+            primitive: 1,
+            length,
+            threshold: 0.5,
+            min_observed: 0.5,
+        }
+    }
+
+    fn grouped(config: &OccurrenceConfig, acts: &[(i64, f32, f32)]) -> Vec<(Event, bool)> {
+        let mut out = Vec::new();
+        group(config, acts.iter().copied(), |e, q| out.push((e, q)));
+        out
+    }
+
+    #[test]
+    fn onsets_more_than_a_tenth_of_the_length_apart_are_two_occurrences() {
+        // Length 50: consecutive onsets at most 5 apart belong together.
+        let acts = [
+            (10, 0.25, 1.0),
+            (12, 0.25, 1.0),
+            (14, 0.0, 1.0), // a zero inside the run neither ends nor joins it
+            (17, 0.5, 1.0),
+            (23, 0.5, 1.0),
+            (24, 0.25, 1.0),
+        ];
+        let out = grouped(&config(50), &acts);
+        assert_eq!(out.len(), 2, "{out:?}");
+        let (first, is_event) = out[0];
+        assert!(is_event);
+        assert_eq!((first.first, first.last, first.primitive), (10, 17, 1));
+        assert_eq!(first.strength, 1.0);
+        // (0.25·0 + 0.25·2 + 0.5·7) / 1.0 frames after the first onset.
+        assert!((first.centre - 4.0).abs() < 1e-6);
+        assert!((first.onset() - 14.0).abs() < 1e-6);
+        let (second, is_event) = out[1];
+        assert!(is_event);
+        assert_eq!((second.first, second.last), (23, 24));
+        assert!((second.strength - 0.75).abs() < 1e-6);
+    }
+
+    #[test]
+    fn weak_or_mostly_unobserved_occurrences_are_not_events() {
+        let c = config(20);
+        let weak = grouped(&c, &[(0, 0.2, 1.0), (1, 0.2, 1.0)]);
+        assert_eq!(weak.len(), 1);
+        assert!(!weak[0].1, "0.4 is under the threshold");
+        let unseen = grouped(&c, &[(0, 0.5, 0.2), (2, 0.5, 0.6)]);
+        assert!((unseen[0].0.observed - 0.4).abs() < 1e-6);
+        assert!(!unseen[0].1, "observed 0.4 < 0.5");
+        let radius_one = config(5);
+        assert_eq!(radius_one.radius(), 1, "at least one frame");
+        assert_eq!(
+            grouped(&radius_one, &[(0, 1.0, 1.0), (2, 1.0, 1.0)]).len(),
+            2
+        );
+    }
+
+    #[test]
+    fn the_stream_grouper_finds_what_the_batch_grouping_finds() {
+        let c = config(30);
+        // A deterministic mixture of runs, gaps and zeros.
+        let mut state = 12345u64;
+        let mut acts = Vec::new();
+        for onset in 0..400 {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let u = (state >> 40) as f32 / (1u64 << 24) as f32;
+            let strength = if u < 0.6 { 0.0 } else { u - 0.5 };
+            acts.push((onset, strength, 0.25 + 0.75 * u));
+        }
+        let batch: Vec<Event> = grouped(&c, &acts)
+            .into_iter()
+            .filter(|x| x.1)
+            .map(|x| x.0)
+            .collect();
+        let mut grouper = Grouper::<2>::new();
+        let mut streamed = Vec::new();
+        for &(onset, strength, observed) in &acts {
+            grouper.push(&c, onset, strength, observed, |e| streamed.extend(e));
+        }
+        grouper.close(&c, |e| streamed.extend(e));
+        assert!(
+            batch.len() > 5,
+            "the test needs occurrences: {}",
+            batch.len()
+        );
+        assert_eq!(streamed, batch);
+    }
+}

@@ -73,3 +73,23 @@ impl<const D: usize, const P: usize, const N: usize> Rings<D, P, N> {
         &mut self.activations[p][slot::<N>(s)]
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::slot;
+
+    #[test]
+    fn slots_wrap_for_negative_and_large_indices() {
+        assert_eq!(slot::<8>(0), 0);
+        assert_eq!(slot::<8>(7), 7);
+        assert_eq!(slot::<8>(8), 0);
+        assert_eq!(slot::<8>(-1), 7);
+        assert_eq!(slot::<8>(-8), 0);
+        assert_eq!(slot::<8>(-9), 7);
+        for t in -1000i64..1000 {
+            assert_eq!(slot::<16>(t) as i64, t.rem_euclid(16));
+        }
+        assert_eq!(slot::<1024>(i64::MAX) as i64, i64::MAX.rem_euclid(1024));
+        assert_eq!(slot::<1024>(i64::MIN) as i64, i64::MIN.rem_euclid(1024));
+    }
+}

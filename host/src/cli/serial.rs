@@ -1,8 +1,9 @@
 //! `stprim replay` and `stprim listen`: the serial tools.
 
-use super::{read_input, say};
+use super::say;
 use crate::error::{Error, Result};
-use crate::serial::{
+use crate::io::input::read_input;
+use crate::link::{
     frames_for_device, open_port, read_capture, replay_frames, CaptureWriter, DeviceEvent,
     Direction, Inbox, Link,
 };

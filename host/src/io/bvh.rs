@@ -16,7 +16,7 @@
 //! values, a non-number, fewer frames than declared.
 
 use crate::error::{read_file, Error, Result};
-use crate::mocap::Motion;
+use crate::io::mocap::Motion;
 use std::path::Path;
 
 /// Reads a BVH file.

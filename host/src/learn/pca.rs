@@ -2,7 +2,7 @@
 //! eigenvectors of the covariance, fitted in `f64` on training data only and
 //! applied unchanged to test data (stored in a dictionary's preprocessing).
 
-use crate::dictionary::Preprocessing;
+use crate::io::dictionary::Preprocessing;
 use nalgebra::{DMatrix, SymmetricEigen};
 
 /// Fits a `dims`-dimensional PCA to `frames` (`L · M` values).

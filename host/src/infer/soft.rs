@@ -10,7 +10,7 @@
 //! `Σ_{p,q} H_{p,q,t} ≤ δ` at every frame, objective
 //! `½ Σ_t m_t ||y_t − Σ_{p,q} H_{p,q,t} w_{p,q}||²`. At `α = 0` every
 //! diagonal is one activation, `H_{p,q,t} = a_p(t − q)`, and this is the
-//! exact H-step of [`crate::encode`] (a test checks the two agree).
+//! exact H-step of [`crate::infer::encode`] (a test checks the two agree).
 //!
 //! It is an inference model only: stprim does not train with it (the
 //! sensitivity experiment encodes held-out walks with the dictionary trained
@@ -20,8 +20,8 @@
 //! diagonal): no hand-written solver for a model that is only compared
 //! against.
 
-use crate::dictionary::Dictionary;
 use crate::error::{Error, Result};
+use crate::io::dictionary::Dictionary;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,

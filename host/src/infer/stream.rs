@@ -5,9 +5,9 @@
 //! ([`HostDictionary`], [`HostEncoder`]); a device instantiates them with
 //! its own.
 
-use crate::csv::Activation;
-use crate::dictionary::Dictionary;
 use crate::error::{Error, Result};
+use crate::io::csv::Activation;
+use crate::io::dictionary::Dictionary;
 use stprim_core::dictionary::Dictionary as Fixed;
 use stprim_core::stream::{Counters, Event, FrameReport, Output, StreamConfig, StreamEncoder};
 
@@ -163,7 +163,7 @@ pub fn config_for(
     config.delta = options
         .delta
         .or(dict.delta)
-        .unwrap_or(crate::dictionary::DEFAULT_DELTA) as f32;
+        .unwrap_or(crate::io::dictionary::DEFAULT_DELTA) as f32;
     Ok((config, window))
 }
 
@@ -244,7 +244,7 @@ pub fn boxed_encoder(
 
 /// [`boxed_encoder`], its error worded for a user.
 pub fn new_encoder(fixed: &HostDictionary, config: StreamConfig) -> Result<Box<HostEncoder>> {
-    boxed_encoder(fixed, config).map_err(|e| Error::new(format!("cannot stream: {e:?}")))
+    boxed_encoder(fixed, config).map_err(|e| Error::new(format!("cannot stream: {e}")))
 }
 
 /// Activations in the layout of `Primitives::activation_index` for a

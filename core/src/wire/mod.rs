@@ -61,8 +61,13 @@
 //! [`PROTOCOL_VERSION`] is reported in `Info` and bumped on any change of
 //! layout or meaning; kinds this version does not define are corrupt.
 
+mod decoder;
+#[cfg(test)]
+mod tests;
+
+pub use decoder::{Decoder, DecoderCounters};
+
 use crate::blob::crc32;
-use cobs::{DecodeResult, DecoderState};
 
 /// Protocol version reported in [`Info`].
 pub const PROTOCOL_VERSION: u8 = 2;
@@ -334,6 +339,28 @@ pub enum WireError {
         kind: u8,
     },
 }
+
+impl core::fmt::Display for WireError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            WireError::BufferTooSmall => f.write_str("the output buffer is too small"),
+            WireError::TooLong => write!(
+                f,
+                "more than {MAX_VALUES} values in a frame, or a chunk over {MAX_CHUNK} bytes"
+            ),
+            WireError::Framing => f.write_str("COBS framing broken"),
+            WireError::Oversized => write!(f, "a payload over {MAX_PAYLOAD} bytes"),
+            WireError::Short => f.write_str("a packet shorter than a kind and a CRC"),
+            WireError::Crc => f.write_str("CRC mismatch"),
+            WireError::UnknownKind(k) => write!(f, "unknown message kind {k:#04x}"),
+            WireError::BadLength { kind } => {
+                write!(f, "the body's length does not fit message kind {kind:#04x}")
+            }
+        }
+    }
+}
+
+impl core::error::Error for WireError {}
 
 struct Writer<'b> {
     buf: &'b mut [u8],
@@ -683,346 +710,5 @@ impl<'a> Message<'a> {
         };
         r.end()?;
         Ok(m)
-    }
-}
-
-/// What a [`Decoder`] has seen.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub struct DecoderCounters {
-    /// Packets decoded and passed on.
-    pub packets: u32,
-    /// Packets discarded: broken framing, oversized, bad CRC, bad length,
-    /// unknown kind.
-    pub corrupt: u32,
-    /// Bytes discarded with oversized packets.
-    pub dropped: u32,
-}
-
-/// Streaming packet decoder: feed it any chunks of the byte stream; it
-/// calls back once per packet, with the message or why it was discarded.
-///
-/// # Examples
-/// ```
-/// use stprim_core::wire::{Decoder, Message, MAX_PACKET};
-/// let mut wire = [0u8; 2 * MAX_PACKET + 3];
-/// let n = Message::Hello.encode(&mut wire[3..]).unwrap();
-/// wire[..3].copy_from_slice(b"\x17?!"); // garbage before the packet
-/// let m = Message::SetThreshold(0.25).encode(&mut wire[3 + n..]).unwrap();
-/// let mut dec = Decoder::new();
-/// let mut seen = Vec::new();
-/// for chunk in wire[..3 + n + m].chunks(5) {
-///     dec.feed(chunk, |r| seen.push(r.map(|m| m.kind())));
-/// }
-/// assert_eq!(seen.len(), 3);
-/// assert!(seen[0].is_err()); // the garbage, counted
-/// assert_eq!(seen[1..], [Ok(0x01), Ok(0x05)]);
-/// assert_eq!(dec.counters().corrupt, 1);
-/// ```
-#[derive(Debug)]
-pub struct Decoder {
-    state: DecoderState,
-    buf: [u8; MAX_PAYLOAD],
-    len: usize,
-    overflow: bool,
-    counters: DecoderCounters,
-}
-
-impl Default for Decoder {
-    fn default() -> Self {
-        Self::new()
-    }
-}
-
-impl Decoder {
-    /// A decoder waiting for a packet.
-    pub const fn new() -> Self {
-        Decoder {
-            state: DecoderState::Idle,
-            buf: [0; MAX_PAYLOAD],
-            len: 0,
-            overflow: false,
-            counters: DecoderCounters {
-                packets: 0,
-                corrupt: 0,
-                dropped: 0,
-            },
-        }
-    }
-
-    /// What it has seen.
-    pub fn counters(&self) -> DecoderCounters {
-        self.counters
-    }
-
-    /// Forgets the counters (the packet in progress is kept).
-    pub fn reset_counters(&mut self) {
-        self.counters = DecoderCounters::default();
-    }
-
-    /// Feeds bytes; `on_packet` is called for every packet completed in
-    /// them, in order.
-    pub fn feed(
-        &mut self,
-        bytes: &[u8],
-        mut on_packet: impl FnMut(Result<Message<'_>, WireError>),
-    ) {
-        for &b in bytes {
-            match self.state.feed(b) {
-                Ok(DecodeResult::NoData) => {}
-                Ok(DecodeResult::DataStart) => {
-                    self.len = 0;
-                    self.overflow = false;
-                }
-                Ok(DecodeResult::DataContinue(v)) => {
-                    if let Some(slot) = self.buf.get_mut(self.len) {
-                        *slot = v;
-                        self.len += 1;
-                    } else {
-                        self.overflow = true;
-                        self.counters.dropped += 1;
-                    }
-                }
-                Ok(DecodeResult::DataComplete) => {
-                    let result = if self.overflow {
-                        Err(WireError::Oversized)
-                    } else {
-                        Message::parse(&self.buf[..self.len])
-                    };
-                    match result {
-                        Ok(_) => self.counters.packets += 1,
-                        Err(_) => self.counters.corrupt += 1,
-                    }
-                    on_packet(result);
-                }
-                Err(_) => {
-                    self.counters.corrupt += 1;
-                    on_packet(Err(WireError::Framing));
-                }
-            }
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn samples() -> [Message<'static>; 13] {
-        const VALUES: [f32; 3] = [1.5, -0.0, 3.25e-7];
-        [
-            Message::Hello,
-            Message::Reset,
-            Message::Flush,
-            Message::Frame {
-                seq: 0xfffe_0001,
-                space: Space::Raw,
-                values: Values::Floats(&VALUES),
-            },
-            Message::SetThreshold(0.5),
-            Message::DictBegin { len: 8232 },
-            Message::DictChunk {
-                offset: 256,
-                data: &[0, 0, 1, 0, 255, 0],
-            },
-            Message::DictCommit,
-            Message::DictBuiltin,
-            Message::Info(Info {
-                protocol: PROTOCOL_VERSION,
-                capacity_channels: 8,
-                capacity_primitives: 4,
-                capacity_length: 64,
-                capacity_raw: 64,
-                window: 128,
-                latency: 64,
-                channels: 8,
-                raw_channels: 62,
-                primitives: 3,
-                dictionary_crc: 0xdead_beef,
-                threshold: 0.5,
-                delta: 1.0,
-            }),
-            Message::Event {
-                seq: 7,
-                primitive: 2,
-                first: -40,
-                centre: 0.25,
-                strength: 0.75,
-                observed: 0.5,
-            },
-            Message::Status {
-                seq: 9,
-                residual_norm: 0.125,
-                finals: 1,
-                events: 0,
-                counters: DeviceCounters {
-                    frames: 10,
-                    rejected: 1,
-                    missing: 2,
-                    corrupt: 3,
-                    dropped: 4,
-                },
-            },
-            Message::Ack {
-                request: kind::FLUSH,
-                code: code::OK,
-                detail: 0,
-            },
-        ]
-    }
-
-    fn same(a: &Message<'_>, b: &Message<'_>) -> bool {
-        match (a, b) {
-            (
-                Message::Frame {
-                    seq: s1,
-                    space: p1,
-                    values: v1,
-                },
-                Message::Frame {
-                    seq: s2,
-                    space: p2,
-                    values: v2,
-                },
-            ) => {
-                s1 == s2
-                    && p1 == p2
-                    && v1.len() == v2.len()
-                    && (0..v1.len())
-                        .all(|i| v1.get(i).map(f32::to_bits) == v2.get(i).map(f32::to_bits))
-            }
-            _ => a == b,
-        }
-    }
-
-    #[test]
-    fn every_message_round_trips_through_the_decoder() {
-        let mut wire = [0u8; 13 * MAX_PACKET];
-        let mut n = 0;
-        for m in samples() {
-            n += m.encode(&mut wire[n..]).unwrap();
-        }
-        for chunk in [1, 2, 7, 64, wire.len()] {
-            let mut dec = Decoder::new();
-            let mut got = 0;
-            for piece in wire[..n].chunks(chunk) {
-                dec.feed(piece, |r| {
-                    let m = r.unwrap();
-                    assert!(same(&m, &samples()[got]), "{m:?}");
-                    got += 1;
-                });
-            }
-            assert_eq!(got, 13);
-            assert_eq!(dec.counters().corrupt, 0);
-        }
-    }
-
-    #[test]
-    fn packets_never_contain_zero_between_delimiters() {
-        for m in samples() {
-            let mut wire = [0u8; MAX_PACKET];
-            let n = m.encode(&mut wire).unwrap();
-            assert!(n <= MAX_PACKET);
-            assert_eq!((wire[0], wire[n - 1]), (0, 0));
-            assert!(wire[1..n - 1].iter().all(|&b| b != 0));
-        }
-    }
-
-    #[test]
-    fn the_longest_messages_fit_max_packet() {
-        let data = [0x5au8; MAX_CHUNK];
-        let values = [1.0f32; MAX_VALUES];
-        let mut wire = [0u8; MAX_PACKET];
-        for m in [
-            Message::DictChunk {
-                offset: 0,
-                data: &data,
-            },
-            Message::Frame {
-                seq: 0,
-                space: Space::Raw,
-                values: Values::Floats(&values),
-            },
-        ] {
-            m.encode(&mut wire).unwrap();
-        }
-        let too_many = [1.0f32; MAX_VALUES + 1];
-        let m = Message::Frame {
-            seq: 0,
-            space: Space::Dictionary,
-            values: Values::Floats(&too_many),
-        };
-        assert_eq!(m.encode(&mut wire), Err(WireError::TooLong));
-        assert_eq!(
-            Message::Hello.encode(&mut wire[..4]),
-            Err(WireError::BufferTooSmall)
-        );
-    }
-
-    #[test]
-    fn a_flipped_bit_anywhere_is_corrupt_and_the_next_packet_survives() {
-        let mut clean = [0u8; 2 * MAX_PACKET];
-        let first = samples()[11].encode(&mut clean).unwrap();
-        let second = Message::Hello.encode(&mut clean[first..]).unwrap();
-        for at in 0..first {
-            for bit in 0..8 {
-                let mut wire = clean;
-                wire[at] ^= 1 << bit;
-                let mut dec = Decoder::new();
-                let mut ok = 0;
-                let mut hello = 0;
-                dec.feed(&wire[..first + second], |r| {
-                    if let Ok(m) = r {
-                        ok += 1;
-                        hello += usize::from(m == Message::Hello);
-                    }
-                });
-                // CRC-32 catches every single-bit error; the leading
-                // delimiter of the next packet resynchronizes.
-                assert_eq!((ok, hello), (1, 1), "byte {at} bit {bit}");
-            }
-        }
-    }
-
-    #[test]
-    fn oversized_and_malformed_payloads_are_counted() {
-        let mut dec = Decoder::new();
-        let mut errors = [None; 4];
-        let mut k = 0;
-        let mut record = |r: Result<Message<'_>, WireError>| {
-            errors[k] = r.err();
-            k += 1;
-        };
-        // Well-framed, but longer than any payload.
-        let mut long = [0u8; 410];
-        let n = cobs::encode(&[0x11u8; 400], &mut long[1..]);
-        dec.feed(&long[..n + 2], &mut record);
-        // A well-framed payload with a valid CRC but an unknown kind.
-        let mut payload = [0x7fu8, 0, 0, 0, 0];
-        let crc = crc32(&payload[..1]).to_le_bytes();
-        payload[1..].copy_from_slice(&crc);
-        let mut wire = [0u8; 16];
-        let n = cobs::encode(&payload, &mut wire[1..]);
-        dec.feed(&wire[..n + 2], &mut record);
-        // A HELLO with a stray body byte.
-        let mut payload = [kind::HELLO, 9, 0, 0, 0, 0];
-        let crc = crc32(&payload[..2]).to_le_bytes();
-        payload[2..].copy_from_slice(&crc);
-        let n = cobs::encode(&payload, &mut wire[1..]);
-        wire[n + 1] = 0;
-        dec.feed(&wire[..n + 2], &mut record);
-        // Too short to hold a CRC.
-        dec.feed(&[0, 2, 1, 0], &mut record);
-        assert_eq!(
-            errors,
-            [
-                Some(WireError::Oversized),
-                Some(WireError::UnknownKind(0x7f)),
-                Some(WireError::BadLength { kind: kind::HELLO }),
-                Some(WireError::Short),
-            ]
-        );
-        assert_eq!(dec.counters().corrupt, 4);
-        assert!(dec.counters().dropped > 0);
     }
 }

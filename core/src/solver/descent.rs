@@ -18,8 +18,8 @@
 //! optimum when coverage constraints couple activations.
 
 use crate::model::{dot, Primitives};
+use crate::problem::Problem;
 use crate::real::Real;
-use crate::solver::Problem;
 
 /// Where a coordinate step finds the frames: absolute frame indices `t`.
 pub trait FrameState<T> {

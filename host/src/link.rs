@@ -290,7 +290,7 @@ impl<P: Read + Write> Link<P> {
         let mut buf = [0u8; MAX_PACKET];
         let n = message
             .encode(&mut buf)
-            .map_err(|e| Error::new(format!("cannot encode {message:?}: {e:?}")))?;
+            .map_err(|e| Error::new(format!("cannot encode {message:?}: {e}")))?;
         let bytes = &mut buf[..n];
         if self.corrupt_rate > 0.0 {
             let before = self.corrupted_bytes;
@@ -574,7 +574,7 @@ pub fn replay_frames<P: Read + Write>(
 /// frames to a device that holds the projection.
 pub fn frames_for_device(
     dict: Option<&crate::Dictionary>,
-    frames: &crate::csv::Frames,
+    frames: &crate::io::csv::Frames,
     info: &Info,
     input: &Path,
 ) -> Result<(Vec<f32>, usize, Space)> {
@@ -591,17 +591,17 @@ pub fn frames_for_device(
             Ok((as_f32(), frames.channels, Space::Raw))
         }
         Some(d) if frames.channels != d.channels => {
-            let fixed = crate::stream::fixed_dictionary(d)?;
+            let fixed = crate::infer::stream::fixed_dictionary(d)?;
             let mut projected = Vec::with_capacity(frames.values.len() / frames.channels.max(1) * d.channels);
             let mut raw = vec![0.0f32; frames.channels];
             for (t, row) in frames.values.chunks_exact(frames.channels.max(1)).enumerate() {
                 for (r, &v) in raw.iter_mut().zip(row) {
                     *r = v as f32;
                 }
-                let mut y = [0.0f32; crate::stream::MAX_CHANNELS];
+                let mut y = [0.0f32; crate::infer::stream::MAX_CHANNELS];
                 fixed
                     .project(&raw, &mut y)
-                    .map_err(|e| Error::file(input, format!("frame {t}: cannot project: {e:?}")))?;
+                    .map_err(|e| Error::file(input, format!("frame {t}: cannot project: {e}")))?;
                 projected.extend_from_slice(&y[..d.channels]);
             }
             Ok((projected, d.channels, Space::Dictionary))

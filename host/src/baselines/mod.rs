@@ -1,21 +1,24 @@
 //! The paper's baselines as training methods and encoders (SPEC §7):
-//! matching pursuit with and without the refractory period ([`crate::mp`])
-//! and frame-wise sparse coding ([`crate::sc`]), trained and used through
+//! matching pursuit with and without the refractory period ([`crate::baselines::mp`])
+//! and frame-wise sparse coding ([`crate::baselines::sc`]), trained and used through
 //! the same commands as ours. A dictionary records its method and
 //! parameters in its `training` object, and [`encode_with_method`] codes
 //! with that method's own inference; the activations mean the same for all
 //! (`ŷ_t = Σ strength · w_{p, t − onset}`; sparse-coding atoms are
 //! primitives of length 1 whose strengths may be negative).
 
-use crate::csv::Activation;
-use crate::dictionary::Dictionary;
+pub mod mp;
+pub mod sc;
+
 use crate::error::{Error, Result};
-use crate::train::{TrainOptions, TrainReport};
-use crate::wstep::{GroupNorm, WProblem};
+use crate::io::csv::Activation;
+use crate::io::dictionary::Dictionary;
+use crate::learn::train::{TrainOptions, TrainReport};
+use crate::learn::wstep::{GroupNorm, WProblem};
 use serde_json::json;
 
 /// How a dictionary is trained and how it encodes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Method {
     /// The paper's model (SPEC §2-4).
     Ours,
@@ -71,6 +74,45 @@ impl Method {
     }
 }
 
+impl Method {
+    /// Trains a dictionary with this method: ours by
+    /// [`crate::learn::train::train`], a baseline by [`train_baseline`].
+    /// `progress` gets the iteration, the objective and the number of
+    /// primitives (atoms, for sparse coding) alive.
+    pub fn train(
+        self,
+        sequences: &[Vec<f64>],
+        channels: usize,
+        options: &TrainOptions,
+        progress: impl FnMut(usize, f64, usize),
+    ) -> Result<(Dictionary, TrainReport)> {
+        match self {
+            Method::Ours => crate::learn::train::train(sequences, channels, options, progress),
+            baseline => train_baseline(sequences, channels, options, baseline, progress),
+        }
+    }
+
+    /// Codes `frames` (`L · D`, the dictionary's channels) with this
+    /// method's own inference: ours the exact solve at coverage bound
+    /// `delta` (its objective), a baseline by [`encode_with_method`] (which
+    /// ignores `delta`). Returns the nonzero activations and the objective.
+    pub fn encode(
+        self,
+        dict: &Dictionary,
+        frames: &[f64],
+        mask: Option<&[bool]>,
+        delta: f64,
+    ) -> Result<(Vec<Activation>, f64)> {
+        match self {
+            Method::Ours => {
+                let enc = crate::infer::encode::encode(dict, frames, mask, delta)?;
+                Ok((enc.nonzero(dict), enc.certificate.objective))
+            }
+            baseline => encode_with_method(dict, frames, mask, baseline),
+        }
+    }
+}
+
 /// MP's threshold on the scalar product of the residual with a unit atom,
 /// relative to the RMS of the (training) data: the paper's 0.1.
 pub const MP_THRESHOLD: f64 = 0.1;
@@ -99,7 +141,7 @@ pub fn encode_with_method(
     let prims = dict.primitives();
     let dense = match method {
         Method::Ours => return Err(Error::new("encode_with_method: ours is the exact solver")),
-        Method::Mp | Method::MpRefractory => crate::mp::pursuit(
+        Method::Mp | Method::MpRefractory => crate::baselines::mp::pursuit(
             &prims,
             frames,
             mask,
@@ -118,7 +160,7 @@ pub fn encode_with_method(
                 .collect();
             let beta = param(dict, "beta", SC_BETA) * scale * scale;
             let mut dense = vec![0.0; prims.activation_len(l)];
-            let coder = crate::sc::SparseCoder::new(&atoms, d);
+            let coder = crate::baselines::sc::SparseCoder::new(&atoms, d);
             // Each frame's search starts from the previous frame's codes.
             let mut previous = vec![0.0; atoms.len() / d.max(1)];
             for (t, y) in frames.chunks_exact(d).enumerate() {
@@ -167,22 +209,22 @@ pub fn train_baseline(
     if options.lengths.is_empty() {
         return Err(Error::new("training needs at least one primitive length"));
     }
-    let (scale, scaled) = crate::train::unit_rms(sequences)?;
+    let (scale, scaled) = crate::learn::train::unit_rms(sequences)?;
     let mut history = Vec::new();
     let (frames, params) = match method {
         Method::Ours => return Err(Error::new("train_baseline: ours is `train::train`")),
         Method::Mp | Method::MpRefractory => {
             let lengths = options.lengths.clone();
             let stride = lengths.iter().copied().max().unwrap_or(1) * d;
-            let mut w = crate::train::initial_weights(&scaled, d, &lengths, options);
+            let mut w = crate::learn::train::initial_weights(&scaled, d, &lengths, options);
             for iteration in 0..options.max_iterations {
                 let prims = stprim_core::model::Primitives::new(d, &lengths, &w, stride)
-                    .map_err(|e| Error::new(format!("MP: {e:?}")))?;
+                    .map_err(|e| Error::new(format!("MP: {e}")))?;
                 let acts: Vec<Vec<f64>> = scaled
                     .iter()
                     .map(|s| {
                         let l = s.len() / d;
-                        crate::mp::pursuit(
+                        crate::baselines::mp::pursuit(
                             &prims,
                             s,
                             None,
@@ -198,8 +240,8 @@ pub fn train_baseline(
                     .zip(&acts)
                     .map(|(f, a)| (f.as_slice(), a.as_slice()))
                     .collect();
-                crate::mp::least_squares_w(&lengths, d, &pairs, &mut w);
-                let seqs = crate::wstep::unmasked(&scaled, &acts);
+                crate::baselines::mp::least_squares_w(&lengths, d, &pairs, &mut w);
+                let seqs = crate::learn::wstep::unmasked(&scaled, &acts);
                 let problem = WProblem {
                     channels: d,
                     lengths: &lengths,
@@ -211,8 +253,7 @@ pub fn train_baseline(
                 };
                 let f = problem.smooth(&w);
                 history.push(f);
-                let used = acts.iter().flatten().filter(|&&a| a != 0.0).count();
-                progress(iteration + 1, f, used);
+                progress(iteration + 1, f, lengths.len());
             }
             let frames: Vec<Vec<Vec<f64>>> = (0..lengths.len())
                 .map(|p| {
@@ -246,7 +287,7 @@ pub fn train_baseline(
             let mut multipliers = vec![0.0; k];
             let mut codes = vec![0.0; all.len() / d.max(1) * k];
             for iteration in 0..options.max_iterations {
-                let coder = crate::sc::SparseCoder::new(&atoms, d);
+                let coder = crate::baselines::sc::SparseCoder::new(&atoms, d);
                 // Warm starts: a frame's codes under the previous atoms, or
                 // in the first iteration the previous frame's.
                 let mut previous = vec![0.0; k];
@@ -260,7 +301,14 @@ pub fn train_baseline(
                     x.copy_from_slice(&new);
                     previous = new;
                 }
-                atoms = crate::sc::dictionary_dual_from(&all, d, &codes, k, c, &mut multipliers)?;
+                atoms = crate::baselines::sc::dictionary_dual_from(
+                    &all,
+                    d,
+                    &codes,
+                    k,
+                    c,
+                    &mut multipliers,
+                )?;
                 let mut f = SC_BETA * codes.iter().map(|v| v.abs()).sum::<f64>();
                 for (y, x) in all.chunks_exact(d).zip(codes.chunks_exact(k)) {
                     for ch in 0..d {
@@ -269,11 +317,7 @@ pub fn train_baseline(
                     }
                 }
                 history.push(f);
-                progress(
-                    iteration + 1,
-                    f,
-                    codes.iter().filter(|&&x| x != 0.0).count(),
-                );
+                progress(iteration + 1, f, options.lengths.len());
             }
             let frames = atoms
                 .chunks_exact(d)

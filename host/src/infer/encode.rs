@@ -1,9 +1,10 @@
 //! Batch encoding (SPEC §2) of a whole sequence with the exact solver.
 
-use crate::csv::Activation;
-use crate::dictionary::Dictionary;
 use crate::error::{Error, Result};
-use stprim_core::solver::{solve, Certificate, Outcome, Problem, Settings, Workspace};
+use crate::io::csv::Activation;
+use crate::io::dictionary::Dictionary;
+use stprim_core::problem::Problem;
+use stprim_core::solver::{solve, Certificate, Outcome, Settings, Workspace};
 use stprim_core::Real;
 
 /// Calls the allocation-free solver with a workspace allocated for

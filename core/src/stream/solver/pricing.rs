@@ -1,0 +1,237 @@
+//! Pricing: which activation on a bound enters the free set. Stored
+//! gradients (exact when last computed, plus the new frames' data terms)
+//! pick the candidates, each verified exactly before it enters; a rotation
+//! renews a share of them every frame.
+
+use super::{slot, Solver, CANDIDATES, OPTIMALITY};
+
+impl<
+        const D: usize,
+        const P: usize,
+        const Q: usize,
+        const N: usize,
+        const F: usize,
+        const H: usize,
+    > Solver<'_, D, P, Q, N, F, H>
+{
+    /// The optimality tolerance of `a_p(s)`'s gradient: [`OPTIMALITY`]
+    /// times its curvature over the frames seen (so that its optimal move
+    /// is below [`OPTIMALITY`] in strength), at least [`OPTIMALITY`]² of
+    /// the whole primitive's.
+    #[inline(never)]
+    pub(super) fn tolerance(&self, p: usize, s: i64) -> f32 {
+        let q0 = (self.horizon.first - s).max(0);
+        let q1 = (self.horizon.now - s).min(self.prims.length(p) as i64 - 1);
+        let whole = self.norms[p] * self.norms[p];
+        let floor = OPTIMALITY * OPTIMALITY * whole;
+        if q1 < q0 {
+            return floor;
+        }
+        // With frames missing in the range the curvature is smaller than
+        // the lags' energy: only the floor is safe.
+        if !self.all_observed(s + q0, s + q1) {
+            return floor;
+        }
+        let energy = &self.energies[p];
+        let before = if q0 > 0 { energy[q0 as usize - 1] } else { 0.0 };
+        let seen = energy[q1 as usize] - before;
+        (OPTIMALITY * seen).max(floor)
+    }
+
+    /// The largest `‖W_p‖²`: the scale of gradients and multipliers.
+    pub(super) fn scale(&self) -> f32 {
+        let mut s = 0.0f32;
+        for p in 0..self.prims.count() {
+            s = s.max(self.norms[p] * self.norms[p]);
+        }
+        s
+    }
+
+    /// How far `a_p(s)` (on a bound) is from optimal by its stored
+    /// gradient and the held frames' multipliers (`cumulative`: their
+    /// prefix sums over frames from `lo`); positive when it should move.
+    #[inline]
+    pub(super) fn violation(&self, p: usize, s: i64, held: Option<(i64, i64)>) -> f32 {
+        let k = slot::<N>(s);
+        let sign = if self.rings.activations[p][k] == 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
+        let multiplier = match held {
+            Some((lo, hi)) => {
+                let cumulative = |t: i64| {
+                    if t < lo {
+                        0.0
+                    } else {
+                        self.scratch[slot::<N>(t.min(hi))]
+                    }
+                };
+                let q = self.prims.length(p) as i64;
+                cumulative(s + q - 1) - cumulative(s - 1)
+            }
+            None => 0.0,
+        };
+        sign * (self.rings.gradients[p][k] + multiplier)
+    }
+
+    /// The activation on a bound whose exact gradient most violates
+    /// optimality, if any: `Ok(Some)` to free, `Ok(None)` when no stored
+    /// gradient violates (every one exact first, with `certify`), `Err(())`
+    /// when the exact-gradient budget ran out before every candidate was
+    /// verified.
+    #[inline(never)]
+    pub(super) fn price(
+        &mut self,
+        exact_budget: &mut usize,
+        certify: bool,
+    ) -> Result<Option<(usize, i64)>, ()> {
+        // The held frames' multipliers summed over each support, by prefix
+        // sums over the frames the live activations cover.
+        let lo = self.horizon.oldest();
+        let hi = self.horizon.now + self.prims.max_length() as i64 - 1;
+        let held = (self.set.held_len > 0).then_some((lo, hi));
+        if held.is_some() {
+            for t in lo..=hi {
+                self.scratch[slot::<N>(t)] = 0.0;
+            }
+            for k in 0..self.set.held_len {
+                self.scratch[slot::<N>(self.set.held[k])] += self.set.multipliers[k];
+            }
+            let mut sum = 0.0;
+            for t in lo..=hi {
+                sum += self.scratch[slot::<N>(t)];
+                self.scratch[slot::<N>(t)] = sum;
+            }
+        }
+        if certify {
+            self.renew_all();
+        }
+        let mut floor = [0.0f32; P];
+        for (p, f) in floor.iter_mut().enumerate().take(self.prims.count()) {
+            *f = OPTIMALITY * OPTIMALITY * self.norms[p] * self.norms[p];
+        }
+        loop {
+            // The worst violations by stored gradient: verified exactly
+            // (unless just computed) before one enters.
+            let mut candidates = [(0.0f32, 0usize, 0i64); CANDIDATES];
+            let mut found = 0;
+            let mut overflow = false;
+            for p in 0..self.prims.count() {
+                let q = self.prims.length(p);
+                for s in self.horizon.oldest()..=self.horizon.now {
+                    if !self.horizon.live(q, s) {
+                        continue;
+                    }
+                    let k = slot::<N>(s);
+                    let x = self.rings.activations[p][k];
+                    if self.rings.member[p][k] != 0 || (x != 0.0 && x != 1.0) {
+                        // Free, or strictly inside the box but not free
+                        // (the free set was full): it stays where it is.
+                        continue;
+                    }
+                    let violation = self.violation(p, s, held);
+                    // The cheap test first: no tolerance is below the floor.
+                    if violation <= floor[p] || violation <= self.tolerance(p, s) {
+                        continue;
+                    }
+                    if found < CANDIDATES {
+                        found += 1;
+                    } else if violation <= candidates[CANDIDATES - 1].0 {
+                        overflow = true;
+                        continue;
+                    } else {
+                        overflow = true;
+                    }
+                    let mut at = found - 1;
+                    while at > 0 && candidates[at - 1].0 < violation {
+                        candidates[at] = candidates[at - 1];
+                        at -= 1;
+                    }
+                    candidates[at] = (violation, p, s);
+                }
+            }
+            if found == 0 {
+                return Ok(None);
+            }
+            if certify {
+                // Every gradient is exact: the worst enters.
+                let (_, p, s) = candidates[0];
+                return Ok(Some((p, s)));
+            }
+            let mut best: Option<(f32, usize, i64)> = None;
+            for &(estimate, p, s) in &candidates[..found] {
+                if best.is_some_and(|b| b.0 >= estimate) {
+                    break;
+                }
+                if *exact_budget == 0 {
+                    return match best {
+                        Some((_, p, s)) => Ok(Some((p, s))),
+                        None => Err(()),
+                    };
+                }
+                *exact_budget -= 1;
+                self.counters.exact_gradients += 1;
+                self.flush_residuals();
+                self.rings.gradients[p][slot::<N>(s)] = self.exact_gradient(p, s);
+                let violation = self.violation(p, s, held);
+                if violation > self.tolerance(p, s) && best.is_none_or(|b| violation > b.0) {
+                    best = Some((violation, p, s));
+                }
+            }
+            if let Some((_, p, s)) = best {
+                return Ok(Some((p, s)));
+            }
+            if !overflow {
+                return Ok(None);
+            }
+        }
+    }
+
+    /// Every live activation on a bound gets its exact gradient.
+    #[inline(never)]
+    pub(super) fn renew_all(&mut self) {
+        self.flush_residuals();
+        for p in 0..self.prims.count() {
+            let q = self.prims.length(p);
+            for s in self.horizon.oldest()..=self.horizon.now {
+                let k = slot::<N>(s);
+                if self.horizon.live(q, s) && self.rings.member[p][k] == 0 {
+                    self.rings.gradients[p][k] = self.exact_gradient(p, s);
+                    self.counters.exact_gradients += 1;
+                }
+            }
+        }
+    }
+
+    /// Recomputes exactly the gradients of `count` live activations on a
+    /// bound, going on from `cursor` (a position among the live onsets,
+    /// primitive-major), so that every stored gradient is at most a few
+    /// frames old.
+    #[inline(never)]
+    pub(crate) fn rotate(&mut self, count: usize, cursor: &mut usize) {
+        let span = (self.horizon.latency + 1) as usize;
+        let total = span * self.prims.count();
+        if total == 0 {
+            return;
+        }
+        self.flush_residuals();
+        let mut done = 0;
+        for _ in 0..total {
+            if done >= count {
+                break;
+            }
+            *cursor = (*cursor + 1) % total;
+            let p = *cursor / span;
+            let s = self.horizon.oldest() + (*cursor % span) as i64;
+            let q = self.prims.length(p);
+            let k = slot::<N>(s);
+            if !self.horizon.live(q, s) || self.rings.member[p][k] != 0 {
+                continue;
+            }
+            self.rings.gradients[p][k] = self.exact_gradient(p, s);
+            self.counters.exact_gradients += 1;
+            done += 1;
+        }
+    }
+}

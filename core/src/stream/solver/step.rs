@@ -1,0 +1,454 @@
+//! One iteration's step: the working set's equality-constrained problem
+//! solved exactly (Cholesky of the free set's Hessian, the held frames
+//! through their Schur complement, one refinement step), then the exact
+//! line minimum as far as the box and the coverage allow, and the
+//! constraint that blocked added to the working set.
+
+// Dense linear algebra over index ranges reads as the formulas do.
+#![allow(clippy::needless_range_loop)]
+
+use super::{
+    slot, Block, Solver, Target, COVERAGE_ROUNDING, DEPENDENT, OPTIMALITY, RIDGE, ROUNDING_MOVE,
+};
+
+impl<
+        const D: usize,
+        const P: usize,
+        const Q: usize,
+        const N: usize,
+        const F: usize,
+        const H: usize,
+    > Solver<'_, D, P, Q, N, F, H>
+{
+    /// `a_k`, the indicator over the free set of the activations covering
+    /// held frame `k`.
+    pub(super) fn held_row(&self, k: usize, out: &mut [f32; F]) -> bool {
+        let t = self.set.held[k];
+        let mut covered = false;
+        for m in 0..self.set.len {
+            let c = self.covers(self.set.items[m], t);
+            covered |= c;
+            out[m] = if c { 1.0 } else { 0.0 };
+        }
+        covered
+    }
+
+    /// Factors the held frames' Schur complement `S = A K⁻¹ Aᵀ` in place.
+    /// A held frame whose row depends on the others' (no free activation
+    /// tells them apart, or none covers it) is released: the others hold
+    /// it where it is.
+    #[inline(never)]
+    pub(super) fn factorize_held(&mut self) {
+        let n = self.set.len;
+        let mut k = 0;
+        let mut y = [0.0f32; F];
+        while k < self.set.held_len {
+            let covered = self.held_row(k, &mut y);
+            self.set.solve(&mut y);
+            // Row k of S, then of its Cholesky factor.
+            for l in 0..=k {
+                let tl = self.set.held[l];
+                let mut v = 0.0;
+                for m in 0..n {
+                    if self.covers(self.set.items[m], tl) {
+                        v += y[m];
+                    }
+                }
+                self.set.schur[k][l] = v;
+            }
+            let diagonal = self.set.schur[k][k];
+            let s = &mut self.set.schur;
+            for l in 0..k {
+                let mut v = s[k][l];
+                for j in 0..l {
+                    v -= s[k][j] * s[l][j];
+                }
+                s[k][l] = v / s[l][l];
+            }
+            let mut v = s[k][k];
+            for j in 0..k {
+                v -= s[k][j] * s[k][j];
+            }
+            if covered && v > DEPENDENT * diagonal && v.is_finite() {
+                s[k][k] = libm::sqrtf(v);
+                k += 1;
+                continue;
+            }
+            // Dependent: release it; the last held frame takes its place.
+            self.counters.released += 1;
+            let t = self.set.held[k];
+            self.rings.held[slot::<N>(t)] = false;
+            self.set.held_len -= 1;
+            let last = self.set.held_len;
+            self.set.held[k] = self.set.held[last];
+        }
+    }
+
+    /// Solves the working set's KKT system `[K Aᵀ; A 0] [x; λ] = [b; c]`
+    /// with the factors of `factorize` and `factorize_held`; `b` in `rhs`.
+    pub(super) fn kkt_solve(&mut self, c: &[f32; H], out: Target) {
+        let n = self.set.len;
+        let h = self.set.held_len;
+        let mut x = self.set.rhs;
+        self.set.solve(&mut x);
+        let mut lambda = [0.0f32; H];
+        for k in 0..h {
+            let t = self.set.held[k];
+            let mut v = -c[k];
+            for m in 0..n {
+                if self.covers(self.set.items[m], t) {
+                    v += x[m];
+                }
+            }
+            lambda[k] = v;
+        }
+        // S λ = A x₀ − c, then x = x₀ − K⁻¹ Aᵀ λ.
+        let s = &self.set.schur;
+        for i in 0..h {
+            let mut v = lambda[i];
+            for k in 0..i {
+                v -= s[i][k] * lambda[k];
+            }
+            lambda[i] = v / s[i][i];
+        }
+        for i in (0..h).rev() {
+            let mut v = lambda[i];
+            for k in i + 1..h {
+                v -= s[k][i] * lambda[k];
+            }
+            lambda[i] = v / s[i][i];
+        }
+        if h > 0 {
+            let mut w = [0.0f32; F];
+            for m in 0..n {
+                let it = self.set.items[m];
+                for k in 0..h {
+                    if self.covers(it, self.set.held[k]) {
+                        w[m] += lambda[k];
+                    }
+                }
+            }
+            self.set.solve(&mut w);
+            for m in 0..n {
+                x[m] -= w[m];
+            }
+        }
+        match out {
+            Target::Step => {
+                self.set.direction = x;
+                self.set.multipliers = lambda;
+            }
+            Target::Correction => {
+                self.set.correction = x;
+                self.set.multiplier_correction = lambda;
+            }
+        }
+    }
+
+    /// The working set's step `d` (towards its optimum) and multipliers,
+    /// refined once against the unridged system; `false` if the system
+    /// will not factor.
+    #[inline(never)]
+    pub(super) fn newton_step(&mut self) -> bool {
+        self.counters.steps += 1;
+        let n = self.set.len;
+        let mut largest = 0.0f32;
+        for m in 0..n {
+            largest = largest.max(self.set.h(m, m));
+        }
+        let mut ridge = RIDGE * largest.max(f32::MIN_POSITIVE);
+        let mut factored = false;
+        for _ in 0..4 {
+            if self.set.factorize(ridge) {
+                self.factorize_held();
+                factored = true;
+                break;
+            }
+            ridge *= 100.0;
+        }
+        if !factored {
+            return false;
+        }
+        for m in 0..n {
+            self.set.rhs[m] = -self.set.gradient[m];
+        }
+        self.kkt_solve(&[0.0; H], Target::Step);
+        // One step of refinement: the residual of the unridged system.
+        let h = self.set.held_len;
+        for m in 0..n {
+            let mut v = -self.set.gradient[m] - self.set.h_times(m, &self.set.direction);
+            let it = self.set.items[m];
+            for k in 0..h {
+                if self.covers(it, self.set.held[k]) {
+                    v -= self.set.multipliers[k];
+                }
+            }
+            self.set.rhs[m] = v;
+        }
+        let mut c = [0.0f32; H];
+        for (k, ck) in c.iter_mut().enumerate().take(h) {
+            let t = self.set.held[k];
+            let mut v = 0.0;
+            for m in 0..n {
+                if self.covers(self.set.items[m], t) {
+                    v -= self.set.direction[m];
+                }
+            }
+            *ck = v;
+        }
+        self.kkt_solve(&c, Target::Correction);
+        for m in 0..n {
+            self.set.direction[m] += self.set.correction[m];
+        }
+        for k in 0..h {
+            self.set.multipliers[k] += self.set.multiplier_correction[k];
+        }
+        true
+    }
+
+    /// Steps along `direction` by the exact line minimum or as far as
+    /// feasibility allows; returns what blocked (if anything) and whether
+    /// anything moved.
+    #[inline(never)]
+    pub(super) fn line_step(&mut self) -> (Option<Block>, bool) {
+        let n = self.set.len;
+        let mut slope = 0.0f32;
+        let mut curvature = 0.0f32;
+        let mut largest_move = 0.0f32;
+        for m in 0..n {
+            let dm = self.set.direction[m];
+            slope += self.set.gradient[m] * dm;
+            curvature += dm * self.set.h_times(m, &self.set.direction);
+            largest_move = largest_move.max(dm.abs());
+        }
+        if largest_move <= ROUNDING_MOVE || slope >= 0.0 {
+            return (None, false);
+        }
+        let mut alpha = if curvature > 0.0 {
+            -slope / curvature
+        } else {
+            f32::MAX
+        };
+        let mut block = None;
+        // The box.
+        for m in 0..n {
+            let it = self.set.items[m];
+            let x = self.rings.activation(it.p, it.s);
+            let dm = self.set.direction[m];
+            let (limit, bound) = if dm < 0.0 {
+                (-x / dm, 0.0)
+            } else if dm > 0.0 {
+                ((1.0 - x) / dm, 1.0)
+            } else {
+                continue;
+            };
+            if limit < alpha {
+                alpha = limit.max(0.0);
+                block = Some(Block::Bound(m, bound));
+            }
+        }
+        // The coverage, of the frames to come too.
+        let (lo, hi) = self.span();
+        for t in lo..=hi {
+            self.scratch[slot::<N>(t)] = 0.0;
+        }
+        for m in 0..n {
+            let it = self.set.items[m];
+            let dm = self.set.direction[m];
+            for t in it.s..=self.end(it) {
+                self.scratch[slot::<N>(t)] += dm;
+            }
+        }
+        let delta = self.horizon.bound();
+        let slack = COVERAGE_ROUNDING * delta.max(1.0);
+        for t in lo..=hi {
+            let k = slot::<N>(t);
+            let dc = self.scratch[k];
+            if dc <= 0.0 || !self.horizon.constrained(t) {
+                continue;
+            }
+            // A move that keeps the frame within δ up to rounding does not
+            // block (a held frame's own change is rounding: its row is in
+            // the step's equations; so is a dependent one's).
+            let room = delta - self.rings.coverage[k];
+            if alpha * dc <= room + slack {
+                continue;
+            }
+            alpha = (room / dc).max(0.0);
+            block = Some(Block::Frame(t));
+        }
+        if alpha == f32::MAX {
+            // No curvature and nothing blocks: cannot happen with a bounded
+            // box; treat as stationary.
+            return (None, false);
+        }
+        // Move; the blocking activation lands exactly on its bound.
+        for m in 0..n {
+            let it = self.set.items[m];
+            let x = self.rings.activation_mut(it.p, it.s);
+            let old = *x;
+            *x = match block {
+                Some(Block::Bound(b, bound)) if b == m => bound,
+                _ => (old + alpha * self.set.direction[m]).clamp(0.0, 1.0),
+            };
+            self.set.correction[m] = *x - old;
+        }
+        self.apply_moves();
+        self.last_alpha = alpha;
+        if self.restore_coverage(lo, hi) > ROUNDING_MOVE {
+            // Off the working set's optimum: another step is needed.
+            self.last_alpha = 0.0;
+        }
+        (block, alpha * largest_move > ROUNDING_MOVE)
+    }
+
+    /// Held frames keep their coverage only up to rounding: where a step
+    /// left a frame over δ, the free activations covering it give back the
+    /// excess (in equal shares, each at most what it has), so that what is
+    /// emitted is feasible.
+    #[inline(never)]
+    pub(super) fn restore_coverage(&mut self, lo: i64, hi: i64) -> f32 {
+        let delta = self.horizon.bound();
+        let n = self.set.len;
+        let mut any = false;
+        for m in 0..n {
+            self.set.correction[m] = 0.0;
+        }
+        // Within rounding of δ is feasible enough (and common: held
+        // frames sit there).
+        let slack = COVERAGE_ROUNDING * delta.max(1.0);
+        for t in lo..=hi {
+            let excess = self.rings.coverage[slot::<N>(t)] - delta;
+            if excess <= slack || !self.horizon.constrained(t) {
+                continue;
+            }
+            let covering = (0..n)
+                .filter(|&m| self.covers(self.set.items[m], t))
+                .count();
+            if covering == 0 {
+                continue;
+            }
+            // A little more than the excess: the shares are rounded too.
+            let share = excess * (1.0 + 1e-3) / covering as f32 + f32::EPSILON * delta;
+            for m in 0..n {
+                if self.covers(self.set.items[m], t) {
+                    self.set.correction[m] = self.set.correction[m].min(-share);
+                }
+            }
+            any = true;
+        }
+        if !any {
+            return 0.0;
+        }
+        let mut largest = 0.0f32;
+        for m in 0..n {
+            let it = self.set.items[m];
+            let x = self.rings.activation_mut(it.p, it.s);
+            let old = *x;
+            *x = (old + self.set.correction[m]).max(0.0);
+            self.set.correction[m] = *x - old;
+            largest = largest.max(self.set.correction[m].abs());
+        }
+        self.apply_moves();
+        largest
+    }
+
+    /// Brings the coverage and the free set's gradients up to date with the
+    /// moves in `correction`; the residuals' share waits in `pending` until
+    /// an exact gradient needs them ([`Solver::flush_residuals`]): most
+    /// steps are followed by another step, not by a look at the residuals.
+    pub(super) fn apply_moves(&mut self) {
+        let n = self.set.len;
+        for m in 0..n {
+            let dx = self.set.correction[m];
+            if dx == 0.0 {
+                continue;
+            }
+            let it = self.set.items[m];
+            for t in it.s..=self.end(it) {
+                self.rings.coverage[slot::<N>(t)] += dx;
+            }
+            self.set.pending[m] += dx;
+        }
+        for m in 0..n {
+            self.set.rhs[m] = self.set.h_times(m, &self.set.correction);
+        }
+        for m in 0..n {
+            self.set.gradient[m] += self.set.rhs[m];
+            let it = self.set.items[m];
+            self.rings.gradients[it.p][slot::<N>(it.s)] = self.set.gradient[m];
+        }
+    }
+
+    /// The free set's reduced gradient `g + Aᵀλ` is within each
+    /// activation's tolerance.
+    pub(super) fn stationary(&self) -> bool {
+        for m in 0..self.set.len {
+            let it = self.set.items[m];
+            let mut r = self.set.gradient[m];
+            for k in 0..self.set.held_len {
+                if self.covers(it, self.set.held[k]) {
+                    r += self.set.multipliers[k];
+                }
+            }
+            if r.abs() > OPTIMALITY * self.set.h(m, m).max(f32::MIN_POSITIVE) {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Applies a blocking constraint; `false` if there is no room for it.
+    pub(super) fn apply_block(&mut self, block: Block) -> bool {
+        match block {
+            Block::Bound(m, bound) => {
+                let it = self.set.items[m];
+                // Restoring the coverage may have moved it off its bound:
+                // then it stays free.
+                if self.rings.activation(it.p, it.s) == bound {
+                    self.remove(it.p, it.s);
+                    self.counters.bounded += 1;
+                }
+                true
+            }
+            Block::Frame(t) => {
+                if self.set.held_len >= H.min(self.horizon.held_limit) {
+                    return false;
+                }
+                self.set.held[self.set.held_len] = t;
+                self.set.held_len += 1;
+                self.rings.held[slot::<N>(t)] = true;
+                self.counters.held += 1;
+                self.counters.most_held = self.counters.most_held.max(self.set.held_len as u64);
+                true
+            }
+        }
+    }
+
+    /// Releases the held frame whose multiplier is most negative (below
+    /// the tolerance), except `keep`; `true` if one was.
+    pub(super) fn release_held(&mut self, keep: Option<i64>) -> bool {
+        let tol = OPTIMALITY * self.scale();
+        let mut worst = None;
+        let mut value = -tol;
+        for k in 0..self.set.held_len {
+            if Some(self.set.held[k]) == keep {
+                continue;
+            }
+            if self.set.multipliers[k] < value {
+                value = self.set.multipliers[k];
+                worst = Some(k);
+            }
+        }
+        let Some(k) = worst else {
+            return false;
+        };
+        let t = self.set.held[k];
+        self.rings.held[slot::<N>(t)] = false;
+        self.set.held_len -= 1;
+        self.set.held[k] = self.set.held[self.set.held_len];
+        self.set.multipliers[k] = self.set.multipliers[self.set.held_len];
+        self.counters.released += 1;
+        true
+    }
+}

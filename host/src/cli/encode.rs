@@ -1,0 +1,151 @@
+//! `stprim encode`: the exact batch solve of a sequence against a
+//! dictionary (or the dictionary's own method for a baseline).
+
+use super::{say, Sources};
+use crate::error::{write_file, Error, Result};
+use crate::infer::encode::encode;
+use crate::io::csv::{format_activations, read_mask};
+use crate::io::dictionary::{Dictionary, DEFAULT_DELTA};
+use crate::io::input::{in_dictionary_space, read_input};
+use serde_json::json;
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Debug, clap::Args)]
+pub(super) struct Args {
+    #[command(flatten)]
+    pub sources: Sources,
+    /// One 0/1 per row (0 = missing frame).
+    #[arg(long, value_name = "M.csv")]
+    pub mask: Option<PathBuf>,
+    /// Coverage bound δ [default: the dictionary's, else 1.3].
+    #[arg(long)]
+    pub delta: Option<f64>,
+    /// Write the nonzero activations as CSV `primitive,onset,strength`.
+    #[arg(long, value_name = "A.csv")]
+    pub out: Option<PathBuf>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<()> {
+    let (dict_path, input, mask_path, delta, out_path, json) = (
+        a.sources.dict.as_path(),
+        a.sources.input.as_path(),
+        a.mask.as_deref(),
+        a.delta,
+        a.out.as_deref(),
+        a.json,
+    );
+    let dict = Dictionary::load(dict_path)?;
+    let d = dict.channels;
+    let mut accepted = vec![d];
+    if let Some(pre) = &dict.preprocessing {
+        accepted.push(pre.raw_channels());
+    }
+    let frames = read_input(input, &accepted)?;
+    let values = in_dictionary_space(&dict, &frames);
+    let l = values.len() / d;
+    let mask = match mask_path {
+        Some(p) => {
+            let m = read_mask(p)?;
+            if m.len() != l {
+                return Err(Error::file(
+                    p,
+                    format!(
+                        "{} mask rows, but {} has {l} frames",
+                        m.len(),
+                        input.display()
+                    ),
+                ));
+            }
+            Some(m)
+        }
+        None => None,
+    };
+    let delta = delta.or(dict.delta).unwrap_or(DEFAULT_DELTA);
+    if !(delta.is_finite() && delta >= 0.0) {
+        return Err(Error::new(format!(
+            "--delta {delta}: expected a finite number ≥ 0"
+        )));
+    }
+    let method = crate::baselines::Method::of(&dict);
+    if method != crate::baselines::Method::Ours {
+        let start = Instant::now();
+        let (acts, objective) =
+            crate::baselines::encode_with_method(&dict, &values, mask.as_deref(), method)?;
+        if let Some(p) = out_path {
+            write_file(p, format_activations(&acts).as_bytes())?;
+        }
+        let seconds = start.elapsed().as_secs_f64();
+        return if json {
+            say(
+                out,
+                json!({"method": method.name(), "objective": objective, "frames": l,
+                    "channels": d, "primitives": dict.lengths.len(), "active": acts.len(),
+                    "seconds": seconds})
+                .to_string(),
+            )
+        } else {
+            say(
+                out,
+                format!(
+                    "encoded {l} frames with {} ({} activations): objective {objective:.6e}",
+                    method.name(),
+                    acts.len()
+                ),
+            )
+        };
+    }
+    let start = Instant::now();
+    let enc = encode(&dict, &values, mask.as_deref(), delta)?;
+    let seconds = start.elapsed().as_secs_f64();
+    let cert = enc.certificate;
+    let acts = enc.nonzero(&dict);
+    if let Some(p) = out_path {
+        write_file(p, format_activations(&acts).as_bytes())?;
+    }
+    let outcome = format!("{:?}", cert.outcome);
+    if !matches!(cert.outcome, stprim_core::solver::Outcome::Converged) {
+        let _ = writeln!(
+            err,
+            "warning: the solver stopped with outcome {outcome}; the certified gap is {:.3e}",
+            cert.gap
+        );
+    }
+    if json {
+        let v = json!({
+            "objective": cert.objective,
+            "gap": cert.gap,
+            "iterations": cert.iterations,
+            "outcome": outcome,
+            "frames": l,
+            "channels": d,
+            "primitives": dict.lengths.len(),
+            "delta": delta,
+            "active": cert.active,
+            "max_violation": cert.max_violation,
+            "masked_frames": mask.as_ref().map_or(0, |m| m.iter().filter(|&&x| !x).count()),
+            "seconds": seconds,
+        });
+        say(out, v.to_string())
+    } else {
+        say(
+            out,
+            format!(
+                "encoded {l} frames of {d} channels against {} primitives (δ = {delta})\n\
+                 objective {:.6e}, certified gap {:.2e} ({} interior-point iterations, {outcome})\n\
+                 {} nonzero activations{}; {:.3} s",
+                dict.lengths.len(),
+                cert.objective,
+                cert.gap,
+                cert.iterations,
+                cert.active,
+                out_path.map_or(String::new(), |p| format!(", written to {}", p.display())),
+                seconds
+            ),
+        )
+    }
+}

@@ -1,0 +1,215 @@
+//! `stprim train`: a dictionary learned from sequences, by our method or a
+//! baseline, with a progress bar and an optional HTML report.
+
+use super::say;
+use crate::baselines::Method;
+use crate::error::{write_file, Result};
+use crate::io::input::{is_mocap, load_training, InputFormat};
+use crate::learn::train::{parse_lengths, Init, TrainOptions};
+use crate::learn::wstep::{GroupNorm, Loss};
+use crate::report::write_training_report;
+use std::io::Write;
+use std::path::PathBuf;
+
+#[derive(Debug, clap::Args)]
+pub(super) struct Args {
+    /// Training sequences: AMC motions (with their ASF), BVH files or CSV
+    /// frames.
+    #[arg(long, required = true, num_args = 1.., value_name = "FILE")]
+    pub input: Vec<PathBuf>,
+    /// ASF skeleton of AMC inputs [default: NN.asf beside NN_xx.amc].
+    #[arg(long, value_name = "S.asf")]
+    pub asf: Option<PathBuf>,
+    /// How to read the inputs [default: by the extension].
+    #[arg(long, value_enum, default_value = "auto")]
+    pub format: InputFormat,
+    /// PCA dimensions fitted on the training data [default: 2 for AMC,
+    /// none for CSV].
+    #[arg(long)]
+    pub pca_dim: Option<usize>,
+    /// Number of primitives to start with.
+    #[arg(long, default_value_t = 2)]
+    pub primitives: usize,
+    /// Primitive length in frames, a comma-separated list, or `auto`
+    /// (the principal period T of the data: T, 1.5 T, 2 T, …).
+    #[arg(long, default_value = "auto")]
+    pub length: String,
+    /// Smoothness weight λ.
+    #[arg(long, default_value_t = 1.0)]
+    pub lambda: f64,
+    /// Group-norm weight η.
+    #[arg(long, default_value_t = 0.05)]
+    pub eta: f64,
+    /// Coverage bound during training (δ_train).
+    #[arg(long, default_value_t = 1.0)]
+    pub delta: f64,
+    /// Group norm: l211 (per frame) or l221 (per primitive).
+    #[arg(long, default_value = "l211", value_enum)]
+    pub norm: GroupNorm,
+    /// ours (the paper's model), or a baseline: mp, mp-refractory
+    /// (matching pursuit), sc (sparse coding, atoms of length 1).
+    #[arg(long, default_value = "ours", value_enum)]
+    pub method: Method,
+    /// squared (SPEC §3: squared data and smoothness terms) or paper
+    /// (the paper's unsquared norms, W-step to a certified duality gap).
+    #[arg(long, default_value = "squared", value_enum)]
+    pub loss: Loss,
+    /// Initialization: sines or random.
+    #[arg(long, default_value = "sines", value_enum)]
+    pub init: Init,
+    /// Seed of the initialization.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Cap on alternating iterations.
+    #[arg(long, default_value_t = 50)]
+    pub max_iters: usize,
+    /// Train from this many seeds (seed, seed+1, …; in parallel) and
+    /// keep the lowest objective.
+    #[arg(long, default_value_t = 1)]
+    pub restarts: usize,
+    /// Selection: remove a primitive whose removal raises the objective
+    /// by at most this fraction (after the others took over); 0 only on
+    /// a decrease, negative never.
+    #[arg(long, default_value_t = crate::learn::train::DEFAULT_PRUNE, allow_negative_numbers = true)]
+    pub prune: f64,
+    /// Output dictionary (JSON).
+    #[arg(long, value_name = "D.json")]
+    pub out: PathBuf,
+    /// Write SVG plots and an index.html here.
+    #[arg(long, value_name = "DIR")]
+    pub report: Option<PathBuf>,
+    /// Print the training summary as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<()> {
+    let Args {
+        input,
+        asf,
+        format,
+        pca_dim,
+        primitives,
+        length,
+        lambda,
+        eta,
+        delta,
+        norm,
+        method,
+        loss,
+        init,
+        seed,
+        max_iters,
+        restarts,
+        prune,
+        out: path,
+        report: report_dir,
+        json,
+    } = a;
+    let (seqs, channels, pre) = load_training(&input, asf.as_deref(), format, pca_dim)?;
+    let lengths = parse_lengths(&length, primitives, &seqs[0], channels)?;
+    let options = TrainOptions {
+        lengths,
+        lambda,
+        eta,
+        delta,
+        norm,
+        loss,
+        init,
+        seed,
+        max_iterations: max_iters,
+        restarts,
+        prune,
+        ..Default::default()
+    };
+    let mut progress = Progress::new(max_iters, err);
+    let (mut dict, report) = method.train(&seqs, channels, &options, |k, f, alive| {
+        progress.iteration(k, f, alive)
+    })?;
+    progress.finish();
+    if let Some(dir) = &report_dir {
+        write_training_report(dir, &dict, &report, &seqs[0], delta, is_mocap(&input))?;
+    }
+    dict.preprocessing = pre;
+    write_file(&path, dict.to_json().as_bytes())?;
+    if json {
+        say(out, report.to_json().to_string())
+    } else {
+        let kept = if method == Method::Sc {
+            format!("{} atoms (sparse coding)", report.kept)
+        } else {
+            format!(
+                "{} primitive(s) kept of {}, lengths {:?} frames ({} removed by selection{})",
+                report.kept,
+                options.lengths.len(),
+                report.lengths,
+                report.selections.len(),
+                if report.restarts.is_empty() {
+                    String::new()
+                } else {
+                    format!(
+                        "; best of {} restarts, objectives {:.4?}",
+                        report.restarts.len(),
+                        report.restarts
+                    )
+                }
+            )
+        };
+        say(
+            out,
+            format!(
+                "trained on {} sequence(s) of {channels} channels ({}): {kept}; \
+                     {} iterations, objective {:.6e} → {:.6e}, {:.2} s; wrote {}",
+                seqs.len(),
+                method.name(),
+                report.objective.len(),
+                report.objective.first().copied().unwrap_or(0.0),
+                report.objective.last().copied().unwrap_or(0.0),
+                report.seconds,
+                path.display()
+            ),
+        )
+    }
+}
+
+/// Training progress: a bar on a terminal, one line per iteration
+/// otherwise (a log keeps every line, no carriage returns).
+pub(super) struct Progress<'e> {
+    bar: Option<indicatif::ProgressBar>,
+    err: &'e mut dyn Write,
+}
+
+impl<'e> Progress<'e> {
+    pub(super) fn new(max_iterations: usize, err: &'e mut dyn Write) -> Self {
+        use std::io::IsTerminal;
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let bar = indicatif::ProgressBar::new(max_iterations as u64);
+            if let Ok(style) = indicatif::ProgressStyle::with_template(
+                "training {bar:30} {pos}/{len} iterations, {elapsed}: {msg}",
+            ) {
+                bar.set_style(style);
+            }
+            bar
+        });
+        Progress { bar, err }
+    }
+
+    pub(super) fn iteration(&mut self, k: usize, objective: f64, alive: usize) {
+        let msg = format!("objective {objective:.6e}, {alive} primitives alive");
+        match &self.bar {
+            Some(bar) => {
+                bar.set_position(k as u64);
+                bar.set_message(msg);
+            }
+            None => {
+                let _ = writeln!(self.err, "iteration {k}: {msg}");
+            }
+        }
+    }
+
+    pub(super) fn finish(&mut self) {
+        if let Some(bar) = self.bar.take() {
+            bar.finish_and_clear();
+        }
+    }
+}

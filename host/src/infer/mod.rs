@@ -1,0 +1,8 @@
+//! Activations from a fixed dictionary: the exact batch solve of a whole
+//! sequence and its occurrences ([`encode`]), a recording streamed through
+//! the device's streaming encoder ([`stream`]), and the paper's relaxed
+//! activation model ([`soft`]).
+
+pub mod encode;
+pub mod soft;
+pub mod stream;

@@ -1,0 +1,154 @@
+//! Where an input's frames come from: its format told from the extension
+//! (or given), AMC, BVH and CSV read into one [`Frames`], raw frames
+//! projected into a dictionary's space, and training sequences loaded with
+//! their PCA.
+
+use crate::error::{Error, Result};
+use crate::io::csv::{read_frames, Frames};
+use crate::io::dictionary::{Dictionary, Preprocessing};
+use std::path::{Path, PathBuf};
+
+/// How an input file is read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum InputFormat {
+    /// By the extension: `.amc`, `.bvh`, anything else CSV.
+    Auto,
+    /// CMU ASF/AMC motion (the ASF from `--asf`, else `NN.asf` beside it).
+    Amc,
+    /// BVH motion.
+    Bvh,
+    /// CSV, one frame a row.
+    Csv,
+}
+
+impl InputFormat {
+    /// The format `path` is read as (`Auto` decided by its extension).
+    pub fn of(self, path: &Path) -> InputFormat {
+        let ext = |e: &str| path.extension().is_some_and(|x| x.eq_ignore_ascii_case(e));
+        match self {
+            InputFormat::Auto if ext("amc") => InputFormat::Amc,
+            InputFormat::Auto if ext("bvh") => InputFormat::Bvh,
+            InputFormat::Auto => InputFormat::Csv,
+            f => f,
+        }
+    }
+}
+
+/// The skeleton of an AMC file: `asf` if given, else `NN.asf` beside
+/// `NN_xx.amc`.
+pub fn asf_for(path: &Path, asf: Option<&Path>) -> PathBuf {
+    match asf {
+        Some(a) => a.to_path_buf(),
+        None => {
+            let name = path
+                .file_name()
+                .map(|n| n.to_string_lossy().to_string())
+                .unwrap_or_default();
+            let subject = name.split('_').next().unwrap_or("");
+            path.with_file_name(format!("{subject}.asf"))
+        }
+    }
+}
+
+/// Reads an input of frames: an AMC motion (59 channels, its ASF beside it
+/// as NN.asf) or CSV accepting the given channel counts.
+pub fn read_input(path: &Path, accepted: &[usize]) -> Result<Frames> {
+    read_input_as(path, accepted, InputFormat::Auto, None)
+}
+
+/// [`read_input`] with the format and the ASF given.
+pub fn read_input_as(
+    path: &Path,
+    accepted: &[usize],
+    format: InputFormat,
+    asf: Option<&Path>,
+) -> Result<Frames> {
+    let motion = match format.of(path) {
+        InputFormat::Amc => {
+            let sk = crate::io::mocap::read_asf(&asf_for(path, asf))?;
+            crate::io::mocap::read_amc(path, &sk)?.without_root_translation()
+        }
+        InputFormat::Bvh => crate::io::bvh::read_bvh(path)?,
+        _ => return read_frames(path, accepted),
+    };
+    if !accepted.is_empty() && !accepted.contains(&motion.channels.len()) {
+        return Err(Error::file(
+            path,
+            format!(
+                "{} channels, but the dictionary takes {accepted:?}",
+                motion.channels.len()
+            ),
+        ));
+    }
+    Ok(Frames {
+        channels: motion.channels.len(),
+        values: motion.values,
+        names: Some(motion.channels),
+    })
+}
+
+/// Frames in the dictionary's space: raw frames (as many channels as the
+/// stored projection takes) are projected, others are taken as they are.
+pub fn in_dictionary_space(dict: &Dictionary, frames: &Frames) -> Vec<f64> {
+    match &dict.preprocessing {
+        Some(pre) if frames.channels == pre.raw_channels() && frames.channels != dict.channels => {
+            pre.project(&frames.values, dict.channels)
+        }
+        _ => frames.values.clone(),
+    }
+}
+
+/// Loads training sequences: AMC (59 channels, PCA to `pca_dim`, default 2)
+/// or CSV (PCA only if asked). Returns the sequences in the dictionary's
+/// frame space, their channel count, and the fitted projection.
+#[allow(clippy::type_complexity)]
+pub fn load_training(
+    inputs: &[PathBuf],
+    asf: Option<&Path>,
+    format: InputFormat,
+    pca_dim: Option<usize>,
+) -> Result<(Vec<Vec<f64>>, usize, Option<Preprocessing>)> {
+    let mut raw = Vec::new();
+    let mut width = None;
+    for path in inputs {
+        let is_amc = format.of(path) == InputFormat::Amc;
+        let f = read_input_as(path, &[], format, asf)?;
+        let (values, channels) = (f.values, f.channels);
+        if let Some(w) = width {
+            if w != channels {
+                return Err(Error::file(
+                    path,
+                    format!("{channels} channels, but the first input has {w}"),
+                ));
+            }
+        }
+        width = Some(channels);
+        raw.push((values, is_amc));
+    }
+    let channels = width.unwrap_or(0);
+    let dims = pca_dim.or(if raw.iter().any(|r| r.1) {
+        Some(2)
+    } else {
+        None
+    });
+    match dims {
+        Some(d) if d > 0 && d <= channels => {
+            let all: Vec<f64> = raw.iter().flat_map(|r| r.0.iter().copied()).collect();
+            let pre = crate::learn::pca::fit(&all, channels, d);
+            let seqs = raw.iter().map(|r| pre.project(&r.0, d)).collect();
+            Ok((seqs, d, Some(pre)))
+        }
+        Some(d) => Err(Error::new(format!(
+            "--pca-dim {d}: between 1 and the {channels} channels"
+        ))),
+        None => Ok((raw.into_iter().map(|r| r.0).collect(), channels, None)),
+    }
+}
+
+/// Every input is a CMU AMC motion (reports then count in seconds at
+/// 120 Hz).
+pub fn is_mocap(inputs: &[PathBuf]) -> bool {
+    inputs
+        .iter()
+        .all(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("amc")))
+}

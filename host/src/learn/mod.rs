@@ -1,0 +1,8 @@
+//! Learning a dictionary: training by alternating minimization of the
+//! paper's objective ([`train`]), its dictionary update ([`wstep`]), and
+//! the PCA that training data can be projected with first ([`pca`]).
+
+pub mod pca;
+mod state;
+pub mod train;
+pub mod wstep;

@@ -210,12 +210,13 @@ fn f32_at(b: &[u8], at: usize) -> f32 {
 ///
 /// # Examples
 /// ```
-/// use stprim_core::blob::{encoded_len, write, BlobView, BlobError};
+/// use stprim_core::blob::{BlobError, BlobView, Contents};
 /// use stprim_core::model::Primitives;
 /// let prims = Primitives::new(2, &[2], &[1.0f32, 2.0, 3.0, 4.0], 4).unwrap();
+/// let contents = Contents { primitives: &prims, preprocessing: None, delta: 1.3, scale: 1.0 };
 /// let mut buf = [0u8; 64];
-/// let n = write(&prims, None, 1.3, 1.0, &mut buf).unwrap();
-/// assert_eq!(n, encoded_len(&prims, None));
+/// let n = contents.write(&mut buf).unwrap();
+/// assert_eq!(n, contents.encoded_len());
 /// let blob = BlobView::parse(&buf[..n]).unwrap();
 /// assert_eq!(blob.weight(0, 1, 0), 3.0);
 /// buf[40] ^= 1;
@@ -502,16 +503,40 @@ pub struct Preprocessing<'a> {
     pub basis: &'a [f32],
 }
 
-/// Bytes a blob of these primitives takes.
-pub fn encoded_len(primitives: &Primitives<'_, f32>, pre: Option<&Preprocessing<'_>>) -> usize {
-    let d = primitives.channels();
-    let frames: usize = primitives.lengths().iter().sum();
-    let m = pre.map_or(0, |p| p.mean.len());
-    HEADER_LEN + 4 * primitives.count() + 4 * frames * d + 4 * m + 4 * m * d + 4
+/// What a blob holds: the primitives, the optional projection of raw
+/// frames, the coverage bound δ and the data scale.
+#[derive(Debug, Clone, Copy)]
+pub struct Contents<'p, 'a> {
+    /// The primitives.
+    pub primitives: &'p Primitives<'a, f32>,
+    /// The projection of raw frames, if stored.
+    pub preprocessing: Option<&'p Preprocessing<'a>>,
+    /// Coverage bound δ.
+    pub delta: f32,
+    /// The scale of the training data (1 when unscaled).
+    pub scale: f32,
 }
 
-/// Writes a blob into `out`; returns its length.
-pub fn write(
+impl Contents<'_, '_> {
+    /// Bytes the blob takes.
+    pub fn encoded_len(&self) -> usize {
+        let primitives = self.primitives;
+        let d = primitives.channels();
+        let frames: usize = primitives.lengths().iter().sum();
+        let m = self.preprocessing.map_or(0, |p| p.mean.len());
+        HEADER_LEN + 4 * primitives.count() + 4 * frames * d + 4 * m + 4 * m * d + 4
+    }
+
+    /// Writes the blob into `out`; returns its length.
+    pub fn write(&self, out: &mut [u8]) -> Result<usize, BlobError> {
+        let (primitives, pre, delta, scale) =
+            (self.primitives, self.preprocessing, self.delta, self.scale);
+        write(self.encoded_len(), primitives, pre, delta, scale, out)
+    }
+}
+
+fn write(
+    len: usize,
     primitives: &Primitives<'_, f32>,
     pre: Option<&Preprocessing<'_>>,
     delta: f32,
@@ -533,7 +558,6 @@ pub fn write(
     if !(delta.is_finite() && delta >= 0.0 && scale.is_finite() && scale > 0.0) {
         return Err(BlobError::Unencodable);
     }
-    let len = encoded_len(primitives, pre);
     if len > u32::MAX as usize || primitives.lengths().iter().any(|&q| q > u32::MAX as usize) {
         return Err(BlobError::Unencodable);
     }

@@ -513,7 +513,7 @@ fn blob_detail(e: crate::blob::BlobError) -> u32 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::blob::{write, Preprocessing};
+    use crate::blob::{Contents, Preprocessing};
     use crate::model::Primitives;
     use std::vec::Vec;
 
@@ -534,7 +534,13 @@ mod tests {
             basis: &basis,
         };
         let mut out = vec![0u8; 512];
-        let n = write(&prims, Some(&pre), 1.0, 1.0, &mut out).unwrap();
+        let contents = Contents {
+            primitives: &prims,
+            preprocessing: Some(&pre),
+            delta: 1.0,
+            scale: 1.0,
+        };
+        let n = contents.write(&mut out).unwrap();
         out.truncate(n);
         out
     }

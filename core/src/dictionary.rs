@@ -51,12 +51,13 @@ impl core::error::Error for ProjectError {}
 ///
 /// # Examples
 /// ```
-/// use stprim_core::blob::write;
+/// use stprim_core::blob::Contents;
 /// use stprim_core::dictionary::Dictionary;
 /// use stprim_core::model::Primitives;
 /// let prims = Primitives::new(2, &[3], &[0.0f32, 1.0, 2.0, 3.0, 4.0, 5.0], 6).unwrap();
 /// let mut blob = [0u8; 128];
-/// let n = write(&prims, None, 1.3, 1.0, &mut blob).unwrap();
+/// let contents = Contents { primitives: &prims, preprocessing: None, delta: 1.3, scale: 1.0 };
+/// let n = contents.write(&mut blob).unwrap();
 /// let mut dict = Dictionary::<2, 4, 8, 0>::new();
 /// dict.load(&blob[..n]).unwrap();
 /// assert_eq!(dict.primitives().count(), 1);

@@ -526,3 +526,65 @@ pub fn csc(m: usize, n: usize, trip: &[(usize, usize, f64)]) -> clarabel::algebr
     }
     clarabel::algebra::CscMatrix::new(m, n, colptr, rowval, nzval)
 }
+
+/// A connected pair of ptys; killing socat closes both.
+pub struct PtyPair {
+    socat: std::process::Child,
+    /// The end a device (or a sensor) writes to.
+    pub device_end: String,
+    /// The end the host tools open.
+    pub host_end: String,
+}
+
+impl PtyPair {
+    /// Cuts the line: both ends go away (a device unplugged).
+    pub fn cut(&mut self) {
+        let _ = self.socat.kill();
+        let _ = self.socat.wait();
+    }
+}
+
+impl Drop for PtyPair {
+    fn drop(&mut self) {
+        let _ = self.socat.kill();
+        let _ = self.socat.wait();
+    }
+}
+
+/// A pair of ptys joined by socat, or `None` (and a note) without socat,
+/// unless `STPRIM_REQUIRE_SERIAL=1`, where its absence fails the test.
+pub fn pty_pair() -> Option<PtyPair> {
+    use std::io::BufRead;
+    use std::process::{Command, Stdio};
+    let spawned = Command::new("socat")
+        .args(["-d", "-d", "pty,raw,echo=0", "pty,raw,echo=0"])
+        .stderr(Stdio::piped())
+        .stdout(Stdio::null())
+        .spawn();
+    let mut socat = match spawned {
+        Ok(c) => c,
+        Err(e) => {
+            assert!(
+                std::env::var("STPRIM_REQUIRE_SERIAL").as_deref() != Ok("1"),
+                "socat is required here: {e}"
+            );
+            eprintln!("socat not found ({e}): serial tool tests skipped");
+            return None;
+        }
+    };
+    let mut lines = std::io::BufReader::new(socat.stderr.take().unwrap()).lines();
+    let mut ptys = Vec::new();
+    while ptys.len() < 2 {
+        let line = lines.next().expect("socat output").unwrap();
+        if let Some(at) = line.find("/dev/pts/") {
+            ptys.push(line[at..].trim().to_string());
+        }
+    }
+    // Keep draining socat's stderr so it never blocks on it.
+    std::thread::spawn(move || for _ in lines {});
+    Some(PtyPair {
+        socat,
+        device_end: ptys[0].clone(),
+        host_end: ptys[1].clone(),
+    })
+}

@@ -184,7 +184,7 @@ fn errors_name_file_and_line() {
     ]);
     assert_ne!(code, 0);
     assert!(
-        err.contains("m.csv:2") && err.contains("expected 0 (missing) or 1"),
+        err.contains("m.csv:2") && err.contains("expected 0 or false (missing), 1 or true"),
         "{err}"
     );
     // Malformed JSON: line and column.
@@ -246,4 +246,60 @@ fn errors_name_file_and_line() {
     assert_ne!(code, 0);
     assert!(err.contains("/nonexistent/d.json: cannot read"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn masks_as_numpy_and_pandas_write_them_mean_the_same() {
+    let shape = Shape {
+        channels: 2,
+        lengths: vec![4, 7],
+        frames: 40,
+        delta: 1.3,
+        missing: 0.25,
+        noise: 0.1,
+    };
+    let inst = random_instance(seed_base(1900), &shape);
+    let dir = temp_dir("encode-masks");
+    let (dict, frames, mask) = inst.write_files(&dir);
+    let mask = mask.expect("a masked instance");
+    let observed: Vec<bool> = std::fs::read_to_string(&mask)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| l.trim() == "1")
+        .collect();
+    assert!(observed.contains(&false) && observed.contains(&true));
+    let objective = |mask: &str| {
+        let (code, out, err) = run_cli(&[
+            "encode", "--dict", &dict, "--input", &frames, "--mask", mask, "--json",
+        ]);
+        assert_eq!(code, 0, "{err}");
+        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        (
+            v["objective"].as_f64().unwrap(),
+            v["masked_frames"].as_u64().unwrap(),
+        )
+    };
+    let reference = objective(&mask);
+    assert_eq!(
+        reference.1 as usize,
+        observed.iter().filter(|&&o| !o).count()
+    );
+    // numpy.savetxt's default format, and pandas' to_csv of a bool column.
+    let numpy: String = observed
+        .iter()
+        .map(|&o| format!("{:.18e}\n", if o { 1.0 } else { 0.0 }))
+        .collect();
+    let pandas: String = std::iter::once("observed\n".to_string())
+        .chain(
+            observed
+                .iter()
+                .map(|&o| format!("{}\n", if o { "True" } else { "False" })),
+        )
+        .collect();
+    for (name, text) in [("numpy.csv", numpy), ("pandas.csv", pandas)] {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        assert_eq!(objective(path.to_str().unwrap()), reference, "{name}");
+    }
 }

@@ -5,59 +5,10 @@
 //! Needs `socat`; without it the tests say so and pass, unless
 //! `STPRIM_REQUIRE_SERIAL=1` (CI sets it), where its absence fails them.
 
-use std::io::{BufRead, BufReader, Read, Write};
-use std::process::{Child, Command, Stdio};
+use std::io::{Read, Write};
 use stprim_core::device::Device;
 use stprim_core::wire::{Decoder, DeviceCounters, Info, Message, MAX_PACKET};
-use stprim_tests::{event_lines, repo, run_cli, temp_dir};
-
-/// A connected pair of ptys; killing socat closes both.
-struct PtyPair {
-    socat: Child,
-    device_end: String,
-    host_end: String,
-}
-
-impl Drop for PtyPair {
-    fn drop(&mut self) {
-        let _ = self.socat.kill();
-        let _ = self.socat.wait();
-    }
-}
-
-fn pty_pair() -> Option<PtyPair> {
-    let spawned = Command::new("socat")
-        .args(["-d", "-d", "pty,raw,echo=0", "pty,raw,echo=0"])
-        .stderr(Stdio::piped())
-        .stdout(Stdio::null())
-        .spawn();
-    let mut socat = match spawned {
-        Ok(c) => c,
-        Err(e) => {
-            assert!(
-                std::env::var("STPRIM_REQUIRE_SERIAL").as_deref() != Ok("1"),
-                "socat is required here: {e}"
-            );
-            eprintln!("socat not found ({e}): serial tool tests skipped");
-            return None;
-        }
-    };
-    let mut lines = BufReader::new(socat.stderr.take().unwrap()).lines();
-    let mut ptys = Vec::new();
-    while ptys.len() < 2 {
-        let line = lines.next().expect("socat output").unwrap();
-        if let Some(at) = line.find("/dev/pts/") {
-            ptys.push(line[at..].trim().to_string());
-        }
-    }
-    // Keep draining socat's stderr so it never blocks on it.
-    std::thread::spawn(move || for _ in lines {});
-    Some(PtyPair {
-        socat,
-        device_end: ptys[0].clone(),
-        host_end: ptys[1].clone(),
-    })
-}
+use stprim_tests::{event_lines, pty_pair, repo, run_cli, temp_dir};
 
 /// The firmware's application on one end of the pair, until the line dies.
 fn run_device(path: &str) -> std::thread::JoinHandle<u64> {
@@ -367,7 +318,7 @@ fn a_device_gone_mid_stream_ends_replay_with_an_error() {
         ])
     });
     std::thread::sleep(std::time::Duration::from_millis(1500));
-    let _ = pair.socat.kill();
+    pair.cut();
     let (code, _, err) = replay.join().expect("replay must not panic");
     assert_eq!(code, 1, "{err}");
     assert!(

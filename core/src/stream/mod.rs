@@ -79,7 +79,7 @@ pub use solver::{SolverCounters, OPTIMALITY};
 ///
 /// # Examples
 /// ```
-/// use stprim_core::blob::write;
+/// use stprim_core::blob::Contents;
 /// use stprim_core::dictionary::Dictionary;
 /// use stprim_core::model::Primitives;
 /// use stprim_core::stream::{Output, StreamConfig, StreamEncoder};
@@ -87,7 +87,8 @@ pub use solver::{SolverCounters, OPTIMALITY};
 /// let w = [1.0f32, 2.0, 1.0];
 /// let prims = Primitives::new(1, &[3], &w, 3).unwrap();
 /// let mut blob = [0u8; 64];
-/// let n = write(&prims, None, 1.0, 1.0, &mut blob).unwrap();
+/// let contents = Contents { primitives: &prims, preprocessing: None, delta: 1.0, scale: 1.0 };
+/// let n = contents.write(&mut blob).unwrap();
 /// let mut dict = Dictionary::<1, 1, 4, 0>::new();
 /// dict.load(&blob[..n]).unwrap();
 /// let mut enc = StreamEncoder::<1, 1, 4, 8>::new(&dict, StreamConfig::for_dictionary(&dict, 8)).unwrap();

@@ -330,6 +330,8 @@ pub fn train_baseline(
     dict.scale = Some(scale);
     let lengths: Vec<usize> = frames.iter().map(Vec::len).collect();
     let report = TrainReport {
+        stop: crate::learn::train::Stop::Completed,
+        alternations: history.len(),
         objective: history,
         kept: lengths.len(),
         selections: Vec::new(),

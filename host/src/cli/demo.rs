@@ -6,7 +6,7 @@ use crate::error::{write_file, Error, Result};
 use crate::infer::encode::encode;
 use crate::io::csv::format_activations;
 use crate::io::input::{load_training, read_input, InputFormat};
-use crate::learn::train::parse_lengths;
+use crate::learn::train::cycle_lengths;
 use crate::report::write_training_report;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -44,7 +44,7 @@ pub(super) fn run(out_dir: &Path, out: &mut dyn Write, err: &mut dyn Write) -> R
         InputFormat::Auto,
         Some(2),
     )?;
-    let lengths = parse_lengths("auto", 2, &seqs[0], channels)?;
+    let lengths = cycle_lengths(&seqs[0], channels, 2);
     let options = crate::learn::train::TrainOptions {
         lengths: lengths.clone(),
         max_iterations: 40,

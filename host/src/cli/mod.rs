@@ -4,6 +4,7 @@
 mod demo;
 mod dictionary;
 mod encode;
+mod live;
 mod serial;
 mod stream;
 mod synth;
@@ -72,7 +73,7 @@ enum Command {
     Synth(synth::Args),
 }
 
-/// The dictionary and the frames `encode` and `stream` take.
+/// The dictionary and the frames `encode` takes.
 #[derive(Debug, clap::Args)]
 struct Sources {
     /// Dictionary: JSON, or a blob from `stprim export`.
@@ -127,7 +128,7 @@ where
 fn dispatch(command: Command, out: &mut dyn Write, err: &mut dyn Write) -> Result<()> {
     match command {
         Command::Encode(a) => encode::run(a, out, err),
-        Command::Stream(a) => stream::run(&a, out),
+        Command::Stream(a) => stream::run(&a, out, err),
         Command::Train(a) => train::run(a, out, err),
         Command::Demo(a) => demo::run(&a.out_dir, out, err),
         Command::Replay(o) => serial::cmd_replay(&o, out, err),

@@ -1,8 +1,8 @@
 //! `stprim stream`: a recording through the device's streaming encoder,
 //! its events as JSON lines and a summary against the batch optimum.
 
-use super::{event_line, say, Sources};
-use crate::error::{write_file, Result};
+use super::{event_line, say};
+use crate::error::{write_file, Error, Result};
 use crate::infer::encode::encode;
 use crate::infer::stream::{evaluate_activations, stream_frames, StreamOptions};
 use crate::io::csv::format_activations;
@@ -14,8 +14,33 @@ use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]
 pub(super) struct Args {
-    #[command(flatten)]
-    pub sources: Sources,
+    /// Dictionary: JSON, or a blob from `stprim export`.
+    #[arg(long, value_name = "D.json")]
+    pub dict: PathBuf,
+    /// Frames: a file, as for `encode`; or `-` (standard input) or a FIFO,
+    /// read live: one text line a frame (commas, spaces or tabs between
+    /// values), each event printed the moment it is final.
+    #[arg(long, value_name = "Y.csv", required_unless_present = "port")]
+    pub input: Option<PathBuf>,
+    /// A serial port to read frames from live, one text line a frame.
+    #[arg(long, value_name = "PATH", conflicts_with = "input")]
+    pub port: Option<String>,
+    /// Baud rate of --port (ignored by ptys).
+    #[arg(long, default_value_t = 115_200)]
+    pub baud: u32,
+    /// Read the input live (frame by frame; lines that are not frames are
+    /// counted and skipped as missing frames) even when it is a regular
+    /// file: how a recording made with --record replays.
+    #[arg(long)]
+    pub live: bool,
+    /// Keep every line a live stream received, as it arrived, in this file
+    /// (and each line's arrival, in seconds, in FILE.times), to replay with
+    /// `--input FILE --live`.
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<PathBuf>,
+    /// Stop a live stream after this many seconds (checked as lines arrive).
+    #[arg(long, value_name = "SECS")]
+    pub duration: Option<f64>,
     /// Window N in frames (bounds the latency: latency + max Q ≤ N)
     /// [default: 8 × the longest primitive, at most 1024; at most 1024].
     #[arg(long)]
@@ -64,7 +89,7 @@ pub(super) struct Args {
     pub json: bool,
 }
 
-pub(super) fn run(a: &Args, out: &mut dyn Write) -> Result<()> {
+pub(super) fn run(a: &Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<()> {
     let options = StreamOptions {
         window: a.window,
         latency: a.latency,
@@ -76,13 +101,26 @@ pub(super) fn run(a: &Args, out: &mut dyn Write) -> Result<()> {
         min_observed: a.min_observed,
         delta: a.delta,
     };
+    let live = a.port.is_some()
+        || a.live
+        || a.input.as_deref().is_some_and(|p| {
+            p.as_os_str() == "-" || std::fs::metadata(p).is_ok_and(|m| !m.is_file())
+        });
+    if live {
+        return super::live::run(a, &options, out, err);
+    }
+    if a.record.is_some() || a.duration.is_some() {
+        return Err(Error::new(
+            "--record and --duration are for live input (-, a FIFO, --port or --live)",
+        ));
+    }
     stream(a, &options, out)
 }
 
 fn stream(a: &Args, options: &StreamOptions, out: &mut dyn Write) -> Result<()> {
     let (dict_path, input, out_path, no_batch, json) = (
-        a.sources.dict.as_path(),
-        a.sources.input.as_path(),
+        a.dict.as_path(),
+        a.input.as_deref().unwrap_or(std::path::Path::new("-")),
         a.out.as_deref(),
         a.no_batch,
         a.json,

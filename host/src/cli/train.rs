@@ -3,9 +3,9 @@
 
 use super::say;
 use crate::baselines::Method;
-use crate::error::{write_file, Result};
+use crate::error::{write_file, Error, Result};
 use crate::io::input::{is_mocap, load_training, InputFormat};
-use crate::learn::train::{parse_lengths, Init, TrainOptions};
+use crate::learn::train::{auto_lengths, parse_lengths, Init, Stop, TrainOptions};
 use crate::learn::wstep::{GroupNorm, Loss};
 use crate::report::write_training_report;
 use std::io::Write;
@@ -30,8 +30,10 @@ pub(super) struct Args {
     /// Number of primitives to start with.
     #[arg(long, default_value_t = 2)]
     pub primitives: usize,
-    /// Primitive length in frames, a comma-separated list, or `auto`
-    /// (the principal period T of the data: T, 1.5 T, 2 T, …).
+    /// Starting primitive length in frames (training trims and grows it),
+    /// a comma-separated list, or `auto`: the data's period T (the first
+    /// strong autocorrelation peak, at most half the shortest sequence; the
+    /// choice is printed), T, 1.5 T, 2 T, … for the primitives.
     #[arg(long, default_value = "auto")]
     pub length: String,
     /// Smoothness weight λ.
@@ -60,8 +62,10 @@ pub(super) struct Args {
     /// Seed of the initialization.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Cap on alternating iterations.
-    #[arg(long, default_value_t = 50)]
+    /// Cap on alternating iterations in all, the selection's trial
+    /// alternations included: training ends by then, converged or not
+    /// (the summary says which).
+    #[arg(long, default_value_t = 200)]
     pub max_iters: usize,
     /// Train from this many seeds (seed, seed+1, …; in parallel) and
     /// keep the lowest objective.
@@ -107,7 +111,23 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         json,
     } = a;
     let (seqs, channels, pre) = load_training(&input, asf.as_deref(), format, pca_dim)?;
-    let lengths = parse_lengths(&length, primitives, &seqs[0], channels)?;
+    let lengths = if length == "auto" {
+        if primitives == 0 {
+            return Err(Error::new("--primitives: at least 1"));
+        }
+        let auto = auto_lengths(&seqs, channels, primitives);
+        let _ = writeln!(err, "{}", auto.explain());
+        auto.lengths
+    } else {
+        let lengths = parse_lengths(&length, primitives)?;
+        let longest = seqs.iter().map(|s| s.len() / channels).max().unwrap_or(0);
+        if let Some(&q) = lengths.iter().find(|&&q| q > longest) {
+            return Err(Error::new(format!(
+                "--length {q}: longer than the longest training sequence ({longest} frames)"
+            )));
+        }
+        lengths
+    };
     let options = TrainOptions {
         lengths,
         lambda,
@@ -118,6 +138,7 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         init,
         seed,
         max_iterations: max_iters,
+        max_alternations: Some(max_iters),
         restarts,
         prune,
         ..Default::default()
@@ -127,6 +148,33 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         progress.iteration(k, f, alive)
     })?;
     progress.finish();
+    let stop_warning = match report.stop {
+        Stop::IterationCap | Stop::AlternationBudget => Some(format!(
+            "warning: training stopped at --max-iters {max_iters} ({}, {} alternations) before \
+             it converged (the objective still fell by more than the tolerance, or selection \
+             was still changing the primitives); a larger --max-iters lets it go on",
+            report.stop.name(),
+            report.alternations
+        )),
+        Stop::Converged | Stop::Completed => None,
+    };
+    if let Some(w) = &stop_warning {
+        let _ = writeln!(err, "{w}");
+    }
+    let grown: Vec<String> = options
+        .lengths
+        .iter()
+        .zip(&report.lengths)
+        .filter(|(start, end)| end > start)
+        .map(|(start, end)| format!("{start} → {end}"))
+        .collect();
+    if report.kept == options.lengths.len() && !grown.is_empty() {
+        let _ = writeln!(
+            err,
+            "note: primitives grew beyond their starting lengths ({}): selection gave them room and the objective fell",
+            grown.join(", ")
+        );
+    }
     if let Some(dir) = &report_dir {
         write_training_report(dir, &dict, &report, &seqs[0], delta, is_mocap(&input))?;
     }
@@ -159,10 +207,12 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
             out,
             format!(
                 "trained on {} sequence(s) of {channels} channels ({}): {kept}; \
-                     {} iterations, objective {:.6e} → {:.6e}, {:.2} s; wrote {}",
+                     {} iterations ({} alternations, {}), objective {:.6e} → {:.6e}, {:.2} s; wrote {}",
                 seqs.len(),
                 method.name(),
                 report.objective.len(),
+                report.alternations,
+                report.stop.name(),
                 report.objective.first().copied().unwrap_or(0.0),
                 report.objective.last().copied().unwrap_or(0.0),
                 report.seconds,

@@ -4,7 +4,7 @@
 
 use crate::baselines::Method;
 use crate::error::{say, Error, Result};
-use crate::learn::train::parse_lengths;
+use crate::learn::train::cycle_lengths;
 use crate::learn::train::TrainOptions;
 use std::io::Write;
 
@@ -266,7 +266,7 @@ pub(super) fn fit_method_p(
     init: crate::learn::train::Init,
     primitives: usize,
 ) -> Result<crate::Dictionary> {
-    let lengths = parse_lengths("auto", primitives, &train_seqs[0], d)?;
+    let lengths = cycle_lengths(&train_seqs[0], d, primitives);
     let options = TrainOptions {
         lengths,
         max_iterations: iterations,

@@ -8,7 +8,7 @@ use super::common::{
 use super::Settings;
 use crate::baselines::Method;
 use crate::error::{say, write_file, Result};
-use crate::learn::train::parse_lengths;
+use crate::learn::train::cycle_lengths;
 use crate::report::{plot, Series};
 use serde_json::json;
 use std::io::Write;
@@ -59,7 +59,7 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
             ..
         } = draw_split(o.seed, split, trials.len());
         let (pre, train_v) = pca_on(&trials, &train_idx, m, dim);
-        let cycle = parse_lengths("auto", 1, &train_v[0], dim)?[0];
+        let cycle = cycle_lengths(&train_v[0], dim, 1)[0];
         let dicts: Vec<Result<crate::Dictionary>> =
             sequentially(&variants, |&(_, method, init)| {
                 fit_method(method, &train_v, dim, iterations, o.seed, init)

@@ -6,7 +6,7 @@ use super::Settings;
 use crate::baselines::Method;
 use crate::error::{say, write_file, Error, Result};
 use crate::io::input::{load_training, InputFormat};
-use crate::learn::train::{parse_lengths, TrainOptions};
+use crate::learn::train::{cycle_lengths, TrainOptions};
 use crate::report::write_training_report;
 use crate::report::{plot, Series};
 use serde_json::json;
@@ -20,7 +20,7 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
         InputFormat::Amc,
         Some(2),
     )?;
-    let lengths = parse_lengths("auto", 2, &seqs[0], channels)?;
+    let lengths = cycle_lengths(&seqs[0], channels, 2);
     let cycle = lengths[0];
     let frames = seqs[0].len() / channels;
     let cycles = frames as f64 / cycle as f64;

@@ -8,7 +8,7 @@ use super::common::{
 use super::Settings;
 use crate::baselines::Method;
 use crate::error::{say, write_file, Result};
-use crate::learn::train::{parse_lengths, train, TrainOptions};
+use crate::learn::train::{cycle_lengths, train, TrainOptions};
 use crate::report::{plot, Series};
 use serde_json::json;
 use std::io::Write;
@@ -80,9 +80,9 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
                 ..
             } = draw_split(o.seed, split, trials.len());
             let (pre, train_v) = pca_on(&trials, &train_idx, m, dim);
-            let gap = parse_lengths("auto", 1, &train_v[0], dim)?[0] / 2;
+            let gap = cycle_lengths(&train_v[0], dim, 1)[0] / 2;
             let options = TrainOptions {
-                lengths: parse_lengths("auto", p, &train_v[0], dim)?,
+                lengths: cycle_lengths(&train_v[0], dim, p),
                 max_iterations: iterations,
                 seed: o.seed,
                 eta,

@@ -145,15 +145,18 @@ pub fn read_mask(path: &Path) -> Result<Vec<bool>> {
         }
         let was_first = first;
         first = false;
-        match line {
-            "0" => mask.push(false),
-            "1" => mask.push(true),
+        // What numpy (`savetxt`: 0.000000000000000000e+00) and pandas
+        // (True/False) write, as well as 0 and 1.
+        let lower = line.to_ascii_lowercase();
+        match (lower.as_str(), line.parse::<f64>()) {
+            ("false", _) | (_, Ok(0.0)) => mask.push(false),
+            ("true", _) | (_, Ok(1.0)) => mask.push(true),
             _ if was_first && !is_number(line) => {}
             _ => {
                 return Err(Error::line(
                     path,
                     k + 1,
-                    format!("expected 0 (missing) or 1 (observed), found {line:?}"),
+                    format!("expected 0 or false (missing), 1 or true (observed), found {line:?}"),
                 ))
             }
         }

@@ -348,11 +348,15 @@ impl Dictionary {
         let pre = pre_f32
             .as_ref()
             .map(|(mean, basis)| BlobPre { mean, basis });
-        let len = blob::encoded_len(&prims, pre.as_ref());
-        let mut out = vec![0u8; len];
-        let delta = self.delta.unwrap_or(DEFAULT_DELTA) as f32;
-        let scale = self.scale.unwrap_or(1.0) as f32;
-        blob::write(&prims, pre.as_ref(), delta, scale, &mut out)
+        let contents = blob::Contents {
+            primitives: &prims,
+            preprocessing: pre.as_ref(),
+            delta: self.delta.unwrap_or(DEFAULT_DELTA) as f32,
+            scale: self.scale.unwrap_or(1.0) as f32,
+        };
+        let mut out = vec![0u8; contents.encoded_len()];
+        contents
+            .write(&mut out)
             .map_err(|e| Error::new(format!("cannot export: {e}")))?;
         Ok(out)
     }

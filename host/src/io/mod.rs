@@ -7,4 +7,5 @@ pub mod bvh;
 pub mod csv;
 pub mod dictionary;
 pub mod input;
+pub mod lines;
 pub mod mocap;

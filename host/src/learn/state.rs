@@ -309,11 +309,22 @@ impl State {
     /// coverage constraints are tighter, so the old ones might not be
     /// feasible.
     pub(super) fn padded(&self, d: usize, sequences: &[Vec<f64>], pad: usize) -> State {
+        // No primitive grows longer than the longest sequence: it could not
+        // occur once whole.
+        let cap = sequences
+            .iter()
+            .map(|s| s.len() / d.max(1))
+            .max()
+            .unwrap_or(0);
         let spans: Vec<Span> = (0..self.lengths.len())
-            .map(|p| Span {
-                primitive: p,
-                first: -(pad as isize),
-                length: self.lengths[p] + 2 * pad,
+            .map(|p| {
+                let q = self.lengths[p];
+                let grow = cap.saturating_sub(q).min(2 * pad);
+                Span {
+                    primitive: p,
+                    first: -((grow / 2) as isize),
+                    length: q + grow,
+                }
             })
             .collect();
         let mut out = State {

@@ -67,6 +67,9 @@ pub struct TrainOptions {
     pub seed: u64,
     /// Cap on alternating iterations.
     pub max_iterations: usize,
+    /// Cap on alternations in all, selection's trial alternations included
+    /// (`None`: only `max_iterations` bounds training).
+    pub max_alternations: Option<usize>,
     /// Stop when the objective's relative decrease falls below this.
     pub tolerance: f64,
     /// Frames whose column norm is below `trim · (largest column norm)` are
@@ -105,6 +108,7 @@ impl Default for TrainOptions {
             init: Init::Sines,
             seed: 1,
             max_iterations: 50,
+            max_alternations: None,
             tolerance: 1e-4,
             trim: 0.05,
             prune: DEFAULT_PRUNE,
@@ -115,9 +119,40 @@ impl Default for TrainOptions {
     }
 }
 
+/// Why training stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stop {
+    /// The objective's relative decrease fell below
+    /// [`TrainOptions::tolerance`] and selection changed nothing more.
+    Converged,
+    /// [`TrainOptions::max_iterations`] iterations ran first.
+    IterationCap,
+    /// [`TrainOptions::max_alternations`] alternations (selection's trials
+    /// included) ran first.
+    AlternationBudget,
+    /// A baseline's fixed number of iterations ran.
+    Completed,
+}
+
+impl Stop {
+    /// As the summary and `--json` say it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Stop::Converged => "converged",
+            Stop::IterationCap => "iteration cap",
+            Stop::AlternationBudget => "alternation budget",
+            Stop::Completed => "completed",
+        }
+    }
+}
+
 /// What training did.
 #[derive(Debug, Clone)]
 pub struct TrainReport {
+    /// Why it stopped.
+    pub stop: Stop,
+    /// Alternations run in all: the iterations and selection's trials.
+    pub alternations: usize,
     /// Objective after every alternating iteration (scaled data), starting
     /// with the objective after the first activation step.
     pub objective: Vec<f64>,
@@ -144,6 +179,9 @@ impl TrainReport {
     /// A JSON summary.
     pub fn to_json(&self) -> serde_json::Value {
         json!({
+            "stop": self.stop.name(),
+            "converged": self.stop == Stop::Converged,
+            "alternations": self.alternations,
             "objective": self.objective,
             "iterations": self.objective.len(),
             "primitives": self.kept,
@@ -385,7 +423,15 @@ fn train_once(
     let mut selections = Vec::new();
     let mut previous = f64::INFINITY;
     let mut worst_gap = 0.0f64;
+    let mut alternations = 0usize;
+    let spent = |alternations: usize| options.max_alternations.is_some_and(|m| alternations >= m);
+    let mut stop = Stop::IterationCap;
     for iteration in 0..options.max_iterations {
+        if spent(alternations) {
+            stop = Stop::AlternationBudget;
+            break;
+        }
+        alternations += 1;
         let mut f = state.alternate(&scaled, d, options, &mut worst_gap)?;
         state.drop_zero_ends(d, &scaled);
         state.rescale(d, &scaled, options.delta);
@@ -435,6 +481,12 @@ fn train_once(
                             PRUNE_ALTERNATIONS
                         };
                         for k in 0..budget {
+                            if spent(alternations) {
+                                // Unfinished: not acceptable.
+                                g = f64::INFINITY;
+                                break;
+                            }
+                            alternations += 1;
                             let before = g;
                             g = trial.alternate(&scaled, d, options, &mut worst_gap)?;
                             trial.drop_zero_ends(d, &scaled);
@@ -477,6 +529,11 @@ fn train_once(
                 let mut trial = state.padded(d, &scaled, longest.div_ceil(10).max(2));
                 let mut g = f64::INFINITY;
                 for _ in 0..PRUNE_ALTERNATIONS {
+                    if spent(alternations) {
+                        g = f64::INFINITY;
+                        break;
+                    }
+                    alternations += 1;
                     g = trial.alternate(&scaled, d, options, &mut worst_gap)?;
                     trial.drop_zero_ends(d, &scaled);
                 }
@@ -497,6 +554,7 @@ fn train_once(
             )));
         }
         if converged && !removed {
+            stop = Stop::Converged;
             break;
         }
         previous = if removed { f64::INFINITY } else { f };
@@ -533,6 +591,8 @@ fn train_once(
     dict.delta = Some(crate::io::dictionary::DEFAULT_DELTA);
     dict.scale = Some(scale);
     let report = TrainReport {
+        stop,
+        alternations,
         objective: history,
         kept: kept_lengths.len(),
         lengths: kept_lengths,
@@ -616,22 +676,138 @@ pub(crate) fn initial_weights(
     w
 }
 
-/// The starting lengths of `--length`: `auto` (the principal period `T`
-/// of the first channel of the first sequence: `T`, `1.5 T`, `2 T`, …), one
-/// length for every primitive, or one each, comma-separated.
-pub fn parse_lengths(
-    spec: &str,
-    primitives: usize,
-    first: &[f64],
-    channels: usize,
-) -> Result<Vec<usize>> {
+/// Lengths `T`, `1.5 T`, `2 T`, … (one a primitive) from the principal
+/// period `T` of the first channel of `first`: the gait cycle of periodic
+/// motion such as walking, as the paper's experiments start from it.
+pub fn cycle_lengths(first: &[f64], channels: usize, primitives: usize) -> Vec<usize> {
+    let x: Vec<f64> = first.chunks_exact(channels).map(|f| f[0]).collect();
+    let t = principal_period(&x, 8, x.len() / 2);
+    (0..primitives).map(|p| t + t * p / 2).collect()
+}
+
+/// The shortest period `--length auto` considers, in frames.
+pub const AUTO_SHORTEST: usize = 8;
+
+/// A peak of the autocorrelation is the motif's period when it reaches this
+/// fraction of the autocorrelation at lag 0 (the frames' energy).
+pub const AUTO_PEAK: f64 = 0.2;
+
+/// What `--length auto` chose and why.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AutoLength {
+    /// The period `T` in frames.
+    pub period: usize,
+    /// Its autocorrelation relative to the one at lag 0.
+    pub strength: f64,
+    /// Whether `T` is a peak as the rule asks (else the largest
+    /// autocorrelation of the lags searched).
+    pub peak: bool,
+    /// The longest lag searched (and the longest length chosen): half the
+    /// shortest sequence, so that every primitive fits twice.
+    pub longest: usize,
+    /// The starting lengths: `T`, `1.5 T`, `2 T`, …, each at most `longest`.
+    pub lengths: Vec<usize>,
+}
+
+impl AutoLength {
+    /// What a person reads: the choice and its reason.
+    pub fn explain(&self) -> String {
+        let why = if self.peak {
+            format!(
+                "the first autocorrelation peak, over every channel, after its first zero, of at \
+                 least {:.0} % of lag 0's and half the strongest, not a harmonic: {:.0} %",
+                100.0 * AUTO_PEAK,
+                100.0 * self.strength
+            )
+        } else {
+            format!(
+                "no autocorrelation peak reaches {:.0} % of lag 0's: the largest, {:.0} %",
+                100.0 * AUTO_PEAK,
+                100.0 * self.strength
+            )
+        };
+        format!(
+            "--length auto: period T = {} frames ({why}; lags {}..{}, up to half the shortest \
+             sequence); starting lengths {:?}, trimmed or grown by training",
+            self.period, AUTO_SHORTEST, self.longest, self.lengths
+        )
+    }
+}
+
+/// `--length auto`: the motif's period from the autocorrelation of the
+/// mean-removed frames (biased: lag `k` sums `n − k` products over `n`,
+/// which keeps long lags from looking strong on few products), summed over
+/// channels and sequences (each with itself): the first local maximum after
+/// the first zero crossing that reaches [`AUTO_PEAK`] of lag 0's. Periodic
+/// motion gives its period there, and occurrences of a motif apart by gaps
+/// the typical distance of their onsets, from where training trims the
+/// primitive to what the data supports. Then `T`, `1.5 T`, … for
+/// `primitives`, never longer than half the shortest sequence.
+pub fn auto_lengths(sequences: &[Vec<f64>], channels: usize, primitives: usize) -> AutoLength {
+    let channels = channels.max(1);
+    let shortest = sequences
+        .iter()
+        .map(|s| s.len() / channels)
+        .min()
+        .unwrap_or(0);
+    let longest = (shortest / 2).max(AUTO_SHORTEST + 1);
+    let mut c = vec![0.0f64; longest + 2];
+    for seq in sequences {
+        let n = seq.len() / channels;
+        for ch in 0..channels {
+            let x: Vec<f64> = seq.iter().skip(ch).step_by(channels).copied().collect();
+            let mean = x.iter().sum::<f64>() / n.max(1) as f64;
+            for (lag, cl) in c.iter_mut().enumerate().take(n) {
+                let sum: f64 = (0..n - lag)
+                    .map(|t| (x[t] - mean) * (x[t + lag] - mean))
+                    .sum();
+                *cl += sum / n as f64;
+            }
+        }
+    }
+    let zero = (1..c.len()).find(|&l| c[l] <= 0.0).unwrap_or(c.len());
+    let peaks: Vec<usize> = (zero.max(AUTO_SHORTEST)..=longest)
+        .filter(|&l| c[0] > 0.0 && c[l] >= c[l - 1] && c[l] >= c[l + 1] && c[l] >= AUTO_PEAK * c[0])
+        .collect();
+    let strongest = peaks.iter().map(|&l| c[l]).fold(0.0, f64::max);
+    // The first peak of at least half the strongest: a longer one is a
+    // multiple of the period, or onsets that happen to line up.
+    let mut found = peaks.iter().copied().find(|&l| c[l] >= 0.5 * strongest);
+    // Unless a peak at twice or three times it is stronger still: then the
+    // first was a harmonic (a motif whose second or third harmonic carries
+    // most of its energy), and the period is the multiple.
+    while let Some(l) = found {
+        let multiple = [2, 3].iter().find_map(|&k| {
+            peaks
+                .iter()
+                .copied()
+                .filter(|&j| j.abs_diff(k * l) <= 2 && c[j] > c[l])
+                .max_by(|&a, &b| c[a].total_cmp(&c[b]))
+        });
+        match multiple {
+            Some(j) => found = Some(j),
+            None => break,
+        }
+    }
+    let period = found
+        .or_else(|| (AUTO_SHORTEST..=longest).max_by(|&a, &b| c[a].total_cmp(&c[b])))
+        .unwrap_or(AUTO_SHORTEST);
+    AutoLength {
+        period,
+        strength: if c[0] > 0.0 { c[period] / c[0] } else { 0.0 },
+        peak: found.is_some(),
+        longest,
+        lengths: (0..primitives)
+            .map(|p| (period + period * p / 2).min(longest))
+            .collect(),
+    }
+}
+
+/// The starting lengths of `--length` (not `auto`, see [`auto_lengths`]):
+/// one length for every primitive, or one each, comma-separated.
+pub fn parse_lengths(spec: &str, primitives: usize) -> Result<Vec<usize>> {
     if primitives == 0 {
         return Err(Error::new("--primitives: at least 1"));
-    }
-    if spec == "auto" {
-        let x: Vec<f64> = first.chunks_exact(channels).map(|f| f[0]).collect();
-        let t = principal_period(&x, 8, x.len() / 2);
-        return Ok((0..primitives).map(|p| t + t * p / 2).collect());
     }
     let parts: Vec<usize> = spec
         .split(',')

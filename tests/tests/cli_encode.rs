@@ -303,3 +303,137 @@ fn masks_as_numpy_and_pandas_write_them_mean_the_same() {
         assert_eq!(objective(path.to_str().unwrap()), reference, "{name}");
     }
 }
+
+/// A CSV of frames as written by `--reconstruction`/`--residual`: rows of
+/// values, `None` for a row of empty fields.
+fn read_rows(path: &std::path::Path) -> Vec<Option<Vec<f64>>> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            if f.iter().all(|x| x.is_empty()) {
+                None
+            } else {
+                Some(f.iter().map(|x| x.parse().unwrap()).collect())
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn reconstruction_and_residual_add_up_to_the_data_and_the_objective() {
+    let shape = Shape {
+        channels: 3,
+        lengths: vec![5, 8],
+        frames: 60,
+        delta: 1.3,
+        missing: 0.2,
+        noise: 0.1,
+    };
+    let inst = random_instance(seed_base(2000), &shape);
+    let dir = temp_dir("encode-fit");
+    let (dict, frames, mask) = inst.write_files(&dir);
+    let mask = mask.unwrap();
+    let (r, e) = (dir.join("r.csv"), dir.join("e.csv"));
+    let (code, out, err) = run_cli(&[
+        "encode",
+        "--dict",
+        &dict,
+        "--input",
+        &frames,
+        "--mask",
+        &mask,
+        "--reconstruction",
+        r.to_str().unwrap(),
+        "--residual",
+        e.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let objective = serde_json::from_str::<serde_json::Value>(out.trim()).unwrap()["objective"]
+        .as_f64()
+        .unwrap();
+    let (yhat, residual) = (read_rows(&r), read_rows(&e));
+    let data = read_rows(std::path::Path::new(&frames));
+    assert_eq!((yhat.len(), residual.len()), (60, 60));
+    let mut half_sq = 0.0;
+    let mut masked = 0;
+    for t in 0..60 {
+        let fit = yhat[t].as_ref().expect("ŷ on every frame");
+        match &residual[t] {
+            None => masked += 1,
+            Some(res) => {
+                let y = data[t].as_ref().unwrap();
+                for c in 0..3 {
+                    assert!((fit[c] + res[c] - y[c]).abs() <= 1e-7 * (1.0 + y[c].abs()));
+                    half_sq += 0.5 * res[c] * res[c];
+                }
+            }
+        }
+    }
+    assert_eq!(
+        masked,
+        inst.mask.as_ref().unwrap().iter().filter(|&&o| !o).count()
+    );
+    assert!(
+        (half_sq - objective).abs() <= 1e-6 * objective,
+        "{half_sq} vs {objective}"
+    );
+}
+
+#[test]
+fn a_raw_motion_is_reconstructed_in_its_own_channels() {
+    let dir = temp_dir("encode-raw-fit");
+    let r = dir.join("r.csv");
+    let e = dir.join("e.csv");
+    let dict = stprim_tests::repo("firmware/data/cmu35.json");
+    let input = stprim_tests::repo("data/cmu/35_02.amc");
+    let (code, _, err) = run_cli(&[
+        "encode",
+        "--dict",
+        dict.to_str().unwrap(),
+        "--input",
+        input.to_str().unwrap(),
+        "--reconstruction",
+        r.to_str().unwrap(),
+        "--residual",
+        e.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let header = std::fs::read_to_string(&r).unwrap();
+    let header = header.lines().next().unwrap();
+    assert_eq!(header.split(',').count(), 59, "{header}");
+    assert!(
+        header.starts_with("lowerback_rx") || !header.starts_with("ch0"),
+        "{header}"
+    );
+    let (yhat, residual) = (read_rows(&r), read_rows(&e));
+    assert_eq!(yhat.len(), residual.len());
+    // The fit explains most of the motion: residual energy well below the
+    // motion's own (about the mean).
+    let (mut res, mut var) = (0.0, 0.0);
+    let rows: Vec<Vec<f64>> = yhat
+        .iter()
+        .zip(&residual)
+        .map(|(f, e)| {
+            f.as_ref()
+                .unwrap()
+                .iter()
+                .zip(e.as_ref().unwrap())
+                .map(|(a, b)| a + b)
+                .collect()
+        })
+        .collect();
+    let mean: Vec<f64> = (0..59)
+        .map(|c| rows.iter().map(|r| r[c]).sum::<f64>() / rows.len() as f64)
+        .collect();
+    for (row, e) in rows.iter().zip(&residual) {
+        for c in 0..59 {
+            res += e.as_ref().unwrap()[c].powi(2);
+            var += (row[c] - mean[c]).powi(2);
+        }
+    }
+    assert!(res < 0.5 * var, "residual {res} of {var}");
+}

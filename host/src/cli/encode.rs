@@ -4,7 +4,8 @@
 use super::{say, Sources};
 use crate::error::{write_file, Error, Result};
 use crate::infer::encode::encode;
-use crate::io::csv::{format_activations, read_mask};
+use crate::infer::encode::reconstruction;
+use crate::io::csv::{format_activations, format_frames, read_mask, Activation, Frames};
 use crate::io::dictionary::{Dictionary, DEFAULT_DELTA};
 use crate::io::input::{in_dictionary_space, read_input};
 use serde_json::json;
@@ -25,6 +26,15 @@ pub(super) struct Args {
     /// Write the nonzero activations as CSV `primitive,onset,strength`.
     #[arg(long, value_name = "A.csv")]
     pub out: Option<PathBuf>,
+    /// Write the reconstruction ŷ as CSV, one frame a row, in the input's
+    /// channels (the raw ones, through the stored PCA, when the input is
+    /// raw); masked frames too (the model's fill-in).
+    #[arg(long, value_name = "R.csv")]
+    pub reconstruction: Option<PathBuf>,
+    /// Write the residual y − ŷ as CSV, in the input's channels; masked
+    /// frames have empty fields.
+    #[arg(long, value_name = "E.csv")]
+    pub residual: Option<PathBuf>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -79,6 +89,7 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         if let Some(p) = out_path {
             write_file(p, format_activations(&acts).as_bytes())?;
         }
+        write_fit(&a, &dict, &frames, &acts, mask.as_deref())?;
         let seconds = start.elapsed().as_secs_f64();
         return if json {
             say(
@@ -107,6 +118,7 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
     if let Some(p) = out_path {
         write_file(p, format_activations(&acts).as_bytes())?;
     }
+    write_fit(&a, &dict, &frames, &acts, mask.as_deref())?;
     let outcome = format!("{:?}", cert.outcome);
     if !matches!(cert.outcome, stprim_core::solver::Outcome::Converged) {
         let _ = writeln!(
@@ -148,4 +160,41 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
             ),
         )
     }
+}
+
+/// `--reconstruction` and `--residual`, in the input's channels.
+fn write_fit(
+    a: &Args,
+    dict: &Dictionary,
+    frames: &Frames,
+    acts: &[Activation],
+    mask: Option<&[bool]>,
+) -> Result<()> {
+    if a.reconstruction.is_none() && a.residual.is_none() {
+        return Ok(());
+    }
+    let l = frames.len();
+    let yhat = reconstruction(dict, l, acts);
+    let yhat = match &dict.preprocessing {
+        Some(pre) if frames.channels != dict.channels => pre.back_project(&yhat, dict.channels),
+        _ => yhat,
+    };
+    let names = frames.names.as_deref();
+    if let Some(p) = &a.reconstruction {
+        let text = format_frames(names, &yhat, frames.channels, None);
+        write_file(p, text.as_bytes())?;
+    }
+    if let Some(p) = &a.residual {
+        let residual: Vec<f64> = frames
+            .values
+            .iter()
+            .zip(&yhat)
+            .map(|(y, f)| y - f)
+            .collect();
+        write_file(
+            p,
+            format_frames(names, &residual, frames.channels, mask).as_bytes(),
+        )?;
+    }
+    Ok(())
 }

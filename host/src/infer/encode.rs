@@ -104,6 +104,15 @@ pub fn encode_with(
     })
 }
 
+/// `ŷ` of `frames` frames (in the dictionary's channels) from activations
+/// given as a list: `ŷ_t = Σ strength · w_{p, t − onset}`.
+pub fn reconstruction(dict: &Dictionary, frames: usize, acts: &[Activation]) -> Vec<f64> {
+    let dense = crate::infer::stream::dense_activations(dict, frames, acts);
+    let mut yhat = vec![0.0; frames * dict.channels];
+    dict.primitives().reconstruct(&dense, &mut yhat);
+    yhat
+}
+
 /// Groups each primitive's nonzero activations into occurrences (the
 /// convex problem may smear one occurrence over neighbouring onsets): the
 /// strongest activation not yet taken starts an occurrence and takes every

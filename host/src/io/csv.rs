@@ -164,6 +164,33 @@ pub fn read_mask(path: &Path) -> Result<Vec<bool>> {
     Ok(mask)
 }
 
+/// Frames as CSV: a header of `names` (`ch0`, `ch1`, … if none), then one
+/// frame a row; a row with `keep[t] == false` has empty fields (what
+/// numpy's `genfromtxt` and pandas read as missing).
+pub fn format_frames(
+    names: Option<&[String]>,
+    frames: &[f64],
+    channels: usize,
+    keep: Option<&[bool]>,
+) -> String {
+    let channels = channels.max(1);
+    let header: Vec<String> = match names {
+        Some(n) if n.len() == channels => n.to_vec(),
+        _ => (0..channels).map(|c| format!("ch{c}")).collect(),
+    };
+    let mut s = header.join(",") + "\n";
+    for (t, row) in frames.chunks_exact(channels).enumerate() {
+        if keep.is_some_and(|k| !k.get(t).copied().unwrap_or(true)) {
+            s += &",".repeat(channels - 1);
+        } else {
+            let fields: Vec<String> = row.iter().map(|v| format!("{v:.9e}")).collect();
+            s += &fields.join(",");
+        }
+        s.push('\n');
+    }
+    s
+}
+
 /// One activation: `ŷ_t += strength · w_{primitive, t − onset}`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Activation {

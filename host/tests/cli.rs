@@ -180,3 +180,60 @@ fn train_reads_inputs_as_the_format_says_and_logs_each_iteration() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_live_stream_from_standard_input_ends_at_ctrl_c_with_its_summary() {
+    use std::io::Write;
+    use std::process::Stdio;
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    let frames = std::fs::read_to_string(format!("{root}/data/example/frames.csv")).unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_stprim"))
+        .args([
+            "stream",
+            "--dict",
+            "data/example/dict.json",
+            "--input",
+            "-",
+            "--json",
+        ])
+        .current_dir(root)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run stprim");
+    let mut stdin = child.stdin.take().unwrap();
+    // Half the frames, then Ctrl-C while more keep coming.
+    let lines: Vec<&str> = frames.lines().collect();
+    for line in &lines[..300] {
+        writeln!(stdin, "{line}").unwrap();
+    }
+    stdin.flush().unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let sent = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
+    if !sent.is_ok_and(|s| s.success()) {
+        let _ = child.kill();
+        let _ = child.wait();
+        eprintln!("kill unavailable: Ctrl-C test skipped");
+        return;
+    }
+    // The next line wakes the reader, which sees the interrupt.
+    for line in &lines[300..310] {
+        if writeln!(stdin, "{line}").is_err() {
+            break;
+        }
+    }
+    drop(stdin);
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let summary: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    let frames = summary["summary"]["frames"].as_u64().unwrap();
+    assert!((299..310).contains(&frames), "{summary}");
+}

@@ -1,6 +1,7 @@
 //! `stprim stream` on live input (`-`, a FIFO, `--port`, `--live`): each
 //! event printed the moment it is final, bad lines reported and skipped,
-//! everything received kept with `--record`, a summary at the end.
+//! everything received kept with `--record`, a summary at the end (of the
+//! input, of `--duration`, or at Ctrl-C).
 
 use super::stream::Args;
 use super::{event_line, say};
@@ -11,7 +12,27 @@ use crate::io::dictionary::Dictionary;
 use crate::io::lines::Lines;
 use serde_json::json;
 use std::io::{BufRead, BufReader, Read, Write};
+use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
+
+/// Ctrl-C presses since the live stream started: the first ends the stream
+/// (at the next line, or at once on a port) with its summary, a second
+/// ends the process (an input that sends nothing more).
+static INTERRUPTS: AtomicU32 = AtomicU32::new(0);
+
+fn interrupted() -> bool {
+    INTERRUPTS.load(Ordering::Relaxed) > 0
+}
+
+/// Catches Ctrl-C (once per process: a second call keeps the handler).
+fn catch_interrupts() {
+    INTERRUPTS.store(0, Ordering::Relaxed);
+    let _ = ctrlc::set_handler(|| {
+        if INTERRUPTS.fetch_add(1, Ordering::Relaxed) > 0 {
+            std::process::exit(130);
+        }
+    });
+}
 
 /// A serial port read until `deadline` (its read timeouts are waited
 /// through; at the deadline it reads as ended).
@@ -25,7 +46,7 @@ impl Read for Port {
         loop {
             match self.port.read(buf) {
                 Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {
-                    if self.deadline.is_some_and(|d| Instant::now() >= d) {
+                    if interrupted() || self.deadline.is_some_and(|d| Instant::now() >= d) {
                         return Ok(0);
                     }
                 }
@@ -83,13 +104,14 @@ pub(super) fn run(
         }
         None => None,
     };
+    catch_interrupts();
     let mut lines = Lines::new(reader, &accepted);
     let mut write_error = None;
     let run = stream_live(
         &dict,
         &mut lines,
         options,
-        || deadline.is_some_and(|d| Instant::now() >= d),
+        || interrupted() || deadline.is_some_and(|d| Instant::now() >= d),
         |arrival| {
             if let Some((frames, times)) = record.as_mut() {
                 let seconds = arrival.at.duration_since(start).as_secs_f64();

@@ -34,6 +34,12 @@ pub enum InputError {
         /// Channel.
         channel: usize,
     },
+    /// The frames' energy `Σ y²` overflows from this frame on: the
+    /// objective would not be a number.
+    EnergyOverflow {
+        /// Frame index `t`.
+        frame: usize,
+    },
     /// δ is negative, NaN or infinite.
     BadDelta,
     /// The activation buffer does not have `Σ_p (L + Q_p − 1)` entries.
@@ -70,6 +76,10 @@ impl core::fmt::Display for InputError {
             InputError::NonFiniteFrame { frame, channel } => {
                 write!(f, "frame {frame}, channel {channel} is not a finite number")
             }
+            InputError::EnergyOverflow { frame } => write!(
+                f,
+                "the frames' energy Σ y² overflows at frame {frame}: values too large to fit"
+            ),
             InputError::BadDelta => write!(f, "the coverage bound δ must be finite and ≥ 0"),
             InputError::ActivationsLength { expected, actual } => {
                 write!(
@@ -138,6 +148,15 @@ impl<'a, T: Real> Problem<'a, T> {
                 frame: k / d,
                 channel: k % d,
             });
+        }
+        let mut energy = T::ZERO;
+        for (t, y) in self.frames.chunks_exact(d).enumerate() {
+            for &v in y {
+                energy += v * v;
+            }
+            if !energy.is_finite() {
+                return Err(InputError::EnergyOverflow { frame: t });
+            }
         }
         if !(self.delta.is_finite() && self.delta >= T::ZERO) {
             return Err(InputError::BadDelta);

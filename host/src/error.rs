@@ -88,3 +88,17 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
 pub fn say(out: &mut dyn std::io::Write, line: impl fmt::Display) -> Result<()> {
     writeln!(out, "{line}").map_err(|e| Error::new(format!("cannot write output: {e}")))
 }
+
+/// A piece of an input as an error message quotes it: in quotes and
+/// escaped, and cut to its first 40 characters (with its length) when
+/// longer, so that a huge malformed value does not flood the terminal.
+pub fn quoted(text: &str) -> String {
+    const SHOWN: usize = 40;
+    let count = text.chars().count();
+    if count <= SHOWN {
+        format!("{text:?}")
+    } else {
+        let head: String = text.chars().take(SHOWN).collect();
+        format!("{head:?}… ({count} characters)")
+    }
+}

@@ -181,7 +181,8 @@ fn lengths_longer_than_the_data_are_refused() {
     assert_eq!(code, 1);
     assert!(
         err.contains(&format!(
-            "--length {too_long}: longer than the longest training sequence ({frames} frames)"
+            "--length {too_long}: longer than the longest training sequence ({frames} frames, {})",
+            input.display()
         )),
         "{err}"
     );

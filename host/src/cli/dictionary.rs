@@ -69,7 +69,8 @@ fn show(path: &Path, json: bool, out: &mut dyn Write) -> Result<()> {
         let d = Dictionary::from_blob(&bytes).map_err(|e| Error::file(path, e))?;
         (d, bytes.clone())
     } else {
-        let d = Dictionary::from_json(&bytes, path)?;
+        // Not a blob: JSON, or an error that says what the file is not.
+        let d = Dictionary::load(path)?;
         let b = d.to_blob().map_err(|e| Error::file(path, e))?;
         (d, b)
     };

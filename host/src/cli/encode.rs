@@ -111,7 +111,7 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         };
     }
     let start = Instant::now();
-    let enc = encode(&dict, &values, mask.as_deref(), delta)?;
+    let enc = encode(&dict, &values, mask.as_deref(), delta).map_err(|e| Error::file(input, e))?;
     let seconds = start.elapsed().as_secs_f64();
     let cert = enc.certificate;
     let acts = enc.nonzero(&dict);

@@ -111,23 +111,30 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         json,
     } = a;
     let (seqs, channels, pre) = load_training(&input, asf.as_deref(), format, pca_dim)?;
-    let lengths = if length == "auto" {
-        if primitives == 0 {
-            return Err(Error::new("--primitives: at least 1"));
-        }
-        let auto = auto_lengths(&seqs, channels, primitives);
-        let _ = writeln!(err, "{}", auto.explain());
-        auto.lengths
-    } else {
-        let lengths = parse_lengths(&length, primitives)?;
-        let longest = seqs.iter().map(|s| s.len() / channels).max().unwrap_or(0);
-        if let Some(&q) = lengths.iter().find(|&&q| q > longest) {
-            return Err(Error::new(format!(
-                "--length {q}: longer than the longest training sequence ({longest} frames)"
+    let lengths =
+        if length == "auto" {
+            if primitives == 0 {
+                return Err(Error::new("--primitives: at least 1"));
+            }
+            let auto = auto_lengths(&seqs, channels, primitives);
+            let _ = writeln!(err, "{}", auto.explain());
+            auto.lengths
+        } else {
+            let lengths = parse_lengths(&length, primitives)?;
+            let (at, longest) = seqs
+                .iter()
+                .map(|s| s.len() / channels)
+                .enumerate()
+                .max_by_key(|&(_, n)| n)
+                .unwrap_or((0, 0));
+            if let Some(&q) = lengths.iter().find(|&&q| q > longest) {
+                return Err(Error::new(format!(
+                "--length {q}: longer than the longest training sequence ({longest} frames, {})",
+                input.get(at).map_or(String::new(), |p| p.display().to_string())
             )));
-        }
-        lengths
-    };
+            }
+            lengths
+        };
     let options = TrainOptions {
         lengths,
         lambda,

@@ -15,7 +15,7 @@
 //! a missing `Frames:`/`Frame Time:`, a frame with too few or too many
 //! values, a non-number, fewer frames than declared.
 
-use crate::error::{read_file, Error, Result};
+use crate::error::{quoted, read_file, Error, Result};
 use crate::io::mocap::Motion;
 use std::path::Path;
 
@@ -52,7 +52,7 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Motion> {
                 return Err(Error::line(
                     path,
                     line_no,
-                    format!("expected HIERARCHY, found {line:?}: not a BVH file"),
+                    format!("expected HIERARCHY, found {}: not a BVH file", quoted(line)),
                 ));
             }
             header_ok = true;
@@ -131,25 +131,36 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Motion> {
                 None => Err(Error::line(
                     path,
                     line_no,
-                    format!("expected {want:?}, found {line:?}"),
+                    format!("expected {want:?}, found {}", quoted(line)),
                 )),
             };
         }
         Err(Error::file(path, format!("truncated: no {want:?} line")))
     };
     let (fl, frames) = header("Frames:")?;
-    let frames: usize = frames
-        .parse()
-        .map_err(|_| Error::line(path, fl, format!("Frames: {frames:?} is not a count")))?;
+    let frames: usize = frames.parse().map_err(|_| {
+        Error::line(
+            path,
+            fl,
+            format!("Frames: {} is not a count", quoted(&frames)),
+        )
+    })?;
     let (tl, time) = header("Frame Time:")?;
-    let time: f64 = time
-        .parse()
-        .map_err(|_| Error::line(path, tl, format!("Frame Time: {time:?} is not a number")))?;
+    let time: f64 = time.parse().map_err(|_| {
+        Error::line(
+            path,
+            tl,
+            format!("Frame Time: {} is not a number", quoted(&time)),
+        )
+    })?;
     if !(time > 0.0 && time.is_finite()) {
         return Err(Error::line(path, tl, "Frame Time must be positive"));
     }
     let m = channels.len();
-    let mut values = Vec::with_capacity(frames * m);
+    // The declared count only hints the size: a frame takes at least two
+    // bytes a value in the file, so no more is reserved than the file holds.
+    let fits = text.len() / (2 * m.max(1));
+    let mut values = Vec::with_capacity(frames.min(fits).saturating_mul(m));
     let mut count = 0;
     for (line_no, line) in lines {
         if line.is_empty() {
@@ -171,14 +182,14 @@ pub fn parse_bvh(text: &str, path: &Path) -> Result<Motion> {
                 Error::line(
                     path,
                     line_no,
-                    format!("channel {}: {f:?} is not a number", channels[c]),
+                    format!("channel {}: {} is not a number", channels[c], quoted(f)),
                 )
             })?;
             if !v.is_finite() {
                 return Err(Error::line(
                     path,
                     line_no,
-                    format!("channel {}: {f:?} is not finite", channels[c]),
+                    format!("channel {}: {} is not finite", channels[c], quoted(f)),
                 ));
             }
             values.push(v);

@@ -5,7 +5,7 @@
 //! are skipped, CRLF and LF both work. A first row that is not all numbers is
 //! a header (channel names for frames).
 
-use crate::error::{read_file, Error, Result};
+use crate::error::{quoted, read_file, Error, Result};
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -102,14 +102,14 @@ pub fn read_frames(path: &Path, expected: &[usize]) -> Result<Frames> {
                 Error::line(
                     path,
                     line_no,
-                    format!("column {}: {f:?} is not a number", c + 1),
+                    format!("column {}: {} is not a number", c + 1, quoted(f)),
                 )
             })?;
             if !v.is_finite() {
                 return Err(Error::line(
                     path,
                     line_no,
-                    format!("column {}: {f:?} is not a finite number", c + 1),
+                    format!("column {}: {} is not a finite number", c + 1, quoted(f)),
                 ));
             }
             values.push(v);
@@ -156,7 +156,10 @@ pub fn read_mask(path: &Path) -> Result<Vec<bool>> {
                 return Err(Error::line(
                     path,
                     k + 1,
-                    format!("expected 0 or false (missing), 1 or true (observed), found {line:?}"),
+                    format!(
+                        "expected 0 or false (missing), 1 or true (observed), found {}",
+                        quoted(line)
+                    ),
                 ))
             }
         }

@@ -180,10 +180,20 @@ impl Dictionary {
     /// JSON otherwise.
     pub fn load(path: &Path) -> Result<Self> {
         let bytes = read_file(path)?;
+        let first = bytes.iter().find(|b| !b.is_ascii_whitespace());
         if bytes.starts_with(&blob::MAGIC) {
             Self::from_blob(&bytes).map_err(|e| Error::file(path, e))
-        } else {
+        } else if first == Some(&b'{') {
             Self::from_json(&bytes, path)
+        } else {
+            Err(Error::file(
+                path,
+                format!(
+                    "not a dictionary: a JSON one starts with '{{', a blob with {:?} (this file starts with {:02x?})",
+                    String::from_utf8_lossy(&blob::MAGIC),
+                    &bytes[..bytes.len().min(4)]
+                ),
+            ))
         }
     }
 

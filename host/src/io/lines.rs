@@ -5,6 +5,7 @@
 //! disconnect) is not an error here: it comes out as [`Line::Bad`] with its
 //! number and reason, and a live encoder skips it as a missing frame.
 
+use crate::error::quoted;
 use std::io::BufRead;
 use std::time::Instant;
 
@@ -53,9 +54,9 @@ pub fn parse_line(text: &str, accepted: &[usize], first: bool) -> Option<Line> {
     }
     if let Some(k) = numbers.iter().position(Option::is_none) {
         return Some(Line::Bad(format!(
-            "value {}: {:?} is not a number",
+            "value {}: {} is not a number",
             k + 1,
-            parts[k]
+            quoted(parts[k])
         )));
     }
     let values: Vec<f64> = numbers.into_iter().flatten().collect();

@@ -7,7 +7,7 @@
 //! each is checked against the ASF (unknown bone, wrong number of values,
 //! non-number, missing or repeated bone). CRLF and LF both work.
 
-use crate::error::{read_file, Error, Result};
+use crate::error::{quoted, read_file, Error, Result};
 use std::path::Path;
 
 /// Frame rate of the CMU database.
@@ -203,7 +203,7 @@ pub fn parse_amc(text: &str, path: &Path, skeleton: &Skeleton) -> Result<Motion>
         }
         Ok(())
     };
-    let mut expected_number = None;
+    let mut expected_number: Option<usize> = None;
     for (k, raw) in text.lines().enumerate() {
         let line_no = k + 1;
         let line = raw.trim();
@@ -226,11 +226,21 @@ pub fn parse_amc(text: &str, path: &Path, skeleton: &Skeleton) -> Result<Motion>
                     return Err(Error::line(
                         path,
                         line_no,
-                        format!("frame {number} follows frame {}: expected {e}", e - 1),
+                        format!(
+                            "frame {number} follows frame {}: expected {e}",
+                            e.saturating_sub(1)
+                        ),
                     ));
                 }
             }
-            expected_number = Some(number + 1);
+            let Some(next) = number.checked_add(1) else {
+                return Err(Error::line(
+                    path,
+                    line_no,
+                    format!("frame number {number} is too large"),
+                ));
+            };
+            expected_number = Some(next);
             frame = Some((number, line_no));
             continue;
         }
@@ -238,14 +248,17 @@ pub fn parse_amc(text: &str, path: &Path, skeleton: &Skeleton) -> Result<Motion>
             return Err(Error::line(
                 path,
                 line_no,
-                format!("bone line {first:?} before the first frame number"),
+                format!("bone line {} before the first frame number", quoted(first)),
             ));
         };
         let Some((bone, offset)) = skeleton.bone(first) else {
             return Err(Error::line(
                 path,
                 line_no,
-                format!("unknown bone {first:?} (not in the ASF, or it has no dof)"),
+                format!(
+                    "unknown bone {} (not in the ASF, or it has no dof)",
+                    quoted(first)
+                ),
             ));
         };
         if seen[bone] {
@@ -270,14 +283,14 @@ pub fn parse_amc(text: &str, path: &Path, skeleton: &Skeleton) -> Result<Motion>
                 Error::line(
                     path,
                     line_no,
-                    format!("bone {first:?}: {v:?} is not a number"),
+                    format!("bone {first:?}: {} is not a number", quoted(v)),
                 )
             })?;
             if !x.is_finite() {
                 return Err(Error::line(
                     path,
                     line_no,
-                    format!("bone {first:?}: {v:?} is not finite"),
+                    format!("bone {first:?}: {} is not finite", quoted(v)),
                 ));
             }
             current[offset + j] = x;

@@ -437,3 +437,57 @@ fn a_raw_motion_is_reconstructed_in_its_own_channels() {
     }
     assert!(res < 0.5 * var, "residual {res} of {var}");
 }
+
+#[test]
+fn encode_writes_the_occurrences_of_the_true_onsets() {
+    let base = seed_base(2100);
+    for seed in base..base + 3 {
+        let dir = temp_dir("encode-occurrences");
+        let (code, _, err) = run_cli(&[
+            "synth",
+            "--out-dir",
+            dir.to_str().unwrap(),
+            "--seed",
+            &seed.to_string(),
+        ]);
+        assert_eq!(code, 0, "{err}");
+        let occ = dir.join("occ.csv");
+        let (code, out, err) = run_cli(&[
+            "encode",
+            "--dict",
+            dir.join("dict.json").to_str().unwrap(),
+            "--input",
+            dir.join("frames.csv").to_str().unwrap(),
+            "--occurrences",
+            occ.to_str().unwrap(),
+            "--json",
+        ]);
+        assert_eq!(code, 0, "{err}");
+        let listed = serde_json::from_str::<serde_json::Value>(out.trim()).unwrap()["occurrences"]
+            .as_array()
+            .unwrap()
+            .len();
+        let rows = |path: &std::path::Path| -> Vec<(usize, f64)> {
+            std::fs::read_to_string(path)
+                .unwrap()
+                .lines()
+                .skip(1)
+                .map(|l| {
+                    let f: Vec<&str> = l.split(',').collect();
+                    (f[0].parse().unwrap(), f[1].parse().unwrap())
+                })
+                .collect()
+        };
+        let found = rows(&occ);
+        let truth = rows(&dir.join("truth.csv"));
+        assert_eq!(found.len(), listed);
+        let hits = found
+            .iter()
+            .filter(|(p, o)| truth.iter().any(|(q, t)| p == q && (o - t).abs() <= 3.0))
+            .count();
+        let precision = hits as f64 / found.len().max(1) as f64;
+        let recall = hits as f64 / truth.len() as f64;
+        let f1 = 2.0 * precision * recall / (precision + recall).max(1e-12);
+        assert!(f1 >= 0.95, "seed {seed}: {found:?} vs {truth:?}");
+    }
+}

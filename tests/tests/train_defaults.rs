@@ -135,6 +135,10 @@ fn the_summary_says_whether_training_converged_and_max_iters_bounds_it() {
     assert_eq!(summary["converged"], false);
     assert_eq!(summary["alternations"], 2, "selection's trials count too");
     assert!(summary["iterations"].as_u64().unwrap() <= 2);
+    // The CSV header's names are the dictionary's channels'.
+    let written: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(written["channel_names"], serde_json::json!(["x", "y", "z"]));
 
     // The bundled example at its true lengths: alternation and selection
     // settle well within the default cap.

@@ -5,7 +5,7 @@ use super::{say, train::Progress};
 use crate::error::{write_file, Error, Result};
 use crate::infer::encode::encode;
 use crate::io::csv::format_activations;
-use crate::io::input::{load_training, read_input, InputFormat};
+use crate::io::input::{load_training, read_input, InputFormat, TrainingData};
 use crate::learn::train::cycle_lengths;
 use crate::report::write_training_report;
 use std::io::Write;
@@ -38,7 +38,12 @@ pub(super) fn run(out_dir: &Path, out: &mut dyn Write, err: &mut dyn Write) -> R
             train_path.display()
         ),
     )?;
-    let (seqs, channels, pre) = load_training(
+    let TrainingData {
+        sequences: seqs,
+        channels,
+        preprocessing: pre,
+        ..
+    } = load_training(
         std::slice::from_ref(&train_path),
         None,
         InputFormat::Auto,

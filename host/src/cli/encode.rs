@@ -35,6 +35,19 @@ pub(super) struct Args {
     /// frames have empty fields.
     #[arg(long, value_name = "E.csv")]
     pub residual: Option<PathBuf>,
+    /// Write the occurrences as CSV `primitive,onset,strength,observed,first,last`:
+    /// each primitive's activations grouped as the stream groups them into
+    /// events (runs of onsets at most a tenth of its length apart; onset
+    /// strength-weighted), those of total strength ≥ --threshold.
+    #[arg(long, value_name = "O.csv")]
+    pub occurrences: Option<PathBuf>,
+    /// Least total strength of an occurrence.
+    #[arg(long, default_value_t = 0.5)]
+    pub threshold: f32,
+    /// Least share of an occurrence's support in observed frames (inside
+    /// the sequence and not masked), as for `stream`.
+    #[arg(long, default_value_t = 0.5)]
+    pub min_observed: f32,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -90,22 +103,25 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
             write_file(p, format_activations(&acts).as_bytes())?;
         }
         write_fit(&a, &dict, &frames, &acts, mask.as_deref())?;
+        let found = occurrences_of(&a, &dict, &acts, l, mask.as_deref())?;
         let seconds = start.elapsed().as_secs_f64();
         return if json {
             say(
                 out,
                 json!({"method": method.name(), "objective": objective, "frames": l,
                     "channels": d, "primitives": dict.lengths.len(), "active": acts.len(),
-                    "seconds": seconds})
+                    "occurrences": found.len(), "seconds": seconds})
                 .to_string(),
             )
         } else {
             say(
                 out,
                 format!(
-                    "encoded {l} frames with {} ({} activations): objective {objective:.6e}",
+                    "encoded {l} frames with {} ({} activations, {} occurrences of strength ≥ {}): objective {objective:.6e}",
                     method.name(),
-                    acts.len()
+                    acts.len(),
+                    found.len(),
+                    a.threshold
                 ),
             )
         };
@@ -119,6 +135,7 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         write_file(p, format_activations(&acts).as_bytes())?;
     }
     write_fit(&a, &dict, &frames, &acts, mask.as_deref())?;
+    let found = occurrences_of(&a, &dict, &acts, l, mask.as_deref())?;
     let outcome = format!("{:?}", cert.outcome);
     if !matches!(cert.outcome, stprim_core::solver::Outcome::Converged) {
         let _ = writeln!(
@@ -140,6 +157,12 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
             "active": cert.active,
             "max_violation": cert.max_violation,
             "masked_frames": mask.as_ref().map_or(0, |m| m.iter().filter(|&&x| !x).count()),
+            "occurrences": found.iter().map(|e| json!({
+                "primitive": e.primitive,
+                "onset": crate::cli::round_onset(e.onset()),
+                "strength": f64::from(e.strength),
+                "observed": f64::from(e.observed),
+            })).collect::<Vec<_>>(),
             "seconds": seconds,
         });
         say(out, v.to_string())
@@ -149,13 +172,15 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
             format!(
                 "encoded {l} frames of {d} channels against {} primitives (δ = {delta})\n\
                  objective {:.6e}, certified gap {:.2e} ({} interior-point iterations, {outcome})\n\
-                 {} nonzero activations{}; {:.3} s",
+                 {} nonzero activations{}, {} occurrences of strength ≥ {}; {:.3} s",
                 dict.lengths.len(),
                 cert.objective,
                 cert.gap,
                 cert.iterations,
                 cert.active,
                 out_path.map_or(String::new(), |p| format!(", written to {}", p.display())),
+                found.len(),
+                a.threshold,
                 seconds
             ),
         )
@@ -197,4 +222,32 @@ fn write_fit(
         )?;
     }
     Ok(())
+}
+
+/// The occurrences of the activations (as a stream's events), written to
+/// `--occurrences` if asked.
+fn occurrences_of(
+    a: &Args,
+    dict: &Dictionary,
+    acts: &[Activation],
+    frames: usize,
+    mask: Option<&[bool]>,
+) -> Result<Vec<stprim_core::stream::Event>> {
+    let found = crate::infer::encode::events(dict, acts, frames, mask, a.threshold, a.min_observed);
+    if let Some(p) = &a.occurrences {
+        let mut csv = String::from("primitive,onset,strength,observed,first,last\n");
+        for e in &found {
+            csv += &format!(
+                "{},{},{},{},{},{}\n",
+                e.primitive,
+                crate::cli::round_onset(e.onset()),
+                e.strength,
+                e.observed,
+                e.first,
+                e.last
+            );
+        }
+        write_file(p, csv.as_bytes())?;
+    }
+    Ok(found)
 }

@@ -4,7 +4,7 @@
 use super::say;
 use crate::baselines::Method;
 use crate::error::{write_file, Error, Result};
-use crate::io::input::{is_mocap, load_training, InputFormat};
+use crate::io::input::{is_mocap, load_training, InputFormat, TrainingData};
 use crate::learn::train::{auto_lengths, parse_lengths, Init, Stop, TrainOptions};
 use crate::learn::wstep::{GroupNorm, Loss};
 use crate::report::write_training_report;
@@ -110,7 +110,12 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         report: report_dir,
         json,
     } = a;
-    let (seqs, channels, pre) = load_training(&input, asf.as_deref(), format, pca_dim)?;
+    let TrainingData {
+        sequences: seqs,
+        channels,
+        preprocessing: pre,
+        names,
+    } = load_training(&input, asf.as_deref(), format, pca_dim)?;
     let lengths =
         if length == "auto" {
             if primitives == 0 {
@@ -185,7 +190,15 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
     if let Some(dir) = &report_dir {
         write_training_report(dir, &dict, &report, &seqs[0], delta, is_mocap(&input))?;
     }
-    dict.preprocessing = pre;
+    // The channels keep their names: the dictionary's own, or the raw
+    // ones its projection takes.
+    match pre {
+        Some(mut pre) => {
+            pre.raw_channel_names = names.filter(|n| n.len() == pre.raw_channels());
+            dict.preprocessing = Some(pre);
+        }
+        None => dict.channel_names = names.filter(|n| n.len() == dict.channels),
+    }
     write_file(&path, dict.to_json().as_bytes())?;
     if json {
         say(out, report.to_json().to_string())

@@ -5,7 +5,7 @@ use super::common::{created, in_parallel, occurrences, METHODS};
 use super::Settings;
 use crate::baselines::Method;
 use crate::error::{say, write_file, Error, Result};
-use crate::io::input::{load_training, InputFormat};
+use crate::io::input::{load_training, InputFormat, TrainingData};
 use crate::learn::train::{cycle_lengths, TrainOptions};
 use crate::report::write_training_report;
 use crate::report::{plot, Series};
@@ -14,7 +14,12 @@ use std::io::Write;
 
 pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
     let trial = o.data.join("35_01.amc");
-    let (seqs, channels, pre) = load_training(
+    let TrainingData {
+        sequences: seqs,
+        channels,
+        preprocessing: pre,
+        ..
+    } = load_training(
         std::slice::from_ref(&trial),
         Some(&o.data.join("35.asf")),
         InputFormat::Amc,

@@ -98,21 +98,37 @@ pub fn in_dictionary_space(dict: &Dictionary, frames: &Frames) -> Vec<f64> {
     }
 }
 
+/// Training sequences as [`load_training`] reads them.
+#[derive(Debug, Clone)]
+pub struct TrainingData {
+    /// The sequences, in the dictionary's frame space.
+    pub sequences: Vec<Vec<f64>>,
+    /// Their channels.
+    pub channels: usize,
+    /// The projection fitted (PCA), if any.
+    pub preprocessing: Option<Preprocessing>,
+    /// The first input's channel names (a CSV header, a motion's
+    /// channels), if it has them: the raw channels' when projected.
+    pub names: Option<Vec<String>>,
+}
+
 /// Loads training sequences: AMC (59 channels, PCA to `pca_dim`, default 2)
-/// or CSV (PCA only if asked). Returns the sequences in the dictionary's
-/// frame space, their channel count, and the fitted projection.
-#[allow(clippy::type_complexity)]
+/// or CSV (PCA only if asked).
 pub fn load_training(
     inputs: &[PathBuf],
     asf: Option<&Path>,
     format: InputFormat,
     pca_dim: Option<usize>,
-) -> Result<(Vec<Vec<f64>>, usize, Option<Preprocessing>)> {
+) -> Result<TrainingData> {
     let mut raw = Vec::new();
     let mut width = None;
+    let mut names = None;
     for path in inputs {
         let is_amc = format.of(path) == InputFormat::Amc;
         let f = read_input_as(path, &[], format, asf)?;
+        if width.is_none() {
+            names = f.names.clone();
+        }
         let (values, channels) = (f.values, f.channels);
         if let Some(w) = width {
             if w != channels {
@@ -135,13 +151,23 @@ pub fn load_training(
         Some(d) if d > 0 && d <= channels => {
             let all: Vec<f64> = raw.iter().flat_map(|r| r.0.iter().copied()).collect();
             let pre = crate::learn::pca::fit(&all, channels, d);
-            let seqs = raw.iter().map(|r| pre.project(&r.0, d)).collect();
-            Ok((seqs, d, Some(pre)))
+            let sequences = raw.iter().map(|r| pre.project(&r.0, d)).collect();
+            Ok(TrainingData {
+                sequences,
+                channels: d,
+                preprocessing: Some(pre),
+                names,
+            })
         }
         Some(d) => Err(Error::new(format!(
             "--pca-dim {d}: between 1 and the {channels} channels"
         ))),
-        None => Ok((raw.into_iter().map(|r| r.0).collect(), channels, None)),
+        None => Ok(TrainingData {
+            sequences: raw.into_iter().map(|r| r.0).collect(),
+            channels,
+            preprocessing: None,
+            names,
+        }),
     }
 }
 

@@ -20,7 +20,7 @@ use crate::dictionary::{Dictionary, Upload};
 
 use crate::stream::{Event, Output, StreamConfig, StreamEncoder, StreamError};
 use crate::wire::{
-    code, kind, Decoder, DeviceCounters, Info, Message, Space, Values, WireError, MAX_PACKET,
+    kind, Code, Decoder, DeviceCounters, Info, Message, Space, Values, WireError, MAX_PACKET,
     PROTOCOL_VERSION,
 };
 
@@ -191,7 +191,7 @@ fn send_message(message: &Message<'_>, send: &mut impl FnMut(&[u8])) {
     }
 }
 
-fn ack(request: u8, code: u8, detail: u32, send: &mut impl FnMut(&[u8])) {
+fn ack(request: u8, code: Code, detail: u32, send: &mut impl FnMut(&[u8])) {
     send_message(
         &Message::Ack {
             request,
@@ -211,23 +211,23 @@ fn saturating_u32(v: usize) -> u32 {
 }
 
 /// The `Ack` code and detail for a refused frame.
-fn refusal(e: StreamError) -> (u8, u32) {
+fn refusal(e: StreamError) -> (Code, u32) {
     match e {
         StreamError::WrongLength { expected, .. }
         | StreamError::Project(ProjectError::WrongLength { expected, .. }) => {
-            (code::WRONG_LENGTH, saturating_u32(expected))
+            (Code::WrongLength, saturating_u32(expected))
         }
         StreamError::NonFinite { channel }
         | StreamError::Project(ProjectError::NonFinite { channel }) => {
-            (code::NON_FINITE, saturating_u32(channel))
+            (Code::NonFinite, saturating_u32(channel))
         }
-        StreamError::OutOfOrder { .. } => (code::OUT_OF_ORDER, 0),
+        StreamError::OutOfOrder { .. } => (Code::OutOfOrder, 0),
         StreamError::DictionaryMismatch
         | StreamError::EmptyDictionary
-        | StreamError::Project(ProjectError::NoPreprocessing) => (code::NO_DICTIONARY, 0),
+        | StreamError::Project(ProjectError::NoPreprocessing) => (Code::NoDictionary, 0),
         StreamError::LatencyTooLong { .. }
         | StreamError::BadConfig
-        | StreamError::WindowNotPowerOfTwo => (code::BAD_CONFIG, 0),
+        | StreamError::WindowNotPowerOfTwo => (Code::BadConfig, 0),
     }
 }
 
@@ -274,7 +274,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
             Err(e) => {
                 let _: WireError = e;
                 self.counters.corrupt = self.counters.corrupt.saturating_add(1);
-                ack(0, code::CORRUPT, self.counters.corrupt, send);
+                ack(0, Code::Corrupt, self.counters.corrupt, send);
                 return;
             }
         };
@@ -284,7 +284,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
                 self.encoder.reset();
                 self.last = None;
                 self.counters = DeviceCounters::default();
-                ack(kind::RESET, code::OK, 0, send);
+                ack(kind::RESET, Code::Ok, 0, send);
             }
             Message::Flush => {
                 let seq = self.last.map_or(0, |l| l.seq);
@@ -296,26 +296,26 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
                     }
                 });
                 self.last = None;
-                ack(kind::FLUSH, code::OK, events, send);
+                ack(kind::FLUSH, Code::Ok, events, send);
             }
             Message::Frame { seq, space, values } => self.frame(seq, space, values, send),
             Message::SetThreshold(t) => match self.encoder.set_threshold(t) {
                 Ok(()) => {
                     self.threshold = t;
-                    ack(kind::SET_THRESHOLD, code::OK, 0, send);
+                    ack(kind::SET_THRESHOLD, Code::Ok, 0, send);
                 }
-                Err(_) => ack(kind::SET_THRESHOLD, code::BAD_CONFIG, 0, send),
+                Err(_) => ack(kind::SET_THRESHOLD, Code::BadConfig, 0, send),
             },
             Message::DictBegin { len } => {
                 self.last = None;
                 self.encoder.reset();
                 self.upload = self.dict.begin_upload(len as usize);
                 self.uploading = true;
-                ack(kind::DICT_BEGIN, code::OK, len, send);
+                ack(kind::DICT_BEGIN, Code::Ok, len, send);
             }
             Message::DictChunk { offset, data } => {
                 if !self.uploading {
-                    ack(kind::DICT_CHUNK, code::BAD_REQUEST, offset, send);
+                    ack(kind::DICT_CHUNK, Code::BadRequest, offset, send);
                     return;
                 }
                 let upload = &mut self.upload;
@@ -323,9 +323,9 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
                     // A resend of a chunk already taken is acknowledged
                     // again; anything else is a gap.
                     let code = if (offset as usize) < upload.received() {
-                        code::OK
+                        Code::Ok
                     } else {
-                        code::BAD_REQUEST
+                        Code::BadRequest
                     };
                     ack(
                         kind::DICT_CHUNK,
@@ -338,19 +338,19 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
                 match self.dict.upload_chunk(upload, data) {
                     Ok(()) => ack(
                         kind::DICT_CHUNK,
-                        code::OK,
+                        Code::Ok,
                         saturating_u32(upload.received()),
                         send,
                     ),
                     Err(e) => {
                         let _ = self.load_builtin();
-                        ack(kind::DICT_CHUNK, code::BAD_DICTIONARY, blob_detail(e), send);
+                        ack(kind::DICT_CHUNK, Code::BadDictionary, blob_detail(e), send);
                     }
                 }
             }
             Message::DictCommit => {
                 if !self.uploading {
-                    ack(kind::DICT_COMMIT, code::BAD_REQUEST, 0, send);
+                    ack(kind::DICT_COMMIT, Code::BadRequest, 0, send);
                     return;
                 }
                 self.uploading = false;
@@ -359,17 +359,17 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
                     .map_err(blob_detail)
                     .and_then(|()| self.bind().map_err(|e| refusal(e).1))
                 {
-                    Ok(()) => ack(kind::DICT_COMMIT, code::OK, self.dict.crc(), send),
+                    Ok(()) => ack(kind::DICT_COMMIT, Code::Ok, self.dict.crc(), send),
                     Err(detail) => {
                         let _ = self.load_builtin();
-                        ack(kind::DICT_COMMIT, code::BAD_DICTIONARY, detail, send);
+                        ack(kind::DICT_COMMIT, Code::BadDictionary, detail, send);
                     }
                 }
             }
             Message::DictBuiltin => {
                 let code = match self.load_builtin() {
-                    Ok(()) => code::OK,
-                    Err(_) => code::BAD_DICTIONARY,
+                    Ok(()) => Code::Ok,
+                    Err(_) => Code::BadDictionary,
                 };
                 ack(kind::DICT_BUILTIN, code, self.dict.crc(), send);
             }
@@ -377,13 +377,13 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
             Message::Info(_)
             | Message::Event { .. }
             | Message::Status { .. }
-            | Message::Ack { .. } => ack(message.kind(), code::BAD_REQUEST, 0, send),
+            | Message::Ack { .. } => ack(message.kind(), Code::BadRequest, 0, send),
         }
     }
 
     fn frame(&mut self, seq: u32, space: Space, values: Values<'_>, send: &mut impl FnMut(&[u8])) {
         if self.uploading || self.dict.is_empty() {
-            self.refuse(code::NO_DICTIONARY, 0, send);
+            self.refuse(Code::NoDictionary, 0, send);
             return;
         }
         let index = match self.last {
@@ -396,7 +396,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
                     return;
                 }
                 if ahead < 0 {
-                    self.refuse(code::OUT_OF_ORDER, last.seq, send);
+                    self.refuse(Code::OutOfOrder, last.seq, send);
                     return;
                 }
                 last.index + i64::from(ahead)
@@ -462,7 +462,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
         }
     }
 
-    fn refuse(&mut self, code: u8, detail: u32, send: &mut impl FnMut(&[u8])) {
+    fn refuse(&mut self, code: Code, detail: u32, send: &mut impl FnMut(&[u8])) {
         self.counters.rejected = self.counters.rejected.saturating_add(1);
         ack(kind::FRAME, code, detail, send);
     }
@@ -630,7 +630,7 @@ mod tests {
             exchange(&mut dev, &[Message::SetThreshold(0.1)]),
             [Message::Ack {
                 request: kind::SET_THRESHOLD,
-                code: code::OK,
+                code: Code::Ok,
                 detail: 0
             }]
         );
@@ -688,7 +688,7 @@ mod tests {
             ack,
             Message::Ack {
                 request: kind::FLUSH,
-                code: code::OK,
+                code: Code::Ok,
                 ..
             }
         ));
@@ -710,7 +710,7 @@ mod tests {
             old,
             [Message::Ack {
                 request: kind::FRAME,
-                code: code::OUT_OF_ORDER,
+                code: Code::OutOfOrder,
                 detail: 1
             }]
         );
@@ -735,7 +735,7 @@ mod tests {
                 },
             ],
         );
-        let codes: Vec<(u8, u32)> = answers
+        let codes: Vec<(Code, u32)> = answers
             .iter()
             .map(|m| match *m {
                 Message::Ack { code, detail, .. } => (code, detail),
@@ -745,10 +745,10 @@ mod tests {
         assert_eq!(
             codes,
             [
-                (code::NON_FINITE, 1),
-                (code::WRONG_LENGTH, 2),
-                (code::WRONG_LENGTH, 2),
-                (code::NON_FINITE, 1)
+                (Code::NonFinite, 1),
+                (Code::WrongLength, 2),
+                (Code::WrongLength, 2),
+                (Code::NonFinite, 1)
             ]
         );
         assert_eq!(dev.counters().rejected, 4);
@@ -787,7 +787,7 @@ mod tests {
                     a,
                     Message::Ack {
                         request: 0,
-                        code: code::CORRUPT,
+                        code: Code::Corrupt,
                         ..
                     }
                 ),
@@ -827,7 +827,7 @@ mod tests {
         let Some(&Message::Ack { code, detail, .. }) = answers.last() else {
             panic!()
         };
-        assert_eq!(code, code::OK, "{answers:?}");
+        assert_eq!(code, Code::Ok, "{answers:?}");
         let mut expect = Dictionary::<2, 2, 8, 3>::new();
         expect.load(&other).unwrap();
         assert_eq!(detail, expect.crc());
@@ -856,7 +856,7 @@ mod tests {
                 matches!(
                     m,
                     Message::Ack {
-                        code: code::BAD_DICTIONARY,
+                        code: Code::BadDictionary,
                         ..
                     }
                 )
@@ -877,7 +877,7 @@ mod tests {
         assert!(matches!(
             answers[1],
             Message::Ack {
-                code: code::NO_DICTIONARY,
+                code: Code::NoDictionary,
                 ..
             }
         ));
@@ -893,7 +893,7 @@ mod tests {
         assert!(matches!(
             answers[0],
             Message::Ack {
-                code: code::BAD_REQUEST,
+                code: Code::BadRequest,
                 ..
             }
         ));

@@ -24,7 +24,7 @@ use std::collections::VecDeque;
 use std::io::{Read, Write};
 use std::path::Path;
 use std::time::{Duration, Instant};
-use stprim_core::wire::{code, kind, Decoder, Info, Message, Space, Values, MAX_CHUNK, MAX_PACKET};
+use stprim_core::wire::{kind, Code, Decoder, Info, Message, Space, Values, MAX_CHUNK, MAX_PACKET};
 
 /// Magic bytes of a capture file.
 pub const CAPTURE_MAGIC: [u8; 8] = *b"STPCAP1\n";
@@ -243,7 +243,7 @@ pub enum FrameOutcome {
         counters: stprim_core::wire::DeviceCounters,
     },
     /// Refused by the device (an `Ack` code of [`code`]).
-    Refused(u8, u32),
+    Refused(Code, u32),
 }
 
 impl<P: Read + Write> Link<P> {
@@ -375,7 +375,7 @@ impl<P: Read + Write> Link<P> {
                 }
                 if let Message::Ack {
                     request: 0,
-                    code: code::CORRUPT,
+                    code: Code::Corrupt,
                     ..
                 } = m
                 {
@@ -411,7 +411,7 @@ impl<P: Read + Write> Link<P> {
         &mut self,
         request: &Message<'_>,
         on_event: &mut dyn FnMut(DeviceEvent),
-    ) -> Result<(u8, u32)> {
+    ) -> Result<(Code, u32)> {
         let want = request.kind();
         self.request(
             request,
@@ -430,7 +430,7 @@ impl<P: Read + Write> Link<P> {
     /// Drops the device's stream state and counters.
     pub fn reset(&mut self) -> Result<()> {
         match self.simple(&Message::Reset, &mut |_| {})? {
-            (code::OK, _) => Ok(()),
+            (Code::Ok, _) => Ok(()),
             (c, d) => Err(Error::new(format!(
                 "{}: reset refused (code {c}, {d})",
                 self.name
@@ -441,7 +441,7 @@ impl<P: Read + Write> Link<P> {
     /// Sets the event threshold.
     pub fn set_threshold(&mut self, threshold: f32) -> Result<()> {
         match self.simple(&Message::SetThreshold(threshold), &mut |_| {})? {
-            (code::OK, _) => Ok(()),
+            (Code::Ok, _) => Ok(()),
             (c, _) => Err(Error::new(format!(
                 "{}: threshold {threshold} refused (code {c})",
                 self.name
@@ -492,14 +492,14 @@ impl<P: Read + Write> Link<P> {
 
     /// Uploads a dictionary blob; returns the CRC the device reports.
     pub fn upload(&mut self, blob: &[u8]) -> Result<u32> {
-        let fail = |name: &str, what: &str, c: u8, d: u32| {
+        let fail = |name: &str, what: &str, c: Code, d: u32| {
             Error::new(format!(
                 "{name}: dictionary upload refused at {what} (code {c}, detail {d})"
             ))
         };
         let len = blob.len() as u32;
         match self.simple(&Message::DictBegin { len }, &mut |_| {})? {
-            (code::OK, _) => {}
+            (Code::Ok, _) => {}
             (c, d) => return Err(fail(&self.name, "the start", c, d)),
         }
         for (k, chunk) in blob.chunks(MAX_CHUNK).enumerate() {
@@ -511,12 +511,12 @@ impl<P: Read + Write> Link<P> {
                 },
                 &mut |_| {},
             )? {
-                (code::OK, _) => {}
+                (Code::Ok, _) => {}
                 (c, d) => return Err(fail(&self.name, &format!("byte {offset}"), c, d)),
             }
         }
         match self.simple(&Message::DictCommit, &mut |_| {})? {
-            (code::OK, crc) => Ok(crc),
+            (Code::Ok, crc) => Ok(crc),
             (c, d) => Err(fail(&self.name, "the commit", c, d)),
         }
     }
@@ -528,7 +528,7 @@ pub struct ReplayRun {
     /// Events, in the order the device sent them.
     pub events: Vec<DeviceEvent>,
     /// Frames the device refused: (frame, code, detail).
-    pub refused: Vec<(usize, u8, u32)>,
+    pub refused: Vec<(usize, Code, u32)>,
     /// The device's counters after the last frame it encoded.
     pub counters: stprim_core::wire::DeviceCounters,
     /// Seconds from the first frame to the end of the flush.

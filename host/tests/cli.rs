@@ -62,7 +62,10 @@ fn usage_errors_exit_2_and_input_errors_exit_1() {
     let out = stprim(&["inspect", "data/example/frames.csv"]);
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("data/example/frames.csv:1:1"), "{err}");
+    assert!(
+        err.contains("data/example/frames.csv: not a dictionary"),
+        "{err}"
+    );
 }
 
 #[test]

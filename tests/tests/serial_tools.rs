@@ -7,7 +7,7 @@
 
 use std::io::{Read, Write};
 use stprim_core::device::Device;
-use stprim_core::wire::{Decoder, DeviceCounters, Info, Message, MAX_PACKET};
+use stprim_core::wire::{Code, Decoder, DeviceCounters, Info, Message, MAX_PACKET};
 use stprim_tests::{event_lines, pty_pair, repo, run_cli, temp_dir};
 
 /// The firmware's application on one end of the pair, until the line dies.
@@ -356,7 +356,7 @@ fn garbage_on_the_line_is_counted_by_the_device() {
             got[0],
             Message::Ack {
                 request: 0,
-                code: 1,
+                code: Code::Corrupt,
                 ..
             }
         ),

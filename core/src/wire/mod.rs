@@ -45,11 +45,11 @@
 //! | `0x81` | [`Message::Info`] | see [`Info`]: 2 + 9·2 + 3·4 bytes |
 //! | `0x82` | [`Message::Event`] | `seq: u32` (the frame that made it final), `primitive: u16`, `first: i64` (first onset), `centre: f32` (strength-weighted mean onset after it), `strength: f32`, `observed: f32` |
 //! | `0x83` | [`Message::Status`] | `seq: u32`, `residual_norm: f32`, `finals: u16`, `events: u16`, then `u32` counters: frames, rejected, missing, corrupt, dropped |
-//! | `0x84` | [`Message::Ack`] | `request: u8` (the kind answered, 0 for a corrupt packet), `code: u8` ([`code`]), `detail: u32` |
+//! | `0x84` | [`Message::Ack`] | `request: u8` (the kind answered, 0 for a corrupt packet), `code: u8` ([`Code`]), `detail: u32` |
 //!
 //! Every request gets exactly one answer: `Info` for `Hello`, `Status` or a
 //! failing `Ack` for `Frame`, an `Ack` for the rest; a corrupt packet gets
-//! an `Ack` with [`code::CORRUPT`], so a host resends without waiting for a
+//! an `Ack` with [`Code::Corrupt`], so a host resends without waiting for a
 //! timeout. Frame sequence numbers increase by one per frame; a skipped
 //! number marks that frame missing, a repeat of the last accepted number
 //! (a resend whose answer was lost) is answered with the same `Status`
@@ -82,26 +82,55 @@ const _: () = assert!(1 + 4 + MAX_CHUNK + 4 <= MAX_PAYLOAD);
 /// Longest packet on the wire: both delimiters and the COBS overhead.
 pub const MAX_PACKET: usize = MAX_PAYLOAD + MAX_PAYLOAD / 254 + 3;
 
-/// `Ack` codes.
-pub mod code {
+/// What an [`Message::Ack`] says of the request it answers (one byte on
+/// the wire; a byte this version does not define is a corrupt packet).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[repr(u8)]
+pub enum Code {
     /// Done.
-    pub const OK: u8 = 0;
+    Ok = 0,
     /// A corrupt packet arrived (`detail`: corrupt packets so far).
-    pub const CORRUPT: u8 = 1;
+    Corrupt = 1,
     /// A frame of the wrong length (`detail`: values expected).
-    pub const WRONG_LENGTH: u8 = 2;
+    WrongLength = 2,
     /// A frame with NaN or infinity (`detail`: the channel).
-    pub const NON_FINITE: u8 = 3;
+    NonFinite = 3,
     /// A frame sequence number before the last accepted one (`detail`: the last).
-    pub const OUT_OF_ORDER: u8 = 4;
+    OutOfOrder = 4,
     /// No dictionary is loaded, or raw frames without a stored projection.
-    pub const NO_DICTIONARY: u8 = 5;
+    NoDictionary = 5,
     /// An uploaded blob was refused (`detail`: byte offset or length at fault).
-    pub const BAD_DICTIONARY: u8 = 6;
+    BadDictionary = 6,
     /// A request out of place (a chunk without `DictBegin`, a gap in offsets).
-    pub const BAD_REQUEST: u8 = 7;
+    BadRequest = 7,
     /// A setting the encoder refuses (a non-finite threshold).
-    pub const BAD_CONFIG: u8 = 8;
+    BadConfig = 8,
+}
+
+/// As the wire carries it: its byte.
+impl core::fmt::Display for Code {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "{}", *self as u8)
+    }
+}
+
+impl Code {
+    /// The code of a byte, if this version defines it.
+    pub fn from_byte(byte: u8) -> Option<Code> {
+        Some(match byte {
+            0 => Code::Ok,
+            1 => Code::Corrupt,
+            2 => Code::WrongLength,
+            3 => Code::NonFinite,
+            4 => Code::OutOfOrder,
+            5 => Code::NoDictionary,
+            6 => Code::BadDictionary,
+            7 => Code::BadRequest,
+            8 => Code::BadConfig,
+            _ => return None,
+        })
+    }
 }
 
 /// Message kinds, the payload's first byte.
@@ -308,8 +337,8 @@ pub enum Message<'a> {
     Ack {
         /// Kind of the request answered (0 for a corrupt packet).
         request: u8,
-        /// [`code`].
-        code: u8,
+        /// What it says.
+        code: Code,
         /// Detail, by code.
         detail: u32,
     },
@@ -333,6 +362,8 @@ pub enum WireError {
     Crc,
     /// A kind this protocol version does not define.
     UnknownKind(u8),
+    /// An `Ack` code this protocol version does not define.
+    UnknownCode(u8),
     /// The body's length does not fit the kind.
     BadLength {
         /// The kind.
@@ -353,6 +384,7 @@ impl core::fmt::Display for WireError {
             WireError::Short => f.write_str("a packet shorter than a kind and a CRC"),
             WireError::Crc => f.write_str("CRC mismatch"),
             WireError::UnknownKind(k) => write!(f, "unknown message kind {k:#04x}"),
+            WireError::UnknownCode(c) => write!(f, "unknown ack code {c}"),
             WireError::BadLength { kind } => {
                 write!(f, "the body's length does not fit message kind {kind:#04x}")
             }
@@ -587,7 +619,7 @@ impl<'a> Message<'a> {
                 code,
                 detail,
             } => {
-                w.bytes(&[request, code])?;
+                w.bytes(&[request, code as u8])?;
                 w.bytes(&detail.to_le_bytes())?;
             }
         }
@@ -703,7 +735,10 @@ impl<'a> Message<'a> {
             },
             kind::ACK => Message::Ack {
                 request: r.u8()?,
-                code: r.u8()?,
+                code: {
+                    let byte = r.u8()?;
+                    Code::from_byte(byte).ok_or(WireError::UnknownCode(byte))?
+                },
                 detail: r.u32()?,
             },
             other => return Err(WireError::UnknownKind(other)),

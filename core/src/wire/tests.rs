@@ -57,7 +57,7 @@ fn samples() -> [Message<'static>; 13] {
         },
         Message::Ack {
             request: kind::FLUSH,
-            code: code::OK,
+            code: Code::Ok,
             detail: 0,
         },
     ]
@@ -215,4 +215,32 @@ fn oversized_and_malformed_payloads_are_counted() {
     );
     assert_eq!(dec.counters().corrupt, 4);
     assert!(dec.counters().dropped > 0);
+}
+
+#[test]
+fn every_ack_code_round_trips_and_an_unknown_one_is_corrupt() {
+    let mut out = [0u8; MAX_PACKET];
+    for byte in 0..=255u8 {
+        match Code::from_byte(byte) {
+            Some(code) => {
+                assert_eq!(code as u8, byte);
+                let m = Message::Ack {
+                    request: kind::FRAME,
+                    code,
+                    detail: 7,
+                };
+                let n = m.encode(&mut out).unwrap();
+                let mut got = None;
+                Decoder::new().feed(&out[..n], |r| got = Some(r.map(|m| m.detach())));
+                assert_eq!(got, Some(Ok(Some(m))), "{code:?}");
+            }
+            None => {
+                assert!(byte > 8, "{byte}");
+                let mut payload = [kind::ACK, kind::FRAME, byte, 7, 0, 0, 0, 0, 0, 0, 0];
+                let crc = crc32(&payload[..7]).to_le_bytes();
+                payload[7..].copy_from_slice(&crc);
+                assert_eq!(Message::parse(&payload), Err(WireError::UnknownCode(byte)));
+            }
+        }
+    }
 }

@@ -18,7 +18,7 @@ pub(super) struct Args {
     #[arg(long, default_value_t = 4)]
     pub channels: usize,
     /// Primitive lengths, comma-separated.
-    #[arg(long, value_delimiter = ',', default_values_t = vec![40usize, 60])]
+    #[arg(long, value_delimiter = ',', default_value = "40,60")]
     pub lengths: Vec<usize>,
     /// Frames L.
     #[arg(long, default_value_t = 600)]

@@ -1,9 +1,11 @@
 //! The paper's experiments on real CMU data (SPEC §6), one module an
 //! experiment, each writing JSON results and SVG figures under its own
 //! folder of the output directory; [`reproduce`] runs them all and
-//! [`reproduction`] renders `REPRODUCTION.md` from their results.
+//! [`reproduction`] renders `REPRODUCTION.md` from their results. The
+//! [`demo`] is the smallest of them.
 
 mod common;
+pub mod demo;
 mod denoise;
 mod missing;
 mod multisubject;

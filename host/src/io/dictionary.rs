@@ -189,9 +189,9 @@ impl Dictionary {
             Err(Error::file(
                 path,
                 format!(
-                    "not a dictionary: a JSON one starts with '{{', a blob with {:?} (this file starts with {:02x?})",
+                    "not a dictionary: a JSON one starts with '{{', a blob with {:?}; this file starts with {}",
                     String::from_utf8_lossy(&blob::MAGIC),
-                    &bytes[..bytes.len().min(4)]
+                    crate::error::quoted(&String::from_utf8_lossy(&bytes[..bytes.len().min(8)]))
                 ),
             ))
         }

@@ -242,7 +242,7 @@ pub enum FrameOutcome {
         /// The device's counters after it.
         counters: stprim_core::wire::DeviceCounters,
     },
-    /// Refused by the device (an `Ack` code of [`code`]).
+    /// Refused by the device (its `Ack`'s [`Code`] and detail).
     Refused(Code, u32),
 }
 

@@ -6,7 +6,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use stprim::learn::train::auto_lengths;
+use stprim::learn::lengths::auto_lengths;
 use stprim_tests::{run_cli, seed_base, temp_dir};
 
 /// A random smooth motif of `length` frames and `channels` channels: three

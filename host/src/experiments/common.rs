@@ -4,7 +4,7 @@
 
 use crate::baselines::Method;
 use crate::error::{say, Error, Result};
-use crate::learn::train::cycle_lengths;
+use crate::learn::lengths::cycle_lengths;
 use crate::learn::train::TrainOptions;
 use std::io::Write;
 

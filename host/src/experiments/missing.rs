@@ -8,7 +8,7 @@ use super::common::{
 use super::Settings;
 use crate::baselines::Method;
 use crate::error::{say, write_file, Result};
-use crate::learn::train::cycle_lengths;
+use crate::learn::lengths::cycle_lengths;
 use crate::report::{plot, Series};
 use serde_json::json;
 use std::io::Write;

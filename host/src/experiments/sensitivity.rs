@@ -8,7 +8,8 @@ use super::common::{
 use super::Settings;
 use crate::baselines::Method;
 use crate::error::{say, write_file, Result};
-use crate::learn::train::{cycle_lengths, train, TrainOptions};
+use crate::learn::lengths::cycle_lengths;
+use crate::learn::train::{train, TrainOptions};
 use crate::report::{plot, Series};
 use serde_json::json;
 use std::io::Write;

@@ -2,6 +2,7 @@
 //! paper's objective ([`train`]), its dictionary update ([`wstep`]), and
 //! the PCA that training data can be projected with first ([`pca`]).
 
+pub mod lengths;
 pub mod pca;
 mod state;
 pub mod train;

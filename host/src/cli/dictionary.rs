@@ -70,7 +70,7 @@ fn show(path: &Path, json: bool, out: &mut dyn Write) -> Result<()> {
         (d, bytes.clone())
     } else {
         // Not a blob: JSON, or an error that says what the file is not.
-        let d = Dictionary::load(path)?;
+        let d = Dictionary::from_bytes(&bytes, path)?;
         let b = d.to_blob().map_err(|e| Error::file(path, e))?;
         (d, b)
     };

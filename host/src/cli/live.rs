@@ -4,7 +4,7 @@
 //! input, of `--duration`, or at Ctrl-C).
 
 use super::stream::Args;
-use super::{event_line, say};
+use super::{event_fields, event_line, say};
 use crate::error::{Error, Result};
 use crate::infer::live::stream_live;
 use crate::infer::stream::StreamOptions;
@@ -133,9 +133,7 @@ pub(super) fn run(
         |e| {
             let line = if a.json {
                 json!({
-                    "event": serde_json::from_str::<serde_json::Value>(&event_line(&e.event))
-                        .map(|v| v["event"].clone())
-                        .unwrap_or_default(),
+                    "event": event_fields(&e.event),
                     "frame": e.frame,
                     "delay_ms": (e.delay_ms * 1000.0).round() / 1000.0,
                 })

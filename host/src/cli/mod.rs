@@ -146,16 +146,24 @@ pub(super) fn event_line(e: &stprim_core::stream::Event) -> String {
     event_json(e.primitive, e.onset(), e.strength, e.observed)
 }
 
-/// The JSON line of an event, the same for `stream`, `replay` and `listen`
-/// (so that their outputs compare line by line).
-pub(super) fn event_json(primitive: usize, onset: f64, strength: f32, observed: f32) -> String {
-    json!({"event": {
+/// What the JSON line of an event holds under `"event"`.
+pub(super) fn event_fields(e: &stprim_core::stream::Event) -> serde_json::Value {
+    event_value(e.primitive, e.onset(), e.strength, e.observed)
+}
+
+fn event_value(primitive: usize, onset: f64, strength: f32, observed: f32) -> serde_json::Value {
+    json!({
         "primitive": primitive,
         "onset": round_onset(onset),
         "strength": f64::from(strength),
         "observed": f64::from(observed),
-    }})
-    .to_string()
+    })
+}
+
+/// The JSON line of an event, the same for `stream`, `replay` and `listen`
+/// (so that their outputs compare line by line).
+pub(super) fn event_json(primitive: usize, onset: f64, strength: f32, observed: f32) -> String {
+    json!({"event": event_value(primitive, onset, strength, observed)}).to_string()
 }
 
 /// An onset to a hundredth of a frame.

@@ -111,36 +111,24 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         report: report_dir,
         json,
     } = a;
+    if primitives == 0 {
+        return Err(Error::new("--primitives: at least 1"));
+    }
     let TrainingData {
         sequences: seqs,
         channels,
         preprocessing: pre,
         names,
     } = load_training(&input, asf.as_deref(), format, pca_dim)?;
-    let lengths =
-        if length == "auto" {
-            if primitives == 0 {
-                return Err(Error::new("--primitives: at least 1"));
-            }
-            let auto = auto_lengths(&seqs, channels, primitives);
-            let _ = writeln!(err, "{}", auto.explain());
-            auto.lengths
-        } else {
-            let lengths = parse_lengths(&length, primitives)?;
-            let (at, longest) = seqs
-                .iter()
-                .map(|s| s.len() / channels)
-                .enumerate()
-                .max_by_key(|&(_, n)| n)
-                .unwrap_or((0, 0));
-            if let Some(&q) = lengths.iter().find(|&&q| q > longest) {
-                return Err(Error::new(format!(
-                "--length {q}: longer than the longest training sequence ({longest} frames, {})",
-                input.get(at).map_or(String::new(), |p| p.display().to_string())
-            )));
-            }
-            lengths
-        };
+    let lengths = if length == "auto" {
+        let auto = auto_lengths(&seqs, channels, primitives);
+        let _ = writeln!(err, "{}", auto.explain());
+        auto.lengths
+    } else {
+        let lengths = parse_lengths(&length, primitives)?;
+        fits_the_data(&lengths, &seqs, channels, &input)?;
+        lengths
+    };
     let options = TrainOptions {
         lengths,
         lambda,
@@ -240,6 +228,31 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
                 path.display()
             ),
         )
+    }
+}
+
+/// Explicit lengths no longer than the longest training sequence (a
+/// primitive must fit at least once).
+fn fits_the_data(
+    lengths: &[usize],
+    seqs: &[Vec<f64>],
+    channels: usize,
+    input: &[PathBuf],
+) -> Result<()> {
+    let (at, longest) = seqs
+        .iter()
+        .map(|s| s.len() / channels)
+        .enumerate()
+        .max_by_key(|&(_, n)| n)
+        .unwrap_or((0, 0));
+    match lengths.iter().find(|&&q| q > longest) {
+        Some(q) => Err(Error::new(format!(
+            "--length {q}: longer than the longest training sequence ({longest} frames, {})",
+            input
+                .get(at)
+                .map_or(String::new(), |p| p.display().to_string())
+        ))),
+        None => Ok(()),
     }
 }
 

@@ -179,12 +179,17 @@ impl Dictionary {
     /// Reads a dictionary: a blob if the file starts with the blob magic,
     /// JSON otherwise.
     pub fn load(path: &Path) -> Result<Self> {
-        let bytes = read_file(path)?;
+        Self::from_bytes(&read_file(path)?, path)
+    }
+
+    /// A dictionary file's contents, JSON or blob by what they start with;
+    /// errors name `path`.
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self> {
         let first = bytes.iter().find(|b| !b.is_ascii_whitespace());
         if bytes.starts_with(&blob::MAGIC) {
-            Self::from_blob(&bytes).map_err(|e| Error::file(path, e))
+            Self::from_blob(bytes).map_err(|e| Error::file(path, e))
         } else if first == Some(&b'{') {
-            Self::from_json(&bytes, path)
+            Self::from_json(bytes, path)
         } else {
             Err(Error::file(
                 path,

@@ -150,11 +150,9 @@ pub fn auto_lengths(sequences: &[Vec<f64>], channels: usize, primitives: usize) 
 }
 
 /// The starting lengths of `--length` (not `auto`, see [`auto_lengths`]):
-/// one length for every primitive, or one each, comma-separated.
+/// one length for every one of `primitives` (≥ 1, checked by the caller),
+/// or one each, comma-separated.
 pub fn parse_lengths(spec: &str, primitives: usize) -> Result<Vec<usize>> {
-    if primitives == 0 {
-        return Err(Error::new("--primitives: at least 1"));
-    }
     let parts: Vec<usize> = spec
         .split(',')
         .map(|s| s.trim().parse::<usize>())

@@ -408,14 +408,19 @@ fn train_once(
     let mut previous = f64::INFINITY;
     let mut worst_gap = 0.0f64;
     let mut alternations = 0usize;
-    let spent = |alternations: usize| options.max_alternations.is_some_and(|m| alternations >= m);
+    // One more alternation if the budget allows it (counted), else false.
+    let budget = options.max_alternations;
+    let turn = |alternations: &mut usize| {
+        let allowed = budget.is_none_or(|m| *alternations < m);
+        *alternations += usize::from(allowed);
+        allowed
+    };
     let mut stop = Stop::IterationCap;
     for iteration in 0..options.max_iterations {
-        if spent(alternations) {
+        if !turn(&mut alternations) {
             stop = Stop::AlternationBudget;
             break;
         }
-        alternations += 1;
         let mut f = state.alternate(&scaled, d, options, &mut worst_gap)?;
         state.drop_zero_ends(d, &scaled);
         state.rescale(d, &scaled, options.delta);
@@ -465,12 +470,11 @@ fn train_once(
                             PRUNE_ALTERNATIONS
                         };
                         for k in 0..budget {
-                            if spent(alternations) {
+                            if !turn(&mut alternations) {
                                 // Unfinished: not acceptable.
                                 g = f64::INFINITY;
                                 break;
                             }
-                            alternations += 1;
                             let before = g;
                             g = trial.alternate(&scaled, d, options, &mut worst_gap)?;
                             trial.drop_zero_ends(d, &scaled);
@@ -513,11 +517,10 @@ fn train_once(
                 let mut trial = state.padded(d, &scaled, longest.div_ceil(10).max(2));
                 let mut g = f64::INFINITY;
                 for _ in 0..PRUNE_ALTERNATIONS {
-                    if spent(alternations) {
+                    if !turn(&mut alternations) {
                         g = f64::INFINITY;
                         break;
                     }
-                    alternations += 1;
                     g = trial.alternate(&scaled, d, options, &mut worst_gap)?;
                     trial.drop_zero_ends(d, &scaled);
                 }

@@ -1,4 +1,4 @@
-//! The device application: bytes in from a serial line, [`wire`](crate::wire) packets
+//! The device application: bytes in from a serial line, [`wire`] packets
 //! decoded, frames through the [`stream`](crate::stream) encoder, events and status
 //! encoded back out. Board-independent: a board supplies the bytes and a
 //! sink for the answers (or any [`embedded_io`] port, see
@@ -19,8 +19,9 @@ use crate::dictionary::ProjectError;
 use crate::dictionary::{Dictionary, Upload};
 
 use crate::stream::{Event, Output, StreamConfig, StreamEncoder, StreamError};
+use crate::wire;
 use crate::wire::{
-    kind, Code, Decoder, DeviceCounters, Info, Message, Space, Values, WireError, MAX_PACKET,
+    Code, Decoder, DeviceCounters, Info, Kind, Message, Space, Values, WireError, MAX_PACKET,
     PROTOCOL_VERSION,
 };
 
@@ -191,10 +192,10 @@ fn send_message(message: &Message<'_>, send: &mut impl FnMut(&[u8])) {
     }
 }
 
-fn ack(request: u8, code: Code, detail: u32, send: &mut impl FnMut(&[u8])) {
+fn ack(request: impl Into<Option<Kind>>, code: Code, detail: u32, send: &mut impl FnMut(&[u8])) {
     send_message(
         &Message::Ack {
-            request,
+            request: request.into(),
             code,
             detail,
         },
@@ -274,7 +275,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
             Err(e) => {
                 let _: WireError = e;
                 self.counters.corrupt = self.counters.corrupt.saturating_add(1);
-                ack(0, Code::Corrupt, self.counters.corrupt, send);
+                ack(None, Code::Corrupt, self.counters.corrupt, send);
                 return;
             }
         };
@@ -284,7 +285,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
                 self.encoder.reset();
                 self.last = None;
                 self.counters = DeviceCounters::default();
-                ack(kind::RESET, Code::Ok, 0, send);
+                ack(Kind::Reset, Code::Ok, 0, send);
             }
             Message::Flush => {
                 let seq = self.last.map_or(0, |l| l.seq);
@@ -296,26 +297,26 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
                     }
                 });
                 self.last = None;
-                ack(kind::FLUSH, Code::Ok, events, send);
+                ack(Kind::Flush, Code::Ok, events, send);
             }
             Message::Frame { seq, space, values } => self.frame(seq, space, values, send),
             Message::SetThreshold(t) => match self.encoder.set_threshold(t) {
                 Ok(()) => {
                     self.threshold = t;
-                    ack(kind::SET_THRESHOLD, Code::Ok, 0, send);
+                    ack(Kind::SetThreshold, Code::Ok, 0, send);
                 }
-                Err(_) => ack(kind::SET_THRESHOLD, Code::BadConfig, 0, send),
+                Err(_) => ack(Kind::SetThreshold, Code::BadConfig, 0, send),
             },
             Message::DictBegin { len } => {
                 self.last = None;
                 self.encoder.reset();
                 self.upload = self.dict.begin_upload(len as usize);
                 self.uploading = true;
-                ack(kind::DICT_BEGIN, Code::Ok, len, send);
+                ack(Kind::DictBegin, Code::Ok, len, send);
             }
             Message::DictChunk { offset, data } => {
                 if !self.uploading {
-                    ack(kind::DICT_CHUNK, Code::BadRequest, offset, send);
+                    ack(Kind::DictChunk, Code::BadRequest, offset, send);
                     return;
                 }
                 let upload = &mut self.upload;
@@ -328,7 +329,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
                         Code::BadRequest
                     };
                     ack(
-                        kind::DICT_CHUNK,
+                        Kind::DictChunk,
                         code,
                         saturating_u32(upload.received()),
                         send,
@@ -337,20 +338,20 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
                 }
                 match self.dict.upload_chunk(upload, data) {
                     Ok(()) => ack(
-                        kind::DICT_CHUNK,
+                        Kind::DictChunk,
                         Code::Ok,
                         saturating_u32(upload.received()),
                         send,
                     ),
                     Err(e) => {
                         let _ = self.load_builtin();
-                        ack(kind::DICT_CHUNK, Code::BadDictionary, blob_detail(e), send);
+                        ack(Kind::DictChunk, Code::BadDictionary, blob_detail(e), send);
                     }
                 }
             }
             Message::DictCommit => {
                 if !self.uploading {
-                    ack(kind::DICT_COMMIT, Code::BadRequest, 0, send);
+                    ack(Kind::DictCommit, Code::BadRequest, 0, send);
                     return;
                 }
                 self.uploading = false;
@@ -359,10 +360,10 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
                     .map_err(blob_detail)
                     .and_then(|()| self.bind().map_err(|e| refusal(e).1))
                 {
-                    Ok(()) => ack(kind::DICT_COMMIT, Code::Ok, self.dict.crc(), send),
+                    Ok(()) => ack(Kind::DictCommit, Code::Ok, self.dict.crc(), send),
                     Err(detail) => {
                         let _ = self.load_builtin();
-                        ack(kind::DICT_COMMIT, Code::BadDictionary, detail, send);
+                        ack(Kind::DictCommit, Code::BadDictionary, detail, send);
                     }
                 }
             }
@@ -371,13 +372,12 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
                     Ok(()) => Code::Ok,
                     Err(_) => Code::BadDictionary,
                 };
-                ack(kind::DICT_BUILTIN, code, self.dict.crc(), send);
+                ack(Kind::DictBuiltin, code, self.dict.crc(), send);
             }
             // Device-to-host messages arriving here are out of place.
-            Message::Info(_)
-            | Message::Event { .. }
-            | Message::Status { .. }
-            | Message::Ack { .. } => ack(message.kind(), Code::BadRequest, 0, send),
+            Message::Info(_) | Message::Event(_) | Message::Status(_) | Message::Ack { .. } => {
+                ack(message.kind(), Code::BadRequest, 0, send)
+            }
         }
     }
 
@@ -464,18 +464,18 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
 
     fn refuse(&mut self, code: Code, detail: u32, send: &mut impl FnMut(&[u8])) {
         self.counters.rejected = self.counters.rejected.saturating_add(1);
-        ack(kind::FRAME, code, detail, send);
+        ack(Kind::Frame, code, detail, send);
     }
 
     fn send_status(&self, last: LastFrame, send: &mut impl FnMut(&[u8])) {
         send_message(
-            &Message::Status {
+            &Message::Status(wire::Status {
                 seq: last.seq,
                 residual_norm: last.residual_norm,
                 finals: last.finals,
                 events: last.events,
                 counters: self.counters,
-            },
+            }),
             send,
         );
     }
@@ -483,14 +483,14 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
 
 fn send_event(seq: u32, e: Event, send: &mut impl FnMut(&[u8])) {
     send_message(
-        &Message::Event {
+        &Message::Event(wire::Event {
             seq,
             primitive: saturating_u16(e.primitive),
             first: e.first,
             centre: e.centre,
             strength: e.strength,
             observed: e.observed,
-        },
+        }),
         send,
     );
 }
@@ -629,7 +629,7 @@ mod tests {
         assert_eq!(
             exchange(&mut dev, &[Message::SetThreshold(0.1)]),
             [Message::Ack {
-                request: kind::SET_THRESHOLD,
+                request: Some(Kind::SetThreshold),
                 code: Code::Ok,
                 detail: 0
             }]
@@ -640,14 +640,14 @@ mod tests {
             let report = enc
                 .push(&dict, t as i64, y, |o: Output| {
                     if let Output::Event(e) = o {
-                        expect.push(Message::Event {
+                        expect.push(Message::Event(wire::Event {
                             seq: t as u32,
                             primitive: e.primitive as u16,
                             first: e.first,
                             centre: e.centre,
                             strength: e.strength,
                             observed: e.observed,
-                        });
+                        }));
                     }
                 })
                 .unwrap();
@@ -655,12 +655,12 @@ mod tests {
             let (status, got) = answers.split_last().unwrap();
             assert_eq!(got, &expect[..], "frame {t}");
             events += got.len();
-            let Message::Status {
+            let Message::Status(wire::Status {
                 seq,
                 residual_norm,
                 counters,
                 ..
-            } = *status
+            }) = *status
             else {
                 panic!("{status:?}")
             };
@@ -671,14 +671,14 @@ mod tests {
         let mut expect = Vec::new();
         enc.flush(&dict, |o| {
             if let Output::Event(e) = o {
-                expect.push(Message::Event {
+                expect.push(Message::Event(wire::Event {
                     seq: 199,
                     primitive: e.primitive as u16,
                     first: e.first,
                     centre: e.centre,
                     strength: e.strength,
                     observed: e.observed,
-                })
+                }))
             }
         });
         let answers = exchange(&mut dev, &[Message::Flush]);
@@ -687,7 +687,7 @@ mod tests {
         assert!(matches!(
             ack,
             Message::Ack {
-                request: kind::FLUSH,
+                request: Some(Kind::Flush),
                 code: Code::Ok,
                 ..
             }
@@ -709,7 +709,7 @@ mod tests {
         assert_eq!(
             old,
             [Message::Ack {
-                request: kind::FRAME,
+                request: Some(Kind::Frame),
                 code: Code::OutOfOrder,
                 detail: 1
             }]
@@ -763,7 +763,7 @@ mod tests {
             }],
         );
         assert!(
-            matches!(raw[..], [Message::Status { seq: 0, .. }]),
+            matches!(raw[..], [Message::Status(wire::Status { seq: 0, .. })]),
             "{raw:?}"
         );
     }
@@ -786,7 +786,7 @@ mod tests {
                 matches!(
                     a,
                     Message::Ack {
-                        request: 0,
+                        request: None,
                         code: Code::Corrupt,
                         ..
                     }
@@ -800,7 +800,7 @@ mod tests {
         // whatever the garbage left half-received.
         let answers = exchange(&mut dev, &[frame(0, &[0.5, 0.5])]);
         let (last, before) = answers.split_last().unwrap();
-        assert!(matches!(last, Message::Status { .. }), "{answers:?}");
+        assert!(matches!(last, Message::Status(_)), "{answers:?}");
         assert!(before.len() <= 1);
     }
 
@@ -836,7 +836,7 @@ mod tests {
         // Frames are encoded with it.
         assert!(matches!(
             exchange(&mut dev, &[frame(0, &[0.5, 0.5])])[..],
-            [Message::Status { .. }]
+            [Message::Status(_)]
         ));
         // Back to the built-in one.
         exchange(&mut dev, &[Message::DictBuiltin]);
@@ -865,7 +865,7 @@ mod tests {
             assert_eq!(dev.info().dictionary_crc, builtin_crc, "byte {at}");
             assert!(matches!(
                 exchange(&mut dev, &[frame(0, &[0.5, 0.5])])[..],
-                [Message::Status { .. }]
+                [Message::Status(_)]
             ));
         }
         // Frames during an upload are refused, not encoded.
@@ -943,6 +943,6 @@ mod tests {
         }
         let mut got = Vec::new();
         Decoder::new().feed(&port.tx, |m| got.push(m.unwrap().kind()));
-        assert_eq!(got, [kind::INFO]);
+        assert_eq!(got, [Kind::Info]);
     }
 }

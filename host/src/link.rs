@@ -24,7 +24,9 @@ use std::collections::VecDeque;
 use std::io::{Read, Write};
 use std::path::Path;
 use std::time::{Duration, Instant};
-use stprim_core::wire::{kind, Code, Decoder, Info, Message, Space, Values, MAX_CHUNK, MAX_PACKET};
+use stprim_core::wire::{
+    Code, Decoder, Event, Info, Kind, Message, Space, Status, Values, MAX_CHUNK, MAX_PACKET,
+};
 
 /// Magic bytes of a capture file.
 pub const CAPTURE_MAGIC: [u8; 8] = *b"STPCAP1\n";
@@ -197,21 +199,6 @@ impl Inbox {
     }
 }
 
-/// A final activation a device reported as an event.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DeviceEvent {
-    /// Frame whose arrival made it final.
-    pub seq: u32,
-    /// Primitive.
-    pub primitive: u16,
-    /// Strength-weighted mean onset frame of the occurrence.
-    pub onset: f64,
-    /// Total strength.
-    pub strength: f32,
-    /// Share of its support observed.
-    pub observed: f32,
-}
-
 /// A conversation with a device over a byte port.
 pub struct Link<P: Read + Write> {
     port: P,
@@ -346,7 +333,7 @@ impl<P: Read + Write> Link<P> {
         &mut self,
         request: &Message<'_>,
         mut accept: impl FnMut(&Message<'static>) -> Option<T>,
-        on_event: &mut dyn FnMut(DeviceEvent),
+        on_event: &mut dyn FnMut(Event),
     ) -> Result<T> {
         for attempt in 0..self.attempts {
             if attempt > 0 {
@@ -355,26 +342,12 @@ impl<P: Read + Write> Link<P> {
             self.send(request)?;
             let deadline = Instant::now() + self.answer_timeout;
             while let Some(m) = self.receive(deadline)? {
-                if let Message::Event {
-                    seq,
-                    primitive,
-                    first,
-                    centre,
-                    strength,
-                    observed,
-                } = m
-                {
-                    on_event(DeviceEvent {
-                        seq,
-                        primitive,
-                        onset: first as f64 + f64::from(centre),
-                        strength,
-                        observed,
-                    });
+                if let Message::Event(e) = m {
+                    on_event(e);
                     continue;
                 }
                 if let Message::Ack {
-                    request: 0,
+                    request: None,
                     code: Code::Corrupt,
                     ..
                 } = m
@@ -410,7 +383,7 @@ impl<P: Read + Write> Link<P> {
     fn simple(
         &mut self,
         request: &Message<'_>,
-        on_event: &mut dyn FnMut(DeviceEvent),
+        on_event: &mut dyn FnMut(Event),
     ) -> Result<(Code, u32)> {
         let want = request.kind();
         self.request(
@@ -420,7 +393,7 @@ impl<P: Read + Write> Link<P> {
                     request,
                     code,
                     detail,
-                } if request == want => Some((code, detail)),
+                } if request == Some(want) => Some((code, detail)),
                 _ => None,
             },
             on_event,
@@ -450,7 +423,7 @@ impl<P: Read + Write> Link<P> {
     }
 
     /// Ends the stream: the remaining events arrive.
-    pub fn flush(&mut self, on_event: &mut dyn FnMut(DeviceEvent)) -> Result<()> {
+    pub fn flush(&mut self, on_event: &mut dyn FnMut(Event)) -> Result<()> {
         self.simple(&Message::Flush, on_event).map(|_| ())
     }
 
@@ -460,7 +433,7 @@ impl<P: Read + Write> Link<P> {
         seq: u32,
         values: &[f32],
         space: Space,
-        on_event: &mut dyn FnMut(DeviceEvent),
+        on_event: &mut dyn FnMut(Event),
     ) -> Result<FrameOutcome> {
         let message = Message::Frame {
             seq,
@@ -470,17 +443,17 @@ impl<P: Read + Write> Link<P> {
         self.request(
             &message,
             |m| match *m {
-                Message::Status {
+                Message::Status(Status {
                     seq: s,
                     residual_norm,
                     counters,
                     ..
-                } if s == seq => Some(FrameOutcome::Encoded {
+                }) if s == seq => Some(FrameOutcome::Encoded {
                     residual_norm,
                     counters,
                 }),
                 Message::Ack {
-                    request: kind::FRAME,
+                    request: Some(Kind::Frame),
                     code,
                     detail,
                 } => Some(FrameOutcome::Refused(code, detail)),
@@ -526,7 +499,7 @@ impl<P: Read + Write> Link<P> {
 #[derive(Debug, Clone, Default)]
 pub struct ReplayRun {
     /// Events, in the order the device sent them.
-    pub events: Vec<DeviceEvent>,
+    pub events: Vec<Event>,
     /// Frames the device refused: (frame, code, detail).
     pub refused: Vec<(usize, Code, u32)>,
     /// The device's counters after the last frame it encoded.

@@ -174,7 +174,7 @@ fn device_events(
         .map(|e| {
             (
                 e.primitive,
-                e.onset.to_bits(),
+                e.onset().to_bits(),
                 e.strength.to_bits(),
                 e.observed.to_bits(),
             )

@@ -7,7 +7,7 @@
 
 use std::io::{Read, Write};
 use stprim_core::device::Device;
-use stprim_core::wire::{Code, Decoder, DeviceCounters, Info, Message, MAX_PACKET};
+use stprim_core::wire::{self, Code, Decoder, DeviceCounters, Info, Message, MAX_PACKET};
 use stprim_tests::{event_lines, pty_pair, repo, run_cli, temp_dir};
 
 /// The firmware's application on one end of the pair, until the line dies.
@@ -192,15 +192,15 @@ fn run_scripted_device(path: &str, events: u16) -> std::thread::JoinHandle<()> {
             ..Info::default()
         }));
         for k in 0..events {
-            put(Message::Event {
+            put(Message::Event(wire::Event {
                 seq: 100 + u32::from(k),
                 primitive: k % 3,
                 first: 36 + i64::from(k),
                 centre: 0.5,
                 strength: 0.75,
                 observed: 1.0,
-            });
-            put(Message::Status {
+            }));
+            put(Message::Status(wire::Status {
                 seq: 100 + u32::from(k),
                 residual_norm: 0.1,
                 finals: 1,
@@ -209,7 +209,7 @@ fn run_scripted_device(path: &str, events: u16) -> std::thread::JoinHandle<()> {
                     frames: 101 + u32::from(k),
                     ..DeviceCounters::default()
                 },
-            });
+            }));
         }
         wire.extend_from_slice(b"\x05garbage\x00");
         let _ = port.write_all(&wire);
@@ -355,7 +355,7 @@ fn garbage_on_the_line_is_counted_by_the_device() {
         matches!(
             got[0],
             Message::Ack {
-                request: 0,
+                request: None,
                 code: Code::Corrupt,
                 ..
             }

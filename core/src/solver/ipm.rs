@@ -61,8 +61,9 @@ pub(super) struct Ipm<'p, 'a, 'w, T> {
     // Polish: the unknowns of the reduced KKT system in time order (an
     // activation's interior-point position, or n + t for frame t).
     items: &'w mut [usize],
-    // Polish working set: per activation FREE / AT_ZERO / AT_ONE (public
-    // layout), per frame 1 if its coverage constraint is held tight.
+    // Polish working set: per activation its `polish::Bound` (public
+    // layout), per frame 1 if its coverage constraint is held tight; read
+    // through `Ipm::bound` and `Ipm::tight`.
     var_state: &'w mut [usize],
     frame_tight: &'w mut [usize],
 }
@@ -370,10 +371,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             let dx = self.dxa[i];
             let dz0 = -self.z0[i] - self.z0[i] / x * dx;
             let dz1 = -self.z1[i] + self.z1[i] / s1 * dx;
-            alpha = limit(alpha, x, dx);
-            alpha = limit(alpha, s1, -dx);
-            alpha = limit(alpha, self.z0[i], dz0);
-            alpha = limit(alpha, self.z1[i], dz1);
+            alpha = box_limit(alpha, x, dx, (self.z0[i], dz0), (self.z1[i], dz1));
         }
         for t in 0..self.l {
             let s = self.slack[t];
@@ -404,10 +402,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             let dz1 = tau1 / s1 - self.z1[i] + self.z1[i] / s1 * dx;
             self.dxa[i] = dz0;
             self.aux[i] = dz1;
-            alpha = limit(alpha, x, dx);
-            alpha = limit(alpha, s1, -dx);
-            alpha = limit(alpha, self.z0[i], dz0);
-            alpha = limit(alpha, self.z1[i], dz1);
+            alpha = box_limit(alpha, x, dx, (self.z0[i], dz0), (self.z1[i], dz1));
         }
         for t in 0..self.l {
             let s = self.slack[t];
@@ -560,6 +555,16 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
 
 const REFINEMENT_ROUNDS: usize = 2;
 const POLISH_SWEEPS: usize = 50;
+
+/// [`limit`] for an activation `x` moving by `dx` in `[0, 1]` with its two
+/// bound multipliers `(z, Δz)`: the predictor and the corrector both ask it.
+#[inline]
+fn box_limit<T: Real>(alpha: T, x: T, dx: T, z0: (T, T), z1: (T, T)) -> T {
+    let alpha = limit(alpha, x, dx);
+    let alpha = limit(alpha, T::ONE - x, -dx);
+    let alpha = limit(alpha, z0.0, z0.1);
+    limit(alpha, z1.0, z1.1)
+}
 
 /// Largest `a ≤ alpha` with `v + a·dv ≥ 0` (for `v > 0`).
 #[inline]

@@ -22,7 +22,7 @@ pub struct DecoderCounters {
 ///
 /// # Examples
 /// ```
-/// use stprim_core::wire::{Decoder, Message, MAX_PACKET};
+/// use stprim_core::wire::{Decoder, Kind, Message, MAX_PACKET};
 /// let mut wire = [0u8; 2 * MAX_PACKET + 3];
 /// let n = Message::Hello.encode(&mut wire[3..]).unwrap();
 /// wire[..3].copy_from_slice(b"\x17?!"); // garbage before the packet
@@ -34,7 +34,7 @@ pub struct DecoderCounters {
 /// }
 /// assert_eq!(seen.len(), 3);
 /// assert!(seen[0].is_err()); // the garbage, counted
-/// assert_eq!(seen[1..], [Ok(0x01), Ok(0x05)]);
+/// assert_eq!(seen[1..], [Ok(Kind::Hello), Ok(Kind::SetThreshold)]);
 /// assert_eq!(dec.counters().corrupt, 1);
 /// ```
 #[derive(Debug)]

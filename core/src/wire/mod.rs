@@ -45,7 +45,7 @@
 //! | `0x81` | [`Message::Info`] | see [`Info`]: 2 + 9·2 + 3·4 bytes |
 //! | `0x82` | [`Message::Event`] | `seq: u32` (the frame that made it final), `primitive: u16`, `first: i64` (first onset), `centre: f32` (strength-weighted mean onset after it), `strength: f32`, `observed: f32` |
 //! | `0x83` | [`Message::Status`] | `seq: u32`, `residual_norm: f32`, `finals: u16`, `events: u16`, then `u32` counters: frames, rejected, missing, corrupt, dropped |
-//! | `0x84` | [`Message::Ack`] | `request: u8` (the kind answered, 0 for a corrupt packet), `code: u8` ([`Code`]), `detail: u32` |
+//! | `0x84` | [`Message::Ack`] | `request: u8` (the [`Kind`] answered, 0 for a corrupt packet), `code: u8` ([`Code`]), `detail: u32` |
 //!
 //! Every request gets exactly one answer: `Info` for `Hello`, `Status` or a
 //! failing `Ack` for `Frame`, an `Ack` for the rest; a corrupt packet gets
@@ -82,30 +82,53 @@ const _: () = assert!(1 + 4 + MAX_CHUNK + 4 <= MAX_PAYLOAD);
 /// Longest packet on the wire: both delimiters and the COBS overhead.
 pub const MAX_PACKET: usize = MAX_PAYLOAD + MAX_PAYLOAD / 254 + 3;
 
-/// What an [`Message::Ack`] says of the request it answers (one byte on
-/// the wire; a byte this version does not define is a corrupt packet).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-#[repr(u8)]
-pub enum Code {
-    /// Done.
-    Ok = 0,
-    /// A corrupt packet arrived (`detail`: corrupt packets so far).
-    Corrupt = 1,
-    /// A frame of the wrong length (`detail`: values expected).
-    WrongLength = 2,
-    /// A frame with NaN or infinity (`detail`: the channel).
-    NonFinite = 3,
-    /// A frame sequence number before the last accepted one (`detail`: the last).
-    OutOfOrder = 4,
-    /// No dictionary is loaded, or raw frames without a stored projection.
-    NoDictionary = 5,
-    /// An uploaded blob was refused (`detail`: byte offset or length at fault).
-    BadDictionary = 6,
-    /// A request out of place (a chunk without `DictBegin`, a gap in offsets).
-    BadRequest = 7,
-    /// A setting the encoder refuses (a non-finite threshold).
-    BadConfig = 8,
+/// A one-byte enum of the protocol: the enum, `as u8` for its byte and
+/// `from_byte` for the way back, written once from one list (a byte this
+/// version does not define is `None`: a corrupt packet).
+macro_rules! byte_enum {
+    ($(#[$meta:meta])* pub enum $name:ident { $($(#[$vmeta:meta])* $variant:ident = $byte:literal,)* }) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+        #[cfg_attr(feature = "defmt", derive(defmt::Format))]
+        #[repr(u8)]
+        pub enum $name {
+            $($(#[$vmeta])* $variant = $byte,)*
+        }
+
+        impl $name {
+            /// The value of a byte, if this version defines it.
+            pub fn from_byte(byte: u8) -> Option<$name> {
+                match byte {
+                    $($byte => Some($name::$variant),)*
+                    _ => None,
+                }
+            }
+        }
+    };
+}
+
+byte_enum! {
+    /// What an [`Message::Ack`] says of the request it answers (one byte on
+    /// the wire; a byte this version does not define is a corrupt packet).
+    pub enum Code {
+        /// Done.
+        Ok = 0,
+        /// A corrupt packet arrived (`detail`: corrupt packets so far).
+        Corrupt = 1,
+        /// A frame of the wrong length (`detail`: values expected).
+        WrongLength = 2,
+        /// A frame with NaN or infinity (`detail`: the channel).
+        NonFinite = 3,
+        /// A frame sequence number before the last accepted one (`detail`: the last).
+        OutOfOrder = 4,
+        /// No dictionary is loaded, or raw frames without a stored projection.
+        NoDictionary = 5,
+        /// An uploaded blob was refused (`detail`: byte offset or length at fault).
+        BadDictionary = 6,
+        /// A request out of place (a chunk without `DictBegin`, a gap in offsets).
+        BadRequest = 7,
+        /// A setting the encoder refuses (a non-finite threshold).
+        BadConfig = 8,}
 }
 
 /// As the wire carries it: its byte.
@@ -115,52 +138,79 @@ impl core::fmt::Display for Code {
     }
 }
 
-impl Code {
-    /// The code of a byte, if this version defines it.
-    pub fn from_byte(byte: u8) -> Option<Code> {
-        Some(match byte {
-            0 => Code::Ok,
-            1 => Code::Corrupt,
-            2 => Code::WrongLength,
-            3 => Code::NonFinite,
-            4 => Code::OutOfOrder,
-            5 => Code::NoDictionary,
-            6 => Code::BadDictionary,
-            7 => Code::BadRequest,
-            8 => Code::BadConfig,
-            _ => return None,
-        })
+byte_enum! {
+    /// Message kinds, the payload's first byte (a byte this version does not
+    /// define is a corrupt packet).
+    pub enum Kind {
+        /// [`Message::Hello`].
+        Hello = 0x01,
+        /// [`Message::Reset`].
+        Reset = 0x02,
+        /// [`Message::Flush`].
+        Flush = 0x03,
+        /// [`Message::Frame`].
+        Frame = 0x04,
+        /// [`Message::SetThreshold`].
+        SetThreshold = 0x05,
+        /// [`Message::DictBegin`].
+        DictBegin = 0x06,
+        /// [`Message::DictChunk`].
+        DictChunk = 0x07,
+        /// [`Message::DictCommit`].
+        DictCommit = 0x08,
+        /// [`Message::DictBuiltin`].
+        DictBuiltin = 0x09,
+        /// [`Message::Info`].
+        Info = 0x81,
+        /// [`Message::Event`].
+        Event = 0x82,
+        /// [`Message::Status`].
+        Status = 0x83,
+        /// [`Message::Ack`].
+        Ack = 0x84,}
+}
+
+/// An event as the wire carries it: an occurrence that reached the
+/// threshold, once final.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Event {
+    /// Frame whose arrival made it final.
+    pub seq: u32,
+    /// Primitive.
+    pub primitive: u16,
+    /// First onset of the occurrence.
+    pub first: i64,
+    /// Its strength-weighted mean onset, after `first`.
+    pub centre: f32,
+    /// Total strength.
+    pub strength: f32,
+    /// Strength-weighted share of its support in observed frames.
+    pub observed: f32,
+}
+
+impl Event {
+    /// The strength-weighted mean onset frame (`first + centre`, in `f64`
+    /// so that a long stream's frame numbers keep their fraction).
+    pub fn onset(&self) -> f64 {
+        self.first as f64 + f64::from(self.centre)
     }
 }
 
-/// Message kinds, the payload's first byte.
-pub mod kind {
-    /// [`Message::Hello`](super::Message::Hello).
-    pub const HELLO: u8 = 0x01;
-    /// [`Message::Reset`](super::Message::Reset).
-    pub const RESET: u8 = 0x02;
-    /// [`Message::Flush`](super::Message::Flush).
-    pub const FLUSH: u8 = 0x03;
-    /// [`Message::Frame`](super::Message::Frame).
-    pub const FRAME: u8 = 0x04;
-    /// [`Message::SetThreshold`](super::Message::SetThreshold).
-    pub const SET_THRESHOLD: u8 = 0x05;
-    /// [`Message::DictBegin`](super::Message::DictBegin).
-    pub const DICT_BEGIN: u8 = 0x06;
-    /// [`Message::DictChunk`](super::Message::DictChunk).
-    pub const DICT_CHUNK: u8 = 0x07;
-    /// [`Message::DictCommit`](super::Message::DictCommit).
-    pub const DICT_COMMIT: u8 = 0x08;
-    /// [`Message::DictBuiltin`](super::Message::DictBuiltin).
-    pub const DICT_BUILTIN: u8 = 0x09;
-    /// [`Message::Info`](super::Message::Info).
-    pub const INFO: u8 = 0x81;
-    /// [`Message::Event`](super::Message::Event).
-    pub const EVENT: u8 = 0x82;
-    /// [`Message::Status`](super::Message::Status).
-    pub const STATUS: u8 = 0x83;
-    /// [`Message::Ack`](super::Message::Ack).
-    pub const ACK: u8 = 0x84;
+/// What a frame did, as a device reports it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Status {
+    /// The frame.
+    pub seq: u32,
+    /// Residual norm after the frame (novelty).
+    pub residual_norm: f32,
+    /// Activations that became final.
+    pub finals: u16,
+    /// Of those, events.
+    pub events: u16,
+    /// Counters so far.
+    pub counters: DeviceCounters,
 }
 
 /// Which channels a frame's values are in.
@@ -306,37 +356,14 @@ pub enum Message<'a> {
     Info(Info),
     /// An occurrence (see [`crate::stream::occurrence`]) that reached the
     /// threshold, once final.
-    Event {
-        /// Frame whose arrival made it final.
-        seq: u32,
-        /// Primitive.
-        primitive: u16,
-        /// First onset of the occurrence.
-        first: i64,
-        /// Its strength-weighted mean onset, after `first`.
-        centre: f32,
-        /// Total strength.
-        strength: f32,
-        /// Strength-weighted share of its support in observed frames.
-        observed: f32,
-    },
+    Event(Event),
     /// What a frame did.
-    Status {
-        /// The frame.
-        seq: u32,
-        /// Residual norm after the frame (novelty).
-        residual_norm: f32,
-        /// Activations that became final.
-        finals: u16,
-        /// Of those, events.
-        events: u16,
-        /// Counters so far.
-        counters: DeviceCounters,
-    },
+    Status(Status),
     /// Outcome of a request.
     Ack {
-        /// Kind of the request answered (0 for a corrupt packet).
-        request: u8,
+        /// Kind of the request answered (`None` for a corrupt packet: 0 on
+        /// the wire).
+        request: Option<Kind>,
         /// What it says.
         code: Code,
         /// Detail, by code.
@@ -461,22 +488,22 @@ impl<'b> Reader<'b> {
 }
 
 impl<'a> Message<'a> {
-    /// The kind byte.
-    pub fn kind(&self) -> u8 {
+    /// Its kind.
+    pub fn kind(&self) -> Kind {
         match self {
-            Message::Hello => kind::HELLO,
-            Message::Reset => kind::RESET,
-            Message::Flush => kind::FLUSH,
-            Message::Frame { .. } => kind::FRAME,
-            Message::SetThreshold(_) => kind::SET_THRESHOLD,
-            Message::DictBegin { .. } => kind::DICT_BEGIN,
-            Message::DictChunk { .. } => kind::DICT_CHUNK,
-            Message::DictCommit => kind::DICT_COMMIT,
-            Message::DictBuiltin => kind::DICT_BUILTIN,
-            Message::Info(_) => kind::INFO,
-            Message::Event { .. } => kind::EVENT,
-            Message::Status { .. } => kind::STATUS,
-            Message::Ack { .. } => kind::ACK,
+            Message::Hello => Kind::Hello,
+            Message::Reset => Kind::Reset,
+            Message::Flush => Kind::Flush,
+            Message::Frame { .. } => Kind::Frame,
+            Message::SetThreshold(_) => Kind::SetThreshold,
+            Message::DictBegin { .. } => Kind::DictBegin,
+            Message::DictChunk { .. } => Kind::DictChunk,
+            Message::DictCommit => Kind::DictCommit,
+            Message::DictBuiltin => Kind::DictBuiltin,
+            Message::Info(_) => Kind::Info,
+            Message::Event(_) => Kind::Event,
+            Message::Status(_) => Kind::Status,
+            Message::Ack { .. } => Kind::Ack,
         }
     }
 
@@ -494,34 +521,8 @@ impl<'a> Message<'a> {
             Message::DictCommit => Message::DictCommit,
             Message::DictBuiltin => Message::DictBuiltin,
             Message::Info(i) => Message::Info(i),
-            Message::Event {
-                seq,
-                primitive,
-                first,
-                centre,
-                strength,
-                observed,
-            } => Message::Event {
-                seq,
-                primitive,
-                first,
-                centre,
-                strength,
-                observed,
-            },
-            Message::Status {
-                seq,
-                residual_norm,
-                finals,
-                events,
-                counters,
-            } => Message::Status {
-                seq,
-                residual_norm,
-                finals,
-                events,
-                counters,
-            },
+            Message::Event(e) => Message::Event(e),
+            Message::Status(st) => Message::Status(st),
             Message::Ack {
                 request,
                 code,
@@ -535,7 +536,7 @@ impl<'a> Message<'a> {
     }
 
     fn write_payload(&self, w: &mut Writer<'_>) -> Result<(), WireError> {
-        w.bytes(&[self.kind()])?;
+        w.bytes(&[self.kind() as u8])?;
         match *self {
             Message::Hello
             | Message::Reset
@@ -584,14 +585,14 @@ impl<'a> Message<'a> {
                 w.bytes(&i.threshold.to_le_bytes())?;
                 w.bytes(&i.delta.to_le_bytes())?;
             }
-            Message::Event {
+            Message::Event(Event {
                 seq,
                 primitive,
                 first,
                 centre,
                 strength,
                 observed,
-            } => {
+            }) => {
                 w.bytes(&seq.to_le_bytes())?;
                 w.bytes(&primitive.to_le_bytes())?;
                 w.bytes(&first.to_le_bytes())?;
@@ -599,13 +600,13 @@ impl<'a> Message<'a> {
                 w.bytes(&strength.to_le_bytes())?;
                 w.bytes(&observed.to_le_bytes())?;
             }
-            Message::Status {
+            Message::Status(Status {
                 seq,
                 residual_norm,
                 finals,
                 events,
                 counters: c,
-            } => {
+            }) => {
                 w.bytes(&seq.to_le_bytes())?;
                 w.bytes(&residual_norm.to_le_bytes())?;
                 w.bytes(&finals.to_le_bytes())?;
@@ -619,7 +620,7 @@ impl<'a> Message<'a> {
                 code,
                 detail,
             } => {
-                w.bytes(&[request, code as u8])?;
+                w.bytes(&[request.map_or(0, |k| k as u8), code as u8])?;
                 w.bytes(&detail.to_le_bytes())?;
             }
         }
@@ -660,13 +661,13 @@ impl<'a> Message<'a> {
             at: 0,
             kind,
         };
-        let m = match kind {
-            kind::HELLO => Message::Hello,
-            kind::RESET => Message::Reset,
-            kind::FLUSH => Message::Flush,
-            kind::DICT_COMMIT => Message::DictCommit,
-            kind::DICT_BUILTIN => Message::DictBuiltin,
-            kind::FRAME => {
+        let m = match Kind::from_byte(kind).ok_or(WireError::UnknownKind(kind))? {
+            Kind::Hello => Message::Hello,
+            Kind::Reset => Message::Reset,
+            Kind::Flush => Message::Flush,
+            Kind::DictCommit => Message::DictCommit,
+            Kind::DictBuiltin => Message::DictBuiltin,
+            Kind::Frame => {
                 let seq = r.u32()?;
                 let space = match r.u8()? {
                     0 => Space::Dictionary,
@@ -683,9 +684,9 @@ impl<'a> Message<'a> {
                     values: Values::Bytes(values),
                 }
             }
-            kind::SET_THRESHOLD => Message::SetThreshold(r.f32()?),
-            kind::DICT_BEGIN => Message::DictBegin { len: r.u32()? },
-            kind::DICT_CHUNK => {
+            Kind::SetThreshold => Message::SetThreshold(r.f32()?),
+            Kind::DictBegin => Message::DictBegin { len: r.u32()? },
+            Kind::DictChunk => {
                 let offset = r.u32()?;
                 let data = r.rest();
                 if data.len() > MAX_CHUNK {
@@ -693,7 +694,7 @@ impl<'a> Message<'a> {
                 }
                 Message::DictChunk { offset, data }
             }
-            kind::INFO => {
+            Kind::Info => {
                 let protocol = r.u8()?;
                 r.u8()?;
                 Message::Info(Info {
@@ -712,15 +713,15 @@ impl<'a> Message<'a> {
                     delta: r.f32()?,
                 })
             }
-            kind::EVENT => Message::Event {
+            Kind::Event => Message::Event(Event {
                 seq: r.u32()?,
                 primitive: r.u16()?,
                 first: r.i64()?,
                 centre: r.f32()?,
                 strength: r.f32()?,
                 observed: r.f32()?,
-            },
-            kind::STATUS => Message::Status {
+            }),
+            Kind::Status => Message::Status(Status {
                 seq: r.u32()?,
                 residual_norm: r.f32()?,
                 finals: r.u16()?,
@@ -732,16 +733,18 @@ impl<'a> Message<'a> {
                     corrupt: r.u32()?,
                     dropped: r.u32()?,
                 },
-            },
-            kind::ACK => Message::Ack {
-                request: r.u8()?,
+            }),
+            Kind::Ack => Message::Ack {
+                request: match r.u8()? {
+                    0 => None,
+                    byte => Some(Kind::from_byte(byte).ok_or(WireError::UnknownKind(byte))?),
+                },
                 code: {
                     let byte = r.u8()?;
                     Code::from_byte(byte).ok_or(WireError::UnknownCode(byte))?
                 },
                 detail: r.u32()?,
             },
-            other => return Err(WireError::UnknownKind(other)),
         };
         r.end()?;
         Ok(m)

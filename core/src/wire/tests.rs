@@ -34,15 +34,15 @@ fn samples() -> [Message<'static>; 13] {
             threshold: 0.5,
             delta: 1.0,
         }),
-        Message::Event {
+        Message::Event(Event {
             seq: 7,
             primitive: 2,
             first: -40,
             centre: 0.25,
             strength: 0.75,
             observed: 0.5,
-        },
-        Message::Status {
+        }),
+        Message::Status(Status {
             seq: 9,
             residual_norm: 0.125,
             finals: 1,
@@ -54,9 +54,9 @@ fn samples() -> [Message<'static>; 13] {
                 corrupt: 3,
                 dropped: 4,
             },
-        },
+        }),
         Message::Ack {
-            request: kind::FLUSH,
+            request: Some(Kind::Flush),
             code: Code::Ok,
             detail: 0,
         },
@@ -196,7 +196,7 @@ fn oversized_and_malformed_payloads_are_counted() {
     let n = cobs::encode(&payload, &mut wire[1..]);
     dec.feed(&wire[..n + 2], &mut record);
     // A HELLO with a stray body byte.
-    let mut payload = [kind::HELLO, 9, 0, 0, 0, 0];
+    let mut payload = [Kind::Hello as u8, 9, 0, 0, 0, 0];
     let crc = crc32(&payload[..2]).to_le_bytes();
     payload[2..].copy_from_slice(&crc);
     let n = cobs::encode(&payload, &mut wire[1..]);
@@ -209,7 +209,9 @@ fn oversized_and_malformed_payloads_are_counted() {
         [
             Some(WireError::Oversized),
             Some(WireError::UnknownKind(0x7f)),
-            Some(WireError::BadLength { kind: kind::HELLO }),
+            Some(WireError::BadLength {
+                kind: Kind::Hello as u8
+            }),
             Some(WireError::Short),
         ]
     );
@@ -225,7 +227,7 @@ fn every_ack_code_round_trips_and_an_unknown_one_is_corrupt() {
             Some(code) => {
                 assert_eq!(code as u8, byte);
                 let m = Message::Ack {
-                    request: kind::FRAME,
+                    request: Some(Kind::Frame),
                     code,
                     detail: 7,
                 };
@@ -236,11 +238,70 @@ fn every_ack_code_round_trips_and_an_unknown_one_is_corrupt() {
             }
             None => {
                 assert!(byte > 8, "{byte}");
-                let mut payload = [kind::ACK, kind::FRAME, byte, 7, 0, 0, 0, 0, 0, 0, 0];
+                let mut payload = [
+                    Kind::Ack as u8,
+                    Kind::Frame as u8,
+                    byte,
+                    7,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                ];
                 let crc = crc32(&payload[..7]).to_le_bytes();
                 payload[7..].copy_from_slice(&crc);
                 assert_eq!(Message::parse(&payload), Err(WireError::UnknownCode(byte)));
             }
         }
     }
+}
+
+#[test]
+fn every_kind_byte_round_trips_and_an_unknown_one_is_corrupt() {
+    let mut defined = 0;
+    for byte in 0..=255u8 {
+        // An ack naming the byte as the request it answers: the one place a
+        // kind is carried in a body as well as in the first byte.
+        let mut payload = [
+            Kind::Ack as u8,
+            byte,
+            Code::Ok as u8,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        ];
+        let crc = crc32(&payload[..7]).to_le_bytes();
+        payload[7..].copy_from_slice(&crc);
+        let parsed = Message::parse(&payload);
+        match Kind::from_byte(byte) {
+            Some(kind) => {
+                defined += 1;
+                assert_eq!(kind as u8, byte);
+                assert!(matches!(
+                    parsed,
+                    Ok(Message::Ack { request: Some(k), .. }) if k == kind
+                ));
+            }
+            None if byte == 0 => {
+                assert!(matches!(parsed, Ok(Message::Ack { request: None, .. })));
+            }
+            None => {
+                assert_eq!(parsed, Err(WireError::UnknownKind(byte)));
+                // As the first byte, too.
+                let mut alone = [byte, 0, 0, 0, 0];
+                let crc = crc32(&alone[..1]).to_le_bytes();
+                alone[1..].copy_from_slice(&crc);
+                assert_eq!(Message::parse(&alone), Err(WireError::UnknownKind(byte)));
+            }
+        }
+    }
+    assert_eq!(defined, 13);
 }

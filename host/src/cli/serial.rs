@@ -4,15 +4,15 @@ use super::say;
 use crate::error::{Error, Result};
 use crate::io::input::read_input;
 use crate::link::{
-    frames_for_device, open_port, read_capture, replay_frames, CaptureWriter, DeviceEvent,
-    Direction, Inbox, Link,
+    frames_for_device, open_port, read_capture, replay_frames, CaptureWriter, Direction, Inbox,
+    Link,
 };
 use crate::Dictionary;
 use serde_json::json;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use stprim_core::wire::{Info, Message};
+use stprim_core::wire::{Event, Info, Message, Status};
 
 /// Options of `stprim replay`.
 #[derive(Debug, clap::Args)]
@@ -67,9 +67,9 @@ fn dictionary_crcs(dict: &Dictionary) -> Result<Vec<u32>> {
 
 use super::round_onset;
 
-fn event_line(e: &DeviceEvent) -> String {
+fn event_line(e: &Event) -> String {
     // The same line as `stprim stream` prints, so the two can be compared.
-    super::event_json(usize::from(e.primitive), e.onset, e.strength, e.observed)
+    super::event_json(usize::from(e.primitive), e.onset(), e.strength, e.observed)
 }
 
 fn describe(info: &Info) -> String {
@@ -270,15 +270,15 @@ impl Printer<'_> {
                     say(self.out, describe(&info))
                 }
             }
-            Message::Event {
-                seq,
-                primitive,
-                first,
-                centre,
-                strength,
-                observed,
-            } => {
-                let onset = first as f64 + f64::from(centre);
+            Message::Event(e) => {
+                let Event {
+                    seq,
+                    primitive,
+                    strength,
+                    observed,
+                    ..
+                } = e;
+                let onset = e.onset();
                 self.events += 1;
                 if self.json {
                     say(
@@ -294,13 +294,13 @@ impl Printer<'_> {
                     )
                 }
             }
-            Message::Status {
+            Message::Status(Status {
                 seq,
                 residual_norm,
                 finals,
                 events,
                 counters,
-            } => {
+            }) => {
                 self.statuses += 1;
                 self.last = Some(counters);
                 if !self.status {
@@ -327,7 +327,10 @@ impl Printer<'_> {
                 if self.status {
                     say(
                         self.out,
-                        format!("ack: request {request:#04x}, code {code}, detail {detail}"),
+                        format!(
+                            "ack: request {:#04x}, code {code}, detail {detail}",
+                            request.map_or(0, |k| k as u8)
+                        ),
                     )
                 } else {
                     Ok(())

@@ -214,24 +214,28 @@ pub(super) fn draw_split(seed: u64, split: usize, trials: usize) -> Split {
     }
 }
 
-/// A PCA to `dim` of `m` channels fitted on the `train` trials only, and
-/// those trials projected.
-pub(super) fn pca_on(
-    trials: &[(String, Vec<f64>)],
-    train: &[usize],
-    m: usize,
-    dim: usize,
-) -> (crate::io::dictionary::Preprocessing, Vec<Vec<f64>>) {
-    let raw: Vec<f64> = train
-        .iter()
-        .flat_map(|&i| trials[i].1.iter().copied())
-        .collect();
-    let pre = crate::learn::pca::fit(&raw, m, dim);
-    let projected = train
-        .iter()
-        .map(|&i| pre.project(&trials[i].1, dim))
-        .collect();
-    (pre, projected)
+impl Split {
+    /// A PCA to `dim` of `m` channels fitted on the training trials only,
+    /// and those trials projected.
+    pub(super) fn pca(
+        &self,
+        trials: &[(String, Vec<f64>)],
+        m: usize,
+        dim: usize,
+    ) -> (crate::io::dictionary::Preprocessing, Vec<Vec<f64>>) {
+        let raw: Vec<f64> = self
+            .train
+            .iter()
+            .flat_map(|&i| trials[i].1.iter().copied())
+            .collect();
+        let pre = crate::learn::pca::fit(&raw, m, dim);
+        let projected = self
+            .train
+            .iter()
+            .map(|&i| pre.project(&trials[i].1, dim))
+            .collect();
+        (pre, projected)
+    }
 }
 
 /// `0..n` in a random order (Fisher–Yates with `rng`).
@@ -243,38 +247,44 @@ pub(super) fn shuffled(n: usize, rng: &mut crate::synth::SplitMix) -> Vec<usize>
     order
 }
 
-/// Trains `method` on `train` (PCA frames, `d` channels): P = 2 of a cycle
-/// and 1.5 cycles.
-pub(super) fn fit_method(
-    method: Method,
-    train_seqs: &[Vec<f64>],
-    d: usize,
-    iterations: usize,
-    seed: u64,
-    init: crate::learn::train::Init,
-) -> Result<crate::Dictionary> {
-    fit_method_p(method, train_seqs, d, iterations, seed, init, 2)
+/// How an experiment trains each method: `primitives` primitives of
+/// lengths T, 1.5 T, 2 T, … (T a cycle of the first training sequence),
+/// at most `iterations` alternations.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Fit {
+    pub iterations: usize,
+    pub seed: u64,
+    pub init: crate::learn::train::Init,
+    pub primitives: usize,
 }
 
-/// [`fit_method`] with `primitives` primitives (lengths T, 1.5 T, 2 T, …).
-pub(super) fn fit_method_p(
-    method: Method,
-    train_seqs: &[Vec<f64>],
-    d: usize,
-    iterations: usize,
-    seed: u64,
-    init: crate::learn::train::Init,
-    primitives: usize,
-) -> Result<crate::Dictionary> {
-    let lengths = cycle_lengths(&train_seqs[0], d, primitives);
-    let options = TrainOptions {
-        lengths,
-        max_iterations: iterations,
-        seed,
-        init,
-        ..Default::default()
-    };
-    Ok(method.train(train_seqs, d, &options, |_, _, _| {})?.0)
+impl Fit {
+    /// Two primitives, initialised with sines (the paper's setting).
+    pub fn paper(iterations: usize, seed: u64) -> Fit {
+        Fit {
+            iterations,
+            seed,
+            init: crate::learn::train::Init::Sines,
+            primitives: 2,
+        }
+    }
+
+    /// Trains `method` on `train_seqs` (PCA frames, `d` channels).
+    pub fn train(
+        &self,
+        method: Method,
+        train_seqs: &[Vec<f64>],
+        d: usize,
+    ) -> Result<crate::Dictionary> {
+        let options = TrainOptions {
+            lengths: cycle_lengths(&train_seqs[0], d, self.primitives),
+            max_iterations: self.iterations,
+            seed: self.seed,
+            init: self.init,
+            ..Default::default()
+        };
+        Ok(method.train(train_seqs, d, &options, |_, _, _| {})?.0)
+    }
 }
 
 /// `Ŷ` of `frames` (`L · D`) as the method encodes them (from the observed
@@ -325,4 +335,28 @@ pub(super) fn mean_std(v: &[f64]) -> (f64, f64) {
         m,
         (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / n).sqrt(),
     )
+}
+
+/// One plotted line a method: the rows of `table` that `keep` takes and
+/// that are that method's, as `(row[x], row[y])` (methods without a row
+/// left out).
+pub(super) fn series_by_method(
+    table: &[serde_json::Value],
+    keep: impl Fn(&serde_json::Value) -> bool,
+    x: &str,
+    y: &str,
+) -> Vec<crate::report::Series> {
+    METHODS
+        .iter()
+        .map(|m| crate::report::Series {
+            label: m.name().to_string(),
+            points: table
+                .iter()
+                .filter(|r| r["method"] == m.name() && keep(r))
+                .map(|r| (r[x].as_f64().unwrap_or(0.0), r[y].as_f64().unwrap_or(0.0)))
+                .collect(),
+            stems: false,
+        })
+        .filter(|s| !s.points.is_empty())
+        .collect()
 }

@@ -1,12 +1,12 @@
 //! Denoising (the paper's Figs. 3-4) on CMU walking and running.
 
 use super::common::{
-    created, draw_split, fit_method, load_trials, mean_std, pca_on, pooled, reconstruct, rms,
-    sequentially, with_noise, Split, DENOISE_TESTS, FULL_ITERATIONS, METHODS,
+    created, draw_split, load_trials, mean_std, pooled, reconstruct, rms, sequentially,
+    series_by_method, with_noise, Fit, DENOISE_TESTS, FULL_ITERATIONS, METHODS,
 };
 use super::Settings;
 use crate::error::{say, write_file, Result};
-use crate::report::{plot, Series};
+use crate::report::plot;
 use serde_json::json;
 use std::io::Write;
 
@@ -68,31 +68,20 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
             let (activity, trials) = (&activities[k / splits].0, &activities[k / splits].1);
             let split = k % splits;
             let mut rows = Vec::new();
-            let Split {
-                mut rng,
-                train: train_idx,
-                test: test_idx,
-            } = draw_split(o.seed, split, trials.len());
-            let test_idx: Vec<usize> = test_idx.into_iter().take(max_test).collect();
+            let mut drawn = draw_split(o.seed, split, trials.len());
+            drawn.test.truncate(max_test);
             for &dim in &dims {
-                let (pre, train_v) = pca_on(trials, &train_idx, m, dim);
+                let (pre, train_v) = drawn.pca(trials, m, dim);
                 // The four methods in parallel.
                 let dicts: Vec<Result<crate::Dictionary>> = sequentially(&METHODS, |&method| {
-                    fit_method(
-                        method,
-                        &train_v,
-                        dim,
-                        iterations,
-                        o.seed,
-                        crate::learn::train::Init::Sines,
-                    )
+                    Fit::paper(iterations, o.seed).train(method, &train_v, dim)
                 });
                 for (method, dict) in METHODS.iter().zip(dicts) {
                     let dict = dict?;
                     for &noise in &noises {
-                        for &ti in &test_idx {
+                        for &ti in &drawn.test {
                             let clean = pre.project(&trials[ti].1, dim);
-                            let noisy = with_noise(&clean, noise, &mut rng);
+                            let noisy = with_noise(&clean, noise, &mut drawn.rng);
                             let yhat = reconstruct(&dict, &noisy, None, *method)?;
                             let e_pca = rms(&clean, &yhat);
                             let e_orig = rms(&trials[ti].1, &pre.back_project(&yhat, dim));
@@ -138,28 +127,12 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
             ("e_pca_mean", "PCA space"),
             ("e_orig_mean", "59 original channels"),
         ] {
-            let series: Vec<Series> = METHODS
-                .iter()
-                .map(|m| Series {
-                    label: m.name().to_string(),
-                    points: table
-                        .iter()
-                        .filter(|r| {
-                            r["activity"] == activity
-                                && r["method"] == m.name()
-                                && r["dims"] == dims[0]
-                        })
-                        .map(|r| {
-                            (
-                                r["noise_variance"].as_f64().unwrap_or(0.0),
-                                r[metric].as_f64().unwrap_or(0.0),
-                            )
-                        })
-                        .collect(),
-                    stems: false,
-                })
-                .filter(|s| !s.points.is_empty())
-                .collect();
+            let series = series_by_method(
+                &table,
+                |r| r["activity"] == activity && r["dims"] == dims[0],
+                "noise_variance",
+                metric,
+            );
             if series.is_empty() {
                 continue;
             }

@@ -2,8 +2,8 @@
 //! test trial, filled in from the observed ones.
 
 use super::common::{
-    created, draw_split, fit_method, gap_mask, mean_std, over_splits, pca_on, reconstruct,
-    rms_where, sequentially, walking_trials, Split, FULL_ITERATIONS,
+    created, draw_split, gap_mask, mean_std, over_splits, reconstruct, rms_where, sequentially,
+    walking_trials, Fit, FULL_ITERATIONS,
 };
 use super::Settings;
 use crate::baselines::Method;
@@ -53,21 +53,21 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
     let mut rows = Vec::new();
     let done = over_splits(splits, "missing", out, |split| {
         let mut rows = Vec::new();
-        let Split {
-            train: train_idx,
-            test: test_idx,
-            ..
-        } = draw_split(o.seed, split, trials.len());
-        let (pre, train_v) = pca_on(&trials, &train_idx, m, dim);
+        let drawn = draw_split(o.seed, split, trials.len());
+        let (pre, train_v) = drawn.pca(&trials, m, dim);
         let cycle = cycle_lengths(&train_v[0], dim, 1)[0];
         let dicts: Vec<Result<crate::Dictionary>> =
             sequentially(&variants, |&(_, method, init)| {
-                fit_method(method, &train_v, dim, iterations, o.seed, init)
+                Fit {
+                    init,
+                    ..Fit::paper(iterations, o.seed)
+                }
+                .train(method, &train_v, dim)
             });
         for ((label, method, _), dict) in variants.iter().zip(dicts) {
             let dict = dict?;
             for (gap_name, gap) in [("Q/2", cycle / 2), ("2Q/3", 2 * cycle / 3)] {
-                for &ti in test_idx.iter().take(max_test) {
+                for &ti in drawn.test.iter().take(max_test) {
                     let raw = &trials[ti].1;
                     let v = pre.project(raw, dim);
                     let l = v.len() / dim;

@@ -1,12 +1,12 @@
 //! Several subjects (the paper's Fig. 5): running of subjects 09 and 35.
 
 use super::common::{
-    created, fit_method_p, load_trials, mean_std, over_splits, reconstruct, rms, sequentially,
-    with_noise, FULL_ITERATIONS, METHODS,
+    created, load_trials, mean_std, over_splits, reconstruct, rms, sequentially, series_by_method,
+    with_noise, Fit, FULL_ITERATIONS, METHODS,
 };
 use super::Settings;
 use crate::error::{say, write_file, Error, Result};
-use crate::report::{plot, Series};
+use crate::report::plot;
 use serde_json::json;
 use std::io::Write;
 
@@ -62,15 +62,11 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
         let train_v: Vec<Vec<f64>> = train_sets.iter().map(|t| pre.project(t, dim)).collect();
         for &p in &ps {
             let dicts: Vec<Result<crate::Dictionary>> = sequentially(&METHODS, |&method| {
-                fit_method_p(
-                    method,
-                    &train_v,
-                    dim,
-                    iterations,
-                    o.seed,
-                    crate::learn::train::Init::Sines,
-                    p,
-                )
+                let fit = Fit {
+                    primitives: p,
+                    ..Fit::paper(iterations, o.seed)
+                };
+                fit.train(method, &train_v, dim)
             });
             for (method, dict) in METHODS.iter().zip(dicts) {
                 let dict = dict?;
@@ -112,23 +108,7 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
             );
         }
     }
-    let series: Vec<Series> = METHODS
-        .iter()
-        .map(|m| Series {
-            label: m.name().to_string(),
-            points: table
-                .iter()
-                .filter(|r| r["method"] == m.name())
-                .map(|r| {
-                    (
-                        r["primitives"].as_f64().unwrap_or(0.0),
-                        r["e_pca_mean"].as_f64().unwrap_or(0.0),
-                    )
-                })
-                .collect(),
-            stems: false,
-        })
-        .collect();
+    let series = series_by_method(&table, |_| true, "primitives", "e_pca_mean");
     write_file(
         &dir.join("multisubject.svg"),
         plot(

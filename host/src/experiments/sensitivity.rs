@@ -2,8 +2,8 @@
 //! the soft diagonal α.
 
 use super::common::{
-    created, draw_split, gap_mask, mean_std, pca_on, pooled, reconstruct, rms, rms_where,
-    walking_trials, Split, DENOISE_TESTS, FULL_ITERATIONS, SENSITIVITY_SPLITS,
+    created, draw_split, gap_mask, mean_std, pooled, reconstruct, rms, rms_where, walking_trials,
+    DENOISE_TESTS, FULL_ITERATIONS, SENSITIVITY_SPLITS,
 };
 use super::Settings;
 use crate::baselines::Method;
@@ -75,12 +75,8 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
         |k| {
             let (split, (eta, p)) = (k / per_split, trainings[k % per_split]);
             let mut rows = Vec::new();
-            let Split {
-                train: train_idx,
-                test: test_idx,
-                ..
-            } = draw_split(o.seed, split, trials.len());
-            let (pre, train_v) = pca_on(&trials, &train_idx, m, dim);
+            let drawn = draw_split(o.seed, split, trials.len());
+            let (pre, train_v) = drawn.pca(&trials, m, dim);
             let gap = cycle_lengths(&train_v[0], dim, 1)[0] / 2;
             let options = TrainOptions {
                 lengths: cycle_lengths(&train_v[0], dim, p),
@@ -105,7 +101,7 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
                 e_train.push(rms(v, &encoded(v, None)?));
             }
             let mut tests = Vec::new();
-            for &ti in test_idx.iter().take(max_test) {
+            for &ti in drawn.test.iter().take(max_test) {
                 let clean = pre.project(&trials[ti].1, dim);
                 let mask = gap_mask(clean.len() / dim, gap);
                 let e_test = rms(&clean, &encoded(&clean, None)?);
@@ -126,7 +122,7 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
             if (eta, p) != (default_eta, 2) {
                 return Ok(rows);
             }
-            if let (Some(dict), Some(&ti)) = (&dict, test_idx.first()) {
+            if let (Some(dict), Some(&ti)) = (&dict, drawn.test.first()) {
                 let clean = pre.project(&trials[ti].1, dim);
                 let clean = &clean[..clean.len().min(alpha_frames * dim)];
                 let l = clean.len() / dim;

@@ -63,31 +63,25 @@ pub fn read_frames(path: &Path, expected: &[usize]) -> Result<Frames> {
         let fields: Vec<&str> = line.split(',').map(str::trim).collect();
         if first {
             first = false;
-            if !fields.iter().all(|f| is_number(f)) {
-                names = Some(fields.iter().map(|s| s.to_string()).collect::<Vec<_>>());
-                channels = fields.len();
-                if !expected.is_empty() && !expected.contains(&channels) {
-                    return Err(Error::line(
-                        path,
-                        line_no,
-                        format!(
-                            "header has {channels} columns, expected {}",
-                            alternatives(expected)
-                        ),
-                    ));
-                }
-                continue;
-            }
+            let header = !fields.iter().all(|f| is_number(f));
             channels = fields.len();
             if !expected.is_empty() && !expected.contains(&channels) {
-                return Err(Error::line(
-                    path,
-                    line_no,
+                let what = if header {
+                    format!(
+                        "header has {channels} columns, expected {}",
+                        alternatives(expected)
+                    )
+                } else {
                     format!(
                         "expected {} comma-separated values, found {channels}",
                         alternatives(expected)
-                    ),
-                ));
+                    )
+                };
+                return Err(Error::line(path, line_no, what));
+            }
+            if header {
+                names = Some(fields.iter().map(|s| s.to_string()).collect::<Vec<_>>());
+                continue;
             }
         }
         if fields.len() != channels {

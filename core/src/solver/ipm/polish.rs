@@ -8,6 +8,23 @@ use crate::model::masked_half_sq_error;
 use crate::real::Real;
 
 impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
+    fn bound(&self, k: usize) -> Bound {
+        Bound::from_index(self.var_state[k])
+    }
+
+    fn set_bound(&mut self, k: usize, bound: Bound) {
+        self.var_state[k] = bound as usize;
+    }
+
+    /// Frame `t`'s coverage is held at δ.
+    fn tight(&self, t: usize) -> bool {
+        self.frame_tight[t] != 0
+    }
+
+    fn set_tight(&mut self, t: usize, tight: bool) {
+        self.frame_tight[t] = usize::from(tight);
+    }
+
     /// Active-set polish: a few iterations of a primal active-set method
     /// started from the interior-point solution. The working set (which
     /// activations sit at 0 or 1, which coverage constraints are tight) is
@@ -32,16 +49,19 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         self.update_slacks();
         for k in 0..n {
             let x = self.x[k];
-            self.var_state[k] = if self.free[k] == 0 || x < theta {
-                AT_ZERO
-            } else if T::ONE - x < theta {
-                AT_ONE
-            } else {
-                FREE
-            };
+            self.set_bound(
+                k,
+                if self.free[k] == 0 || x < theta {
+                    Bound::AtZero
+                } else if T::ONE - x < theta {
+                    Bound::AtOne
+                } else {
+                    Bound::Free
+                },
+            );
         }
         for t in 0..l {
-            self.frame_tight[t] = usize::from(self.slack[t] < theta);
+            self.set_tight(t, self.slack[t] < theta);
         }
         // Bound activations move onto their bound in the first step.
         let mut lower = -T::MAX;
@@ -74,11 +94,11 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             }
             match blocking {
                 Blocking::Var(k, state) => {
-                    self.var_state[k] = state;
+                    self.set_bound(k, state);
                     last_added = Some(k);
                 }
                 Blocking::Frame(t) => {
-                    self.frame_tight[t] = 1;
+                    self.set_tight(t, true);
                     last_added = Some(n + t);
                 }
                 Blocking::Projected => last_added = None,
@@ -127,13 +147,13 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             // r = g + Aᵀu in tmp.
             self.tmp[k] += self.grad[k];
         }
-        let kind = |x: T| -> usize {
+        let kind = |x: T| -> Bound {
             if x <= T::ZERO {
-                AT_ZERO
+                Bound::AtZero
             } else if x >= T::ONE {
-                AT_ONE
+                Bound::AtOne
             } else {
-                FREE
+                Bound::Free
             }
         };
         for _ in 0..DUAL_SWEEPS {
@@ -156,8 +176,8 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
                             }
                             let r = self.tmp[k] + d;
                             let active = match kind(self.x[k]) {
-                                FREE => true,
-                                AT_ZERO => r < T::ZERO,
+                                Bound::Free => true,
+                                Bound::AtZero => r < T::ZERO,
                                 _ => r > T::ZERO,
                             };
                             if active {
@@ -207,29 +227,29 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         let mut pick = None;
         for k in 0..n {
             let r = self.grad[k] + self.tmp[k];
-            let wrong = match self.var_state[k] {
-                AT_ZERO if self.free[k] == 1 => -r,
-                AT_ONE => r,
+            let wrong = match self.bound(k) {
+                Bound::AtZero if self.free[k] == 1 => -r,
+                Bound::AtOne => r,
                 _ => T::ZERO,
             };
             if wrong > worst && keep != Some(k) {
                 worst = wrong;
-                pick = Some(Blocking::Var(k, FREE));
+                pick = Some(Blocking::Var(k, Bound::Free));
             }
         }
         for t in 0..self.l {
-            if self.frame_tight[t] == 1 && -self.pol_frame(t) > worst && keep != Some(n + t) {
+            if self.tight(t) && -self.pol_frame(t) > worst && keep != Some(n + t) {
                 worst = -self.pol_frame(t);
                 pick = Some(Blocking::Frame(t));
             }
         }
         match pick {
             Some(Blocking::Var(k, s)) => {
-                self.var_state[k] = s;
+                self.set_bound(k, s);
                 true
             }
             Some(Blocking::Frame(t)) => {
-                self.frame_tight[t] = 0;
+                self.set_tight(t, false);
                 true
             }
             _ => false,
@@ -261,16 +281,16 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             let s = self.position(i).1;
             let upto = (s.max(0) as usize).min(l);
             while next_frame < upto {
-                if self.frame_tight[next_frame] == 1 {
+                if self.tight(next_frame) {
                     self.items[m] = n + next_frame;
                     m += 1;
                 }
                 next_frame += 1;
             }
             let k = self.public[i];
-            self.dx[k] = match self.var_state[k] {
-                AT_ZERO => -self.x[k],
-                AT_ONE => T::ONE - self.x[k],
+            self.dx[k] = match self.bound(k) {
+                Bound::AtZero => -self.x[k],
+                Bound::AtOne => T::ONE - self.x[k],
                 _ => {
                     self.items[m] = i;
                     m += 1;
@@ -280,7 +300,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             };
         }
         while next_frame < l {
-            if self.frame_tight[next_frame] == 1 {
+            if self.tight(next_frame) {
                 self.items[m] = n + next_frame;
                 m += 1;
             }
@@ -382,7 +402,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         let mut alpha = T::ONE;
         let mut blocking = Blocking::None;
         for k in 0..n {
-            if self.var_state[k] != FREE {
+            if self.bound(k) != Bound::Free {
                 continue;
             }
             let (x, d) = (self.x[k], self.dx[k]);
@@ -390,18 +410,18 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
                 let a = x / -d;
                 if a < alpha {
                     alpha = a;
-                    blocking = Blocking::Var(k, AT_ZERO);
+                    blocking = Blocking::Var(k, Bound::AtZero);
                 }
             } else if d > T::ZERO && x + d > T::ONE {
                 let a = (T::ONE - x) / d;
                 if a < alpha {
                     alpha = a;
-                    blocking = Blocking::Var(k, AT_ONE);
+                    blocking = Blocking::Var(k, Bound::AtOne);
                 }
             }
         }
         for t in 0..l {
-            if self.frame_tight[t] == 1 {
+            if self.tight(t) {
                 continue;
             }
             let (s, d) = (self.slack[t].max(T::ZERO), self.adx[t]);
@@ -422,7 +442,11 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         self.aux.copy_from_slice(self.x);
         self.apply_step(alpha);
         if let Blocking::Var(k, state) = blocking {
-            self.x[k] = if state == AT_ZERO { T::ZERO } else { T::ONE };
+            self.x[k] = if state == Bound::AtZero {
+                T::ZERO
+            } else {
+                T::ONE
+            };
         }
         self.restore_feasibility();
         let ratio_objective = self.objective_at_x();
@@ -450,17 +474,17 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             self.restore_feasibility();
             if beta > T::ZERO && self.objective_at_x() < ratio_objective {
                 for k in 0..n {
-                    if self.var_state[k] == FREE {
+                    if self.bound(k) == Bound::Free {
                         if self.x[k] <= T::ZERO {
-                            self.var_state[k] = AT_ZERO;
+                            self.set_bound(k, Bound::AtZero);
                         } else if self.x[k] >= T::ONE {
-                            self.var_state[k] = AT_ONE;
+                            self.set_bound(k, Bound::AtOne);
                         }
                     }
                 }
                 for t in 0..self.l {
                     if beta < T::ONE && self.slack[t] - beta * self.adx[t] <= T::ZERO {
-                        self.frame_tight[t] = 1;
+                        self.set_tight(t, true);
                     }
                 }
                 return Some((Blocking::Projected, cost));
@@ -474,9 +498,9 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
     /// to the box.
     fn apply_step(&mut self, alpha: T) {
         for k in 0..self.n() {
-            self.x[k] = match self.var_state[k] {
-                AT_ZERO => T::ZERO,
-                AT_ONE => T::ONE,
+            self.x[k] = match self.bound(k) {
+                Bound::AtZero => T::ZERO,
+                Bound::AtOne => T::ONE,
                 _ => (self.aux[k] + alpha * self.dx[k]).max(T::ZERO).min(T::ONE),
             };
         }
@@ -556,9 +580,30 @@ const POLISH_WORK: usize = 40;
 /// Small problems may always spend about 0.1 s on the polish.
 const POLISH_MIN_WORK: usize = 200_000_000;
 const DUAL_SWEEPS: usize = 200;
-const FREE: usize = 0;
-const AT_ZERO: usize = 1;
-const AT_ONE: usize = 2;
+
+/// Where the polish's working set keeps an activation. Stored as a `usize`
+/// in the caller's index workspace (the solve borrows two slices, reals and
+/// indices, so that a device sizes them once); read and written only
+/// through [`Ipm::bound`] and [`Ipm::set_bound`].
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub(super) enum Bound {
+    /// Free to move.
+    Free = 0,
+    /// Held at 0.
+    AtZero = 1,
+    /// Held at 1.
+    AtOne = 2,
+}
+
+impl Bound {
+    fn from_index(v: usize) -> Bound {
+        match v {
+            1 => Bound::AtZero,
+            2 => Bound::AtOne,
+            _ => Bound::Free,
+        }
+    }
+}
 
 /// The constraint that stopped an active-set step short.
 #[derive(Clone, Copy)]
@@ -566,7 +611,7 @@ enum Blocking {
     /// A full step: the working set's own optimum.
     None,
     /// An activation reached 0 or 1.
-    Var(usize, usize),
+    Var(usize, Bound),
     /// A frame's coverage reached δ.
     Frame(usize),
     /// The box-projected step was taken; several activations joined.

@@ -592,3 +592,12 @@ pub fn frames_for_device(
         )),
     }
 }
+
+/// CRCs a device reports for `dict`: its blob without the PCA (what a
+/// device that takes projected frames holds), and with it.
+pub fn dictionary_crcs(dict: &crate::io::dictionary::Dictionary) -> Result<Vec<u32>> {
+    let mut bare = dict.clone();
+    bare.preprocessing = None;
+    let crc = |b: Vec<u8>| stprim_core::blob::crc32(&b[..b.len().saturating_sub(4)]);
+    Ok(vec![crc(bare.to_blob()?), crc(dict.to_blob()?)])
+}

@@ -127,6 +127,8 @@ pub struct StreamEncoder<
     counters: Counters,
 }
 
+// The encoder's shape (channels, primitives, length, window, free set,
+// held frames): Rust repeats const parameters on every impl block.
 impl<
         const D: usize,
         const P: usize,

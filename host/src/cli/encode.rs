@@ -4,7 +4,7 @@
 use super::{say, Sources};
 use crate::error::{write_file, Error, Result};
 use crate::infer::encode::encode;
-use crate::infer::encode::reconstruction;
+use crate::infer::encode::reconstruction_in;
 use crate::io::csv::{format_activations, format_frames, read_mask, Activation, Frames};
 use crate::io::dictionary::{Dictionary, DEFAULT_DELTA};
 use crate::io::input::{in_dictionary_space, read_input};
@@ -198,12 +198,7 @@ fn write_fit(
     if a.reconstruction.is_none() && a.residual.is_none() {
         return Ok(());
     }
-    let l = frames.len();
-    let yhat = reconstruction(dict, l, acts);
-    let yhat = match &dict.preprocessing {
-        Some(pre) if frames.channels != dict.channels => pre.back_project(&yhat, dict.channels),
-        _ => yhat,
-    };
+    let yhat = reconstruction_in(dict, frames, acts);
     let names = frames.names.as_deref();
     if let Some(p) = &a.reconstruction {
         let text = format_frames(names, &yhat, frames.channels, None);

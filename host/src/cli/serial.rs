@@ -56,15 +56,6 @@ pub(super) struct ReplayOptions {
     pub json: bool,
 }
 
-/// CRCs a device reports for `dict`: its blob without the PCA (what a
-/// device that takes projected frames holds), and with it.
-fn dictionary_crcs(dict: &Dictionary) -> Result<Vec<u32>> {
-    let mut bare = dict.clone();
-    bare.preprocessing = None;
-    let crc = |b: Vec<u8>| stprim_core::blob::crc32(&b[..b.len().saturating_sub(4)]);
-    Ok(vec![crc(bare.to_blob()?), crc(dict.to_blob()?)])
-}
-
 use super::round_onset;
 
 fn event_line(e: &Event) -> String {
@@ -117,7 +108,7 @@ pub(super) fn cmd_replay(
         bare.preprocessing = None;
         let full = d.to_blob()?;
         let bare_blob = bare.to_blob()?;
-        let crcs = dictionary_crcs(d)?;
+        let crcs = crate::link::dictionary_crcs(d)?;
         if o.upload {
             let fits_raw = d
                 .preprocessing
@@ -373,7 +364,7 @@ pub(super) fn cmd_listen(
     let dict = o.dict.as_deref().map(Dictionary::load).transpose()?;
     let mut expected = Vec::new();
     if let Some(d) = &dict {
-        expected = dictionary_crcs(d)?;
+        expected = crate::link::dictionary_crcs(d)?;
     }
     let mut printer = Printer {
         out,

@@ -4,7 +4,8 @@
 use super::say;
 use crate::baselines::Method;
 use crate::error::{write_file, Error, Result};
-use crate::io::input::{is_mocap, load_training, InputFormat, TrainingData};
+use crate::io::input::{is_mocap, InputFormat};
+use crate::learn::data::{load_training, TrainingData};
 use crate::learn::lengths::{auto_lengths, parse_lengths};
 use crate::learn::train::{Init, Stop, TrainOptions};
 use crate::learn::wstep::{GroupNorm, Loss};
@@ -126,7 +127,7 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         auto.lengths
     } else {
         let lengths = parse_lengths(&length, primitives)?;
-        fits_the_data(&lengths, &seqs, channels, &input)?;
+        crate::learn::lengths::fit_the_data(&lengths, &seqs, channels, &input)?;
         lengths
     };
     let options = TrainOptions {
@@ -228,31 +229,6 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
                 path.display()
             ),
         )
-    }
-}
-
-/// Explicit lengths no longer than the longest training sequence (a
-/// primitive must fit at least once).
-fn fits_the_data(
-    lengths: &[usize],
-    seqs: &[Vec<f64>],
-    channels: usize,
-    input: &[PathBuf],
-) -> Result<()> {
-    let (at, longest) = seqs
-        .iter()
-        .map(|s| s.len() / channels)
-        .enumerate()
-        .max_by_key(|&(_, n)| n)
-        .unwrap_or((0, 0));
-    match lengths.iter().find(|&&q| q > longest) {
-        Some(q) => Err(Error::new(format!(
-            "--length {q}: longer than the longest training sequence ({longest} frames, {})",
-            input
-                .get(at)
-                .map_or(String::new(), |p| p.display().to_string())
-        ))),
-        None => Ok(()),
     }
 }
 

@@ -5,7 +5,8 @@
 use crate::error::{write_file, Error, Result};
 use crate::infer::encode::{encode, occurrences};
 use crate::io::csv::format_activations;
-use crate::io::input::{load_training, read_input, InputFormat, TrainingData};
+use crate::io::input::{read_input, InputFormat};
+use crate::learn::data::{load_training, TrainingData};
 use crate::learn::lengths::cycle_lengths;
 use crate::learn::train::{train, TrainOptions};
 use crate::report::write_training_report;

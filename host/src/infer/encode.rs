@@ -1,7 +1,7 @@
 //! Batch encoding (SPEC §2) of a whole sequence with the exact solver.
 
 use crate::error::{Error, Result};
-use crate::io::csv::Activation;
+use crate::io::csv::{Activation, Frames};
 use crate::io::dictionary::Dictionary;
 use stprim_core::problem::Problem;
 use stprim_core::solver::{solve, Certificate, Outcome, Settings, Workspace};
@@ -111,6 +111,16 @@ pub fn reconstruction(dict: &Dictionary, frames: usize, acts: &[Activation]) -> 
     let mut yhat = vec![0.0; frames * dict.channels];
     dict.primitives().reconstruct(&dense, &mut yhat);
     yhat
+}
+
+/// [`reconstruction`] in the channels of `frames`: back through the
+/// dictionary's PCA when the frames are raw.
+pub fn reconstruction_in(dict: &Dictionary, frames: &Frames, acts: &[Activation]) -> Vec<f64> {
+    let yhat = reconstruction(dict, frames.len(), acts);
+    match &dict.preprocessing {
+        Some(pre) if frames.channels != dict.channels => pre.back_project(&yhat, dict.channels),
+        _ => yhat,
+    }
 }
 
 /// Groups each primitive's nonzero activations into occurrences (the

@@ -175,3 +175,28 @@ pub fn parse_lengths(spec: &str, primitives: usize) -> Result<Vec<usize>> {
         }
     })
 }
+
+/// Explicit lengths no longer than the longest training sequence (a
+/// primitive must fit at least once).
+pub fn fit_the_data(
+    lengths: &[usize],
+    seqs: &[Vec<f64>],
+    channels: usize,
+    input: &[std::path::PathBuf],
+) -> Result<()> {
+    let (at, longest) = seqs
+        .iter()
+        .map(|s| s.len() / channels)
+        .enumerate()
+        .max_by_key(|&(_, n)| n)
+        .unwrap_or((0, 0));
+    match lengths.iter().find(|&&q| q > longest) {
+        Some(q) => Err(Error::new(format!(
+            "--length {q}: longer than the longest training sequence ({longest} frames, {})",
+            input
+                .get(at)
+                .map_or(String::new(), |p| p.display().to_string())
+        ))),
+        None => Ok(()),
+    }
+}

@@ -1,7 +1,9 @@
 //! Learning a dictionary: training by alternating minimization of the
 //! paper's objective ([`train`]), its dictionary update ([`wstep`]), and
-//! the PCA that training data can be projected with first ([`pca`]).
+//! the training data ([`data`]) and the PCA it can be projected with first
+//! ([`pca`]).
 
+pub mod data;
 pub mod lengths;
 pub mod pca;
 mod state;

@@ -194,6 +194,8 @@ impl Horizon {
 }
 
 /// One frame's work on the rings and the working set.
+// The encoder's shape (channels, primitives, length, window, free set,
+// held frames): Rust repeats const parameters on every impl block.
 pub(crate) struct Solver<
     'a,
     const D: usize,
@@ -236,6 +238,8 @@ enum Target {
     Correction,
 }
 
+// The encoder's shape (channels, primitives, length, window, free set,
+// held frames): Rust repeats const parameters on every impl block.
 impl<
         const D: usize,
         const P: usize,

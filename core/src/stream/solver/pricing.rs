@@ -5,6 +5,8 @@
 
 use super::{slot, Solver, CANDIDATES, OPTIMALITY};
 
+// The encoder's shape (channels, primitives, length, window, free set,
+// held frames): Rust repeats const parameters on every impl block.
 impl<
         const D: usize,
         const P: usize,

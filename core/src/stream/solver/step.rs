@@ -11,6 +11,8 @@ use super::{
     slot, Block, Solver, Target, COVERAGE_ROUNDING, DEPENDENT, OPTIMALITY, RIDGE, ROUNDING_MOVE,
 };
 
+// The encoder's shape (channels, primitives, length, window, free set,
+// held frames): Rust repeats const parameters on every impl block.
 impl<
         const D: usize,
         const P: usize,

@@ -20,7 +20,13 @@ use stprim_core::stream::{StreamConfig, StreamEncoder};
 fn run<const N: usize>(frames: &[f32], blob: &[u8], repeat: usize) -> (usize, usize) {
     let mut dict = Box::new(Dictionary::<8, 4, 64, 0>::new());
     dict.load(blob).expect("blob");
-    let config = StreamConfig::for_dictionary(&*dict, N);
+    let mut config = StreamConfig::for_dictionary(&*dict, N);
+    if let Some(k) = std::env::var("STPRIM_ITERATIONS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        config.iterations = k;
+    }
     let mut enc = Box::new(StreamEncoder::<8, 4, 64, N>::new(&*dict, config).expect("config"));
     let mut finals = 0;
     for (t, y) in frames

@@ -64,7 +64,7 @@ impl StreamConfig {
 }
 
 /// Working-set iterations per frame by default.
-pub const DEFAULT_ITERATIONS: usize = 8;
+pub const DEFAULT_ITERATIONS: usize = 6;
 
 /// Frames over which the exact gradients of all live activations are
 /// renewed by default.

@@ -231,6 +231,15 @@ enum Block {
     Frame(i64),
 }
 
+/// Which moves [`Solver::coverage_changes`] sums.
+#[derive(Clone, Copy)]
+enum Moves {
+    /// The step's direction.
+    Step,
+    /// The moves in `correction`.
+    Correction,
+}
+
 /// Where [`Solver::kkt_solve`] writes.
 #[derive(Clone, Copy)]
 enum Target {
@@ -576,13 +585,15 @@ impl<
                     continue;
                 }
                 match self.price(&mut exact_budget, certify) {
-                    Ok(Some((p, s))) => {
-                        if !self.add(p, s) {
-                            return (Outcome::Full, it + 1);
+                    Ok(entering) if entering.len > 0 => {
+                        for &(p, s) in &entering.items[..entering.len] {
+                            if !self.add(p, s) {
+                                return (Outcome::Full, it + 1);
+                            }
                         }
                         last_held = None;
                     }
-                    Ok(None) => return (Outcome::Optimal, it + 1),
+                    Ok(_) => return (Outcome::Optimal, it + 1),
                     Err(()) => return (Outcome::Budget, it + 1),
                 }
             }

@@ -7,6 +7,25 @@ use super::{slot, Solver, CANDIDATES, OPTIMALITY};
 
 // The encoder's shape (channels, primitives, length, window, free set,
 // held frames): Rust repeats const parameters on every impl block.
+/// Most activations one pricing pass frees.
+pub(super) const ENTER: usize = 4;
+
+/// The activations a pricing pass frees, worst estimate first.
+#[derive(Default)]
+pub(super) struct Entering {
+    pub len: usize,
+    pub items: [(usize, i64); ENTER],
+}
+
+impl Entering {
+    fn push(&mut self, p: usize, s: i64) {
+        if self.len < ENTER {
+            self.items[self.len] = (p, s);
+            self.len += 1;
+        }
+    }
+}
+
 impl<
         const D: usize,
         const P: usize,
@@ -87,7 +106,7 @@ impl<
         &mut self,
         exact_budget: &mut usize,
         certify: bool,
-    ) -> Result<Option<(usize, i64)>, ()> {
+    ) -> Result<Entering, ()> {
         // The held frames' multipliers summed over each support, by prefix
         // sums over the frames the live activations cover.
         let lo = self.horizon.oldest();
@@ -153,39 +172,38 @@ impl<
                     candidates[at] = (violation, p, s);
                 }
             }
+            let mut entering = Entering::default();
             if found == 0 {
-                return Ok(None);
+                return Ok(entering);
             }
             if certify {
-                // Every gradient is exact: the worst enters.
-                let (_, p, s) = candidates[0];
-                return Ok(Some((p, s)));
+                // Every gradient is exact: the worst enter.
+                for &(_, p, s) in candidates[..found].iter().take(ENTER) {
+                    entering.push(p, s);
+                }
+                return Ok(entering);
             }
-            let mut best: Option<(f32, usize, i64)> = None;
-            for &(estimate, p, s) in &candidates[..found] {
-                if best.is_some_and(|b| b.0 >= estimate) {
+            for &(_, p, s) in &candidates[..found] {
+                if entering.len == ENTER {
                     break;
                 }
                 if *exact_budget == 0 {
-                    return match best {
-                        Some((_, p, s)) => Ok(Some((p, s))),
-                        None => Err(()),
+                    return if entering.len > 0 {
+                        Ok(entering)
+                    } else {
+                        Err(())
                     };
                 }
                 *exact_budget -= 1;
                 self.counters.exact_gradients += 1;
                 self.flush_residuals();
                 self.rings.gradients[p][slot::<N>(s)] = self.exact_gradient(p, s);
-                let violation = self.violation(p, s, held);
-                if violation > self.tolerance(p, s) && best.is_none_or(|b| violation > b.0) {
-                    best = Some((violation, p, s));
+                if self.violation(p, s, held) > self.tolerance(p, s) {
+                    entering.push(p, s);
                 }
             }
-            if let Some((_, p, s)) = best {
-                return Ok(Some((p, s)));
-            }
-            if !overflow {
-                return Ok(None);
+            if entering.len > 0 || !overflow {
+                return Ok(entering);
             }
         }
     }

@@ -8,7 +8,8 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::{
-    slot, Block, Solver, Target, COVERAGE_ROUNDING, DEPENDENT, OPTIMALITY, RIDGE, ROUNDING_MOVE,
+    slot, Block, Moves, Solver, Target, COVERAGE_ROUNDING, DEPENDENT, OPTIMALITY, RIDGE,
+    ROUNDING_MOVE,
 };
 
 // The encoder's shape (channels, primitives, length, window, free set,
@@ -251,16 +252,7 @@ impl<
         }
         // The coverage, of the frames to come too.
         let (lo, hi) = self.span();
-        for t in lo..=hi {
-            self.scratch[slot::<N>(t)] = 0.0;
-        }
-        for m in 0..n {
-            let it = self.set.items[m];
-            let dm = self.set.direction[m];
-            for t in it.s..=self.end(it) {
-                self.scratch[slot::<N>(t)] += dm;
-            }
-        }
+        self.coverage_changes(lo, hi, Moves::Step);
         let delta = self.horizon.bound();
         let slack = COVERAGE_ROUNDING * delta.max(1.0);
         for t in lo..=hi {
@@ -302,6 +294,52 @@ impl<
             self.last_alpha = 0.0;
         }
         (block, alpha * largest_move > ROUNDING_MOVE)
+    }
+
+    /// The change of every frame's coverage in `lo ..= hi` (the free set's
+    /// span) that the free set's moves make (see [`Moves`]), into `scratch`: a difference array over the
+    /// supports' ends, summed once, rather than a move a frame of every
+    /// support. A frame no moving support covers gets exactly 0 (not the
+    /// rounding left over from a sum that cancels).
+    #[inline(never)]
+    pub(super) fn coverage_changes(&mut self, lo: i64, hi: i64, moves: Moves) {
+        if lo > hi {
+            return;
+        }
+        for t in lo..=hi {
+            self.scratch[slot::<N>(t)] = 0.0;
+        }
+        // Supports that start at each frame minus those that ended before
+        // it: a frame with none left is untouched.
+        let mut covering = [0i16; N];
+        for m in 0..self.set.len {
+            let d = match moves {
+                Moves::Step => self.set.direction[m],
+                Moves::Correction => self.set.correction[m],
+            };
+            if d == 0.0 {
+                continue;
+            }
+            let it = self.set.items[m];
+            let (a, b) = (slot::<N>(it.s), slot::<N>(self.end(it) + 1));
+            self.scratch[a] += d;
+            covering[a] += 1;
+            if self.end(it) < hi {
+                self.scratch[b] -= d;
+                covering[b] -= 1;
+            }
+        }
+        let (mut sum, mut count) = (0.0f32, 0i16);
+        for t in lo..=hi {
+            let k = slot::<N>(t);
+            sum += self.scratch[k];
+            count += covering[k];
+            if count == 0 {
+                // Exactly: no rounding residue of the supports that ended.
+                sum = 0.0;
+            }
+            self.scratch[k] = sum;
+        }
     }
 
     /// Held frames keep their coverage only up to rounding: where a step
@@ -361,16 +399,17 @@ impl<
     /// steps are followed by another step, not by a look at the residuals.
     pub(super) fn apply_moves(&mut self) {
         let n = self.set.len;
+        if n == 0 {
+            return;
+        }
+        let (lo, hi) = self.span();
+        self.coverage_changes(lo, hi, Moves::Correction);
+        for t in lo..=hi {
+            let k = slot::<N>(t);
+            self.rings.coverage[k] += self.scratch[k];
+        }
         for m in 0..n {
-            let dx = self.set.correction[m];
-            if dx == 0.0 {
-                continue;
-            }
-            let it = self.set.items[m];
-            for t in it.s..=self.end(it) {
-                self.rings.coverage[slot::<N>(t)] += dx;
-            }
-            self.set.pending[m] += dx;
+            self.set.pending[m] += self.set.correction[m];
         }
         for m in 0..n {
             self.set.rhs[m] = self.set.h_times(m, &self.set.correction);

@@ -77,7 +77,8 @@ fn firmware() -> Result<(), String> {
             .current_dir(&dir)
             .args([
                 "build",
-                "--release",
+                "--profile",
+                "defmt",
                 "--features",
                 "defmt",
                 "--target-dir",
@@ -135,7 +136,7 @@ fn defmt_log() -> Result<(), String> {
         return Ok(());
     }
     eprintln!("xtask: the defmt build under QEMU, decoded by defmt-print");
-    let elf = root().join("firmware/target/defmt/thumbv7em-none-eabihf/release/stprim-fw");
+    let elf = root().join("firmware/target/defmt/thumbv7em-none-eabihf/defmt/stprim-fw");
     let mut qemu = Command::new("qemu-system-arm")
         .args(["-machine", "mps2-an386", "-cpu", "cortex-m4"])
         .args(["-display", "none", "-monitor", "none", "-serial", "null"])

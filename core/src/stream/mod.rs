@@ -40,7 +40,8 @@
 //! `N·(D + 3P + 3)` scalars of rings, `F²` of working set (the free set's
 //! Hessian and its factor) and `H²` for the held frames; nothing
 //! allocates. A frame costs the `P·Q·D` of step 3 plus, per iteration,
-//! about `n³/6 + 4n²` for a free set of `n` and its moves' coverage, and
+//! about `n³/6 + 4n²` for a free set of `n` and its moves' coverage (one
+//! pass over the free set's span, by a difference array), and
 //! pricing: a test for each of the `P·(Λ+1)` live activations, and `Q·D`
 //! for each exact gradient (the rotation's `P·(Λ+1) / 8`, and at most
 //! `4 × iterations` candidates a frame), with the residual updates they

@@ -49,7 +49,7 @@ pub(super) struct Args {
     #[arg(long)]
     pub latency: Option<usize>,
     /// Working-set iterations per frame at most (what is left carries
-    /// over to the next frame) [default: 8, as on a device].
+    /// over to the next frame) [default: 6, as on a device].
     #[arg(long)]
     pub iterations: Option<usize>,
     /// Exact gradients of activations on a bound renewed per frame, in

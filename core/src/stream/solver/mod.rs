@@ -17,7 +17,9 @@
 //! refinement), then steps as far as the box and every frame's coverage
 //! allow, adding the constraint that blocks, or at the working set's
 //! optimum releases a held frame whose multiplier has the wrong sign, or
-//! frees the activation whose gradient most violates optimality. When none
+//! frees the activations whose gradients most violate optimality (up to
+//! four a pass: activations whose support is only partly seen keep
+//! entering as frames arrive, several a frame). When none
 //! does, the frame is at its receding-horizon optimum. This is the method
 //! of qpOASES' online active set strategy, on a problem whose working set
 //! changes little from one frame to the next.

@@ -478,9 +478,17 @@ fn events_agree_with_batch_occurrences() {
 /// memory is the encoder's fixed size by construction; the output must be
 /// bit-identical on a rerun and the counters exact. Slow in a debug build:
 /// `cargo test --release -p stprim-tests --test stream -- --ignored soak`.
+/// A long stream twice, through fixed memory: bit-identical, nothing
+/// rejected, every final activation in the box. 200 000 frames in CI
+/// (a few seconds); `STPRIM_SOAK_FRAMES=10000000` for the 10⁷ soak.
 #[test]
-#[ignore = "soak: about a minute in release"]
-fn soak_million_frames() {
+fn soak() {
+    let frames_total: i64 = match std::env::var("STPRIM_SOAK_FRAMES") {
+        Ok(v) => v
+            .parse()
+            .unwrap_or_else(|_| panic!("STPRIM_SOAK_FRAMES={v:?}: not a frame count")),
+        Err(_) => 200_000,
+    };
     use std::hash::{Hash, Hasher};
     let s = generate(&SynthSpec {
         channels: 3,
@@ -499,10 +507,11 @@ fn soak_million_frames() {
         let mut h = std::collections::hash_map::DefaultHasher::new();
         let mut count = 0u64;
         let frames: Vec<f32> = s.frames.iter().map(|&v| v as f32).collect();
-        for t in 0..1_000_000i64 {
+        for t in 0..frames_total {
             let y = &frames[(t as usize % 2000) * 3..][..3];
             let r = enc.push(&fixed, t, y, |o| {
                 if let Output::Activation(a) = o {
+                    assert!((0.0..=1.0).contains(&a.strength), "{a:?}");
                     a.primitive.hash(&mut h);
                     a.onset.hash(&mut h);
                     a.strength.to_bits().hash(&mut h);
@@ -517,9 +526,10 @@ fn soak_million_frames() {
     let b = run();
     println!("soak: {} final activations, hash {:016x}", a.1, a.0);
     assert_eq!(a.0, b.0, "bit-identical rerun");
-    assert_eq!(a.2.frames, 1_000_000);
+    assert_eq!(a.2.frames, frames_total as u64);
     assert_eq!(a.2.rejected, 0);
-    assert!(a.1 > 1000);
+    // About one final activation in four frames on this recording.
+    assert!(a.1 as i64 > frames_total / 20, "{} final activations", a.1);
 }
 
 #[test]

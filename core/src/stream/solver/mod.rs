@@ -312,22 +312,60 @@ impl<
         h
     }
 
+    /// The residuals of frames `lo ..= hi` as at most two runs of the
+    /// ring, each one slice (frame-major, `D` values a frame), when every
+    /// one of them was observed and the dictionary has all `D` channels:
+    /// then a support's sums are a loop over whole frames a run, in the
+    /// same order (the same bits) as frame by frame.
+    fn residual_runs(&self, lo: i64, hi: i64) -> Option<[(usize, usize); 2]> {
+        if self.prims.channels() != D || lo > hi || !self.all_observed(lo, hi) {
+            return None;
+        }
+        let (a, len) = (slot::<N>(lo), (hi - lo + 1) as usize);
+        let first = len.min(N - a);
+        Some([(a * D, first * D), (0, (len - first) * D)])
+    }
+
     /// The exact gradient of `a_p(s)` from the window's residuals.
     #[inline(never)]
     fn exact_gradient(&self, p: usize, s: i64) -> f32 {
         let hi = (s + self.prims.length(p) as i64 - 1).min(self.horizon.now);
         let d = self.prims.channels();
-        let mut g = 0.0;
-        for t in s.max(self.horizon.first)..=hi {
+        let lo = s.max(self.horizon.first);
+        if lo > hi {
+            return 0.0;
+        }
+        // One accumulator a channel, summed in channel order at the end:
+        // the same bits whatever the capacity `D`, and no reduction a frame.
+        let mut acc = [0.0f32; D];
+        let columns = &self.prims.primitive(p)[(lo - s) as usize * d..];
+        if let Some(runs) = self.residual_runs(lo, hi) {
+            // The same sums, frame after frame, without a slot or a mask a
+            // frame.
+            let residuals = self.rings.residuals.as_flattened();
+            let mut w = columns;
+            for (at, len) in runs {
+                let frames = w[..len]
+                    .chunks_exact(D)
+                    .zip(residuals[at..at + len].chunks_exact(D));
+                for (wf, rf) in frames {
+                    for c in 0..D {
+                        acc[c] += wf[c] * rf[c];
+                    }
+                }
+                w = &w[len..];
+            }
+            return acc.iter().sum();
+        }
+        for (t, w) in (lo..=hi).zip(columns.chunks_exact(d)) {
             let k = slot::<N>(t);
             if self.rings.observed[k] {
-                g += dot(
-                    self.prims.column(p, (t - s) as usize),
-                    &self.rings.residuals[k][..d],
-                );
+                for ((a, &wc), &rc) in acc.iter_mut().zip(w).zip(&self.rings.residuals[k]) {
+                    *a += wc * rc;
+                }
             }
         }
-        g
+        acc[..d].iter().sum()
     }
 
     /// The coverage of the frames live activations cover, summed afresh.
@@ -512,6 +550,17 @@ impl<
             return;
         }
         let columns = &self.prims.primitive(it.p)[(lo - it.s) as usize * d..];
+        if let Some(runs) = self.residual_runs(lo, hi) {
+            let residuals = self.rings.residuals.as_flattened_mut();
+            let mut w = columns;
+            for (at, len) in runs {
+                for (r, &wc) in residuals[at..at + len].iter_mut().zip(&w[..len]) {
+                    *r += dx * wc;
+                }
+                w = &w[len..];
+            }
+            return;
+        }
         for (t, w) in (lo..=hi).zip(columns.chunks_exact(d)) {
             let k = slot::<N>(t);
             if self.rings.observed[k] {

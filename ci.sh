@@ -12,6 +12,7 @@ step() { printf '\n==> %s\n' "$*"; }
 step "cargo fmt --check"
 cargo fmt --all -- --check
 (cd firmware && cargo fmt --all -- --check)
+(cd fuzz && cargo fmt -- --check)
 
 step "cargo clippy --all-targets -- -D warnings"
 cargo clippy --workspace --all-targets -- -D warnings
@@ -52,6 +53,13 @@ if command -v flip-link >/dev/null; then
 else
     step "flip-link not installed (cargo install flip-link): firmware not built"
     [ "${STPRIM_REQUIRE_QEMU:-0}" != 1 ] || { echo "flip-link is required here"; exit 1; }
+fi
+
+# The fuzz targets run on stable in `cargo test` (tests/tests/fuzz.rs);
+# under libFuzzer, briefly, where nightly and cargo-fuzz are installed.
+if [ -n "${STPRIM_FUZZ_SECONDS:-}" ]; then
+    step "fuzz targets under libFuzzer, ${STPRIM_FUZZ_SECONDS} s each (fuzz/run.sh)"
+    fuzz/run.sh "$STPRIM_FUZZ_SECONDS"
 fi
 
 printf '\nci.sh: all checks passed\n'

@@ -119,7 +119,11 @@ pub struct CaptureRecord {
 /// Reads a capture file: its records, and an error if it ends inside one
 /// (the records before it are still returned).
 pub fn read_capture(path: &Path) -> Result<(Vec<CaptureRecord>, Option<Error>)> {
-    let data = crate::error::read_file(path)?;
+    parse_capture(&crate::error::read_file(path)?, path)
+}
+
+/// [`read_capture`] of a file's bytes (`path` names it in errors).
+pub fn parse_capture(data: &[u8], path: &Path) -> Result<(Vec<CaptureRecord>, Option<Error>)> {
     if data.len() < CAPTURE_MAGIC.len() || data[..8] != CAPTURE_MAGIC {
         return Err(Error::file(
             path,
@@ -150,7 +154,7 @@ pub fn read_capture(path: &Path) -> Result<(Vec<CaptureRecord>, Option<Error>)> 
             }
         };
         let len = u32::from_le_bytes(h[9..13].try_into().unwrap_or([0; 4])) as usize;
-        let Some(bytes) = data.get(at + 13..at + 13 + len) else {
+        let Some(bytes) = data.get(at + 13..(at + 13).saturating_add(len)) else {
             let e = Error::file(
                 path,
                 format!(

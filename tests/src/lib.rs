@@ -380,10 +380,13 @@ pub fn receding_horizon(inst: &Instance, latency: usize) -> OracleSolution {
 /// Base of the seeds a test draws: `STPRIM_TEST_SEED` if set (so a checker
 /// can run the suite on instances nobody has seen), else `default`.
 pub fn seed_base(default: u64) -> u64 {
-    std::env::var("STPRIM_TEST_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(default)
+    match std::env::var("STPRIM_TEST_SEED") {
+        Ok(s) => s
+            .trim()
+            .parse()
+            .unwrap_or_else(|_| panic!("STPRIM_TEST_SEED={s:?}: not an unsigned integer")),
+        Err(_) => default,
+    }
 }
 
 /// A path inside the repository (`data/cmu/35.asf`, `firmware/data/...`).
@@ -588,3 +591,4 @@ pub fn pty_pair() -> Option<PtyPair> {
         host_end: ptys[1].clone(),
     })
 }
+pub mod fuzz;

@@ -49,7 +49,11 @@ fn is_number(s: &str) -> bool {
 /// Reads frames; `expected` channel counts, when given, are the only ones
 /// accepted (e.g. `[D]`, or `[D, M]` when raw frames may be projected).
 pub fn read_frames(path: &Path, expected: &[usize]) -> Result<Frames> {
-    let text = text(path)?;
+    parse_frames(&text(path)?, path, expected)
+}
+
+/// [`read_frames`] of a file's text (`path` names it in errors).
+pub fn parse_frames(text: &str, path: &Path, expected: &[usize]) -> Result<Frames> {
     let mut channels = 0;
     let mut values = Vec::new();
     let mut names = None;
@@ -129,7 +133,11 @@ fn alternatives(v: &[usize]) -> String {
 
 /// Reads a mask: one `0` (missing) or `1` (observed) a row.
 pub fn read_mask(path: &Path) -> Result<Vec<bool>> {
-    let text = text(path)?;
+    parse_mask(&text(path)?, path)
+}
+
+/// [`read_mask`] of a file's text (`path` names it in errors).
+pub fn parse_mask(text: &str, path: &Path) -> Result<Vec<bool>> {
     let mut mask = Vec::new();
     let mut first = true;
     for (k, line) in text.lines().enumerate() {
@@ -210,7 +218,11 @@ pub fn format_activations(acts: &[Activation]) -> String {
 
 /// Reads an activations CSV written by [`format_activations`].
 pub fn read_activations(path: &Path) -> Result<Vec<Activation>> {
-    let text = text(path)?;
+    parse_activations(&text(path)?, path)
+}
+
+/// [`read_activations`] of a file's text (`path` names it in errors).
+pub fn parse_activations(text: &str, path: &Path) -> Result<Vec<Activation>> {
     let mut out = Vec::new();
     for (k, line) in text.lines().enumerate() {
         let line = line.trim();

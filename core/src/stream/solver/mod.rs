@@ -550,17 +550,6 @@ impl<
             return;
         }
         let columns = &self.prims.primitive(it.p)[(lo - it.s) as usize * d..];
-        if let Some(runs) = self.residual_runs(lo, hi) {
-            let residuals = self.rings.residuals.as_flattened_mut();
-            let mut w = columns;
-            for (at, len) in runs {
-                for (r, &wc) in residuals[at..at + len].iter_mut().zip(&w[..len]) {
-                    *r += dx * wc;
-                }
-                w = &w[len..];
-            }
-            return;
-        }
         for (t, w) in (lo..=hi).zip(columns.chunks_exact(d)) {
             let k = slot::<N>(t);
             if self.rings.observed[k] {

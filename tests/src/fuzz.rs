@@ -105,9 +105,9 @@ pub fn device(data: &[u8]) {
 
 /// Frames made of the input's bytes (any `f32`, NaN, huge, subnormal;
 /// indices that skip, repeat or go back) through the streaming encoder with
-/// the built-in dictionary: every final activation finite and in `[0, 1]`,
-/// every frame's coverage of final activations at most δ, and the counters
-/// add up.
+/// the built-in dictionary, ended by a flush when the first byte is odd:
+/// every final activation finite and in `[0, 1]`, every frame's coverage of
+/// final activations at most δ, and the counters add up.
 pub fn stream(data: &[u8]) {
     let mut dict = Box::new(Dictionary::<8, 4, 64, 0>::new());
     // The built-in blob carries no projection: `M = 0` takes it.
@@ -140,7 +140,11 @@ pub fn stream(data: &[u8]) {
         pushes += 1;
         let _ = encoder.push(&*dict, index, &frame, &mut finals);
     }
-    encoder.flush(&*dict, &mut finals);
+    // The end of a stream runs the certified solve to the last frame's
+    // optimum (hundreds of times a frame's work): every other input.
+    if data.first().is_some_and(|b| b & 1 == 1) {
+        encoder.flush(&*dict, &mut finals);
+    }
     let c = encoder.counters();
     assert_eq!(c.frames + c.rejected, pushes, "{c:?}");
     for (t, v) in coverage {

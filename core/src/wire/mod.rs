@@ -128,7 +128,8 @@ byte_enum! {
         /// A request out of place (a chunk without `DictBegin`, a gap in offsets).
         BadRequest = 7,
         /// A setting the encoder refuses (a non-finite threshold).
-        BadConfig = 8,}
+        BadConfig = 8,
+    }
 }
 
 /// As the wire carries it: its byte.
@@ -167,7 +168,8 @@ byte_enum! {
         /// [`Message::Status`].
         Status = 0x83,
         /// [`Message::Ack`].
-        Ack = 0x84,}
+        Ack = 0x84,
+    }
 }
 
 /// An event as the wire carries it: an occurrence that reached the

@@ -34,8 +34,10 @@ cargo build -p stprim-core --target thumbv7em-none-eabihf --release
 step "stprim-core for thumbv6m-none-eabi (no atomics)"
 cargo build -p stprim-core --target thumbv6m-none-eabi --release
 
+# Built as tests (the test profile is optimized too), so they share the test
+# build's dependencies instead of a separate bench profile build.
 step "benchmarks compile"
-cargo bench --workspace --no-run
+cargo test --workspace --benches --no-run
 
 step "the paper's experiments, quick (stprim reproduce --quick)"
 cargo run --release --quiet -p stprim -- reproduce --quick --out target/reproduce-quick

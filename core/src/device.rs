@@ -41,10 +41,21 @@ struct LastFrame {
 /// Everything but the packet decoder, so that the decoder's callback can
 /// borrow it.
 #[derive(Debug)]
-struct Engine<'b, const D: usize, const P: usize, const Q: usize, const N: usize, const M: usize> {
+// The device's shape (channels, primitives, length, window, raw channels,
+// free set, held frames): Rust repeats const parameters on every impl block.
+struct Engine<
+    'b,
+    const D: usize,
+    const P: usize,
+    const Q: usize,
+    const N: usize,
+    const M: usize,
+    const F: usize,
+    const H: usize,
+> {
     builtin: Option<&'b [u8]>,
     dict: Dictionary<D, P, Q, M>,
-    encoder: StreamEncoder<D, P, Q, N>,
+    encoder: StreamEncoder<D, P, Q, N, F, H>,
     upload: Upload,
     uploading: bool,
     threshold: f32,
@@ -52,7 +63,8 @@ struct Engine<'b, const D: usize, const P: usize, const Q: usize, const N: usize
     counters: DeviceCounters,
 }
 
-/// The device: capacities `D`, `P`, `Q`, window `N`, raw channels `M`.
+/// The device: capacities `D`, `P`, `Q`, window `N`, raw channels `M`,
+/// and the encoder's free set `F` and held frames `H`.
 ///
 /// All fields of [`Device::new`] are zero, so a `static` device lives in
 /// `.bss` and costs no flash; [`Device::start`] loads the built-in
@@ -65,13 +77,23 @@ pub struct Device<
     const Q: usize,
     const N: usize,
     const M: usize,
+    const F: usize = 32,
+    const H: usize = 16,
 > {
     decoder: Decoder,
-    engine: Engine<'b, D, P, Q, N, M>,
+    engine: Engine<'b, D, P, Q, N, M, F, H>,
 }
 
-impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: usize> Default
-    for Device<'_, D, P, Q, N, M>
+// The device's shape: Rust repeats const parameters on every impl block.
+impl<
+        const D: usize,
+        const P: usize,
+        const Q: usize,
+        const N: usize,
+        const M: usize,
+        const F: usize,
+        const H: usize,
+    > Default for Device<'_, D, P, Q, N, M, F, H>
 {
     fn default() -> Self {
         Self::new()
@@ -99,8 +121,17 @@ impl core::fmt::Display for StartError {
 
 impl core::error::Error for StartError {}
 
-impl<'b, const D: usize, const P: usize, const Q: usize, const N: usize, const M: usize>
-    Device<'b, D, P, Q, N, M>
+// The device's shape: Rust repeats const parameters on every impl block.
+impl<
+        'b,
+        const D: usize,
+        const P: usize,
+        const Q: usize,
+        const N: usize,
+        const M: usize,
+        const F: usize,
+        const H: usize,
+    > Device<'b, D, P, Q, N, M, F, H>
 {
     /// A device with no dictionary (every frame refused until
     /// [`start`](Self::start)).
@@ -134,6 +165,23 @@ impl<'b, const D: usize, const P: usize, const Q: usize, const N: usize, const M
         e.builtin = Some(builtin);
         e.threshold = DEFAULT_THRESHOLD;
         e.load_builtin()
+    }
+
+    /// Sets the encoder up with `config` for the dictionary in use (a
+    /// window shorter than `N`, more iterations: a host emulating a device
+    /// with its own settings), the stream started afresh. Binding another
+    /// dictionary (an upload, the built-in one) goes back to the defaults.
+    pub fn configure(&mut self, config: StreamConfig) -> Result<(), StreamError> {
+        let e = &mut self.engine;
+        e.last = None;
+        e.encoder.rebuild(&e.dict, config)?;
+        e.threshold = config.threshold;
+        Ok(())
+    }
+
+    /// The encoder's settings now.
+    pub fn config(&self) -> &StreamConfig {
+        self.engine.encoder.config()
     }
 
     /// The dictionary in use.
@@ -232,8 +280,16 @@ fn refusal(e: StreamError) -> (Code, u32) {
     }
 }
 
-impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: usize>
-    Engine<'_, D, P, Q, N, M>
+// The device's shape: Rust repeats const parameters on every impl block.
+impl<
+        const D: usize,
+        const P: usize,
+        const Q: usize,
+        const N: usize,
+        const M: usize,
+        const F: usize,
+        const H: usize,
+    > Engine<'_, D, P, Q, N, M, F, H>
 {
     fn load_builtin(&mut self) -> Result<(), StartError> {
         self.uploading = false;
@@ -482,17 +538,7 @@ impl<const D: usize, const P: usize, const Q: usize, const N: usize, const M: us
 }
 
 fn send_event(seq: u32, e: Event, send: &mut impl FnMut(&[u8])) {
-    send_message(
-        &Message::Event(wire::Event {
-            seq,
-            primitive: saturating_u16(e.primitive),
-            first: e.first,
-            centre: e.centre,
-            strength: e.strength,
-            observed: e.observed,
-        }),
-        send,
-    );
+    send_message(&Message::Event(wire::Event::new(seq, &e)), send);
 }
 
 fn blob_detail(e: crate::blob::BlobError) -> u32 {

@@ -514,11 +514,13 @@ pub struct ReplayRun {
 
 /// Streams frames (`channels` values each, frame `k` as sequence number
 /// `k`) to a device: reset, every frame (paced to `rate` frames per second
-/// if given), flush.
+/// if given) but those `mask` marks missing (the skipped sequence numbers
+/// tell the device), flush.
 pub fn replay_frames<P: Read + Write>(
     link: &mut Link<P>,
     values: &[f32],
     channels: usize,
+    mask: Option<&[bool]>,
     space: Space,
     rate: Option<f64>,
 ) -> Result<ReplayRun> {
@@ -526,6 +528,9 @@ pub fn replay_frames<P: Read + Write>(
     let mut run = ReplayRun::default();
     let start = Instant::now();
     for (k, row) in values.chunks_exact(channels.max(1)).enumerate() {
+        if mask.is_some_and(|m| !m.get(k).copied().unwrap_or(true)) {
+            continue;
+        }
         if let Some(rate) = rate {
             let due = start + Duration::from_secs_f64(k as f64 / rate);
             if let Some(wait) = due.checked_duration_since(Instant::now()) {

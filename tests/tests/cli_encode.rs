@@ -150,8 +150,8 @@ fn errors_name_file_and_line() {
         err.contains("bad.csv:2") && err.contains("column 2") && err.contains("not a number"),
         "{err}"
     );
-    // NaN in a frame.
-    std::fs::write(&bad, "1,2\nNaN,4\n").unwrap();
+    // An infinite value (NaN is a gap: see gaps_and_npy_arrays_…).
+    std::fs::write(&bad, "1,2\ninf,4\n").unwrap();
     let (code, _, err) = run_cli(&["encode", "--dict", &dict, "--input", &bad_s]);
     assert_ne!(code, 0);
     assert!(
@@ -489,5 +489,211 @@ fn encode_writes_the_occurrences_of_the_true_onsets() {
         let recall = hits as f64 / truth.len() as f64;
         let f1 = 2.0 * precision * recall / (precision + recall).max(1e-12);
         assert!(f1 >= 0.95, "seed {seed}: {found:?} vs {truth:?}");
+    }
+}
+
+/// A `.npy` file built by hand from the format's definition (magic,
+/// version 1.0, a little-endian header length, the header dict padded with
+/// spaces to a multiple of 64 bytes and ended by a newline, then the data).
+fn npy_file(descr: &str, fortran: bool, shape: &[usize], data: &[u8]) -> Vec<u8> {
+    let dims = match shape {
+        [n] => format!("({n},)"),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(|n| n.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
+    let order = if fortran { "True" } else { "False" };
+    let mut header = format!("{{'descr': '{descr}', 'fortran_order': {order}, 'shape': {dims}, }}");
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    out.extend_from_slice(data);
+    out
+}
+
+/// The `<f8` values of a `.npy` file, read by hand.
+fn npy_values(bytes: &[u8]) -> Vec<f64> {
+    assert_eq!(&bytes[..8], b"\x93NUMPY\x01\x00");
+    let len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+    let header = std::str::from_utf8(&bytes[10..10 + len]).unwrap();
+    assert!(header.contains("'descr': '<f8'"), "{header}");
+    assert!(header.contains("'fortran_order': False"), "{header}");
+    bytes[10 + len..]
+        .chunks_exact(8)
+        .map(|b| f64::from_le_bytes(b.try_into().unwrap()))
+        .collect()
+}
+
+#[test]
+fn gaps_and_npy_arrays_mean_what_the_mask_means() {
+    let shape = Shape {
+        channels: 2,
+        lengths: vec![4, 6],
+        frames: 36,
+        delta: 1.3,
+        missing: 0.25,
+        noise: 0.1,
+    };
+    let inst = random_instance(seed_base(1950), &shape);
+    let dir = temp_dir("encode-gaps");
+    let (dict, frames, mask) = inst.write_files(&dir);
+    let mask = mask.expect("a masked instance");
+    let observed: Vec<bool> = std::fs::read_to_string(&mask)
+        .unwrap()
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| l.trim() == "1")
+        .collect();
+    let rows: Vec<Vec<f64>> = read_rows(std::path::Path::new(&frames))
+        .into_iter()
+        .map(Option::unwrap)
+        .collect();
+    let missing = observed.iter().filter(|&&o| !o).count() as u64;
+    assert!(missing >= 2);
+    let encode = |input: &str, mask: Option<&str>| {
+        let out = dir.join("a.csv");
+        let out_s = out.to_str().unwrap().to_string();
+        let mut args = vec![
+            "encode", "--dict", &dict, "--input", input, "--out", &out_s, "--json",
+        ];
+        if let Some(m) = mask {
+            args.extend(["--mask", m]);
+        }
+        let (code, stdout, err) = run_cli(&args);
+        (
+            code,
+            stdout,
+            err,
+            std::fs::read_to_string(&out).unwrap_or_default(),
+        )
+    };
+    let (code, out, err, reference) = encode(&frames, Some(&mask));
+    assert_eq!(code, 0, "{err}");
+    let summary: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(summary["masked_frames"], missing);
+    let same = |what: &str, (code, out, err, acts): (i32, String, String, String)| {
+        assert_eq!(code, 0, "{what}: {err}");
+        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        assert_eq!(v["masked_frames"], missing, "{what}");
+        assert_eq!(v["objective"], summary["objective"], "{what}");
+        assert_eq!(acts, reference, "{what}: the same activations");
+    };
+
+    // Gaps as numpy and pandas write them (nan, NaN, empty fields) are
+    // missing frames, with or without the mask.
+    let mut gaps = String::from("x,y\n");
+    let mut k = 0;
+    for (row, &o) in rows.iter().zip(&observed) {
+        if o {
+            gaps += &format!("{},{}\n", row[0], row[1]);
+        } else {
+            gaps += ["nan,nan\n", "NaN,1.5\n", ",\n"][k % 3];
+            k += 1;
+        }
+    }
+    let gaps_csv = dir.join("gaps.csv");
+    std::fs::write(&gaps_csv, &gaps).unwrap();
+    let gaps_csv = gaps_csv.to_str().unwrap();
+    same("gaps", encode(gaps_csv, None));
+    same("gaps and the mask", encode(gaps_csv, Some(&mask)));
+    let all = dir.join("all.csv");
+    std::fs::write(&all, "1\n".repeat(rows.len())).unwrap();
+    let (code, _, err, _) = encode(gaps_csv, Some(all.to_str().unwrap()));
+    let first_gap = observed.iter().position(|&o| !o).unwrap();
+    assert_ne!(code, 0);
+    assert!(
+        err.contains(&format!("gaps.csv:{}:", first_gap + 2)) && err.contains("all.csv"),
+        "a gap the mask keeps is named by its line: {err}"
+    );
+
+    // The same frames as .npy arrays: float64 little- and big-endian, NaN
+    // in the gaps; the mask as bool.
+    let value = |t: usize, c: usize| if observed[t] { rows[t][c] } else { f64::NAN };
+    let (l, d) = (rows.len(), 2);
+    let le: Vec<u8> = (0..l)
+        .flat_map(|t| (0..d).flat_map(move |c| value(t, c).to_le_bytes()))
+        .collect();
+    let be: Vec<u8> = (0..l)
+        .flat_map(|t| (0..d).flat_map(move |c| value(t, c).to_be_bytes()))
+        .collect();
+    let bools: Vec<u8> = observed.iter().map(|&o| u8::from(o)).collect();
+    for (name, bytes) in [
+        ("le.npy", npy_file("<f8", false, &[l, d], &le)),
+        ("be.npy", npy_file(">f8", false, &[l, d], &be)),
+        ("mask.npy", npy_file("|b1", false, &[l], &bools)),
+    ] {
+        std::fs::write(dir.join(name), bytes).unwrap();
+    }
+    let path = |n: &str| dir.join(n).to_str().unwrap().to_string();
+    same("<f8 .npy", encode(&path("le.npy"), None));
+    same(">f8 .npy", encode(&path("be.npy"), None));
+    same(
+        ".npy and a .npy mask",
+        encode(&path("le.npy"), Some(&path("mask.npy"))),
+    );
+    // float32 in Fortran order: the same as the CSV of the f32 values.
+    let f32s: Vec<u8> = (0..d)
+        .flat_map(|c| (0..l).flat_map(move |t| (value(t, c) as f32).to_le_bytes()))
+        .collect();
+    std::fs::write(dir.join("f32.npy"), npy_file("<f4", true, &[l, d], &f32s)).unwrap();
+    let mut narrowed = String::from("x,y\n");
+    for t in 0..l {
+        narrowed += &format!(
+            "{},{}\n",
+            f64::from(value(t, 0) as f32),
+            f64::from(value(t, 1) as f32)
+        );
+    }
+    std::fs::write(dir.join("f32.csv"), narrowed.replace("NaN", "nan")).unwrap();
+    let (_, a, _, acts_a) = encode(&path("f32.npy"), None);
+    let (_, b, _, acts_b) = encode(&path("f32.csv"), None);
+    let objective =
+        |s: &str| serde_json::from_str::<serde_json::Value>(s.trim()).unwrap()["objective"].clone();
+    assert_eq!(objective(&a), objective(&b), "<f4 Fortran order");
+    assert_eq!(acts_a, acts_b);
+
+    // The residual as .npy: the CSV's values, NaN in the missing frames.
+    let (csv, npy) = (dir.join("r.csv"), dir.join("r.npy"));
+    for r in [&csv, &npy] {
+        let (code, _, err) = run_cli(&[
+            "encode",
+            "--dict",
+            &dict,
+            "--input",
+            gaps_csv,
+            "--residual",
+            r.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "{err}");
+    }
+    let from_npy = npy_values(&std::fs::read(&npy).unwrap());
+    let from_csv = read_rows(&csv);
+    assert_eq!(from_npy.len(), l * d);
+    for (t, row) in from_csv.iter().enumerate() {
+        match row {
+            None => assert!(
+                from_npy[t * d..(t + 1) * d].iter().all(|v| v.is_nan()),
+                "row {t}"
+            ),
+            Some(v) => {
+                for c in 0..d {
+                    let x = from_npy[t * d + c];
+                    assert!(
+                        (x - v[c]).abs() <= 1e-8 * v[c].abs().max(1.0),
+                        "row {t}: {x} vs {}",
+                        v[c]
+                    );
+                }
+            }
+        }
     }
 }

@@ -109,6 +109,7 @@ fn walk(trial: &str) -> stprim::io::csv::Frames {
         channels: m.channels.len(),
         values: m.values,
         names: None,
+        gaps: Vec::new(),
     }
 }
 
@@ -167,7 +168,7 @@ fn device_events(
     if let Some((rate, seed)) = corrupt {
         link.inject_errors(rate, seed);
     }
-    let run = replay_frames(&mut link, &values, channels, space, None).unwrap();
+    let run = replay_frames(&mut link, &values, channels, None, space, None).unwrap();
     let events = run
         .events
         .iter()

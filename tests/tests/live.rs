@@ -9,6 +9,7 @@ use stprim::infer::live::stream_live;
 use stprim::infer::stream::{stream_frames, StreamOptions};
 use stprim::io::lines::Lines;
 use stprim::synth::{generate, SynthSpec};
+use stprim_core::wire;
 use stprim_tests::{event_lines, run_cli, seed_base, temp_dir};
 
 fn reference_options() -> StreamOptions {
@@ -97,7 +98,7 @@ fn bad_lines_are_missing_frames_and_the_rest_is_the_file_run() {
             &reference_options(),
             || false,
             |_| {},
-            |e| events.push(e.event),
+            |e| events.push(wire::Event { seq: 0, ..e.event }),
         )
         .unwrap();
         assert_eq!(run.frames, l - bad.len());
@@ -106,7 +107,9 @@ fn bad_lines_are_missing_frames_and_the_rest_is_the_file_run() {
         assert_eq!(numbers, expected, "{:?}", run.bad);
         assert_eq!(run.counters.missing, file.counters.missing);
         assert!(!events.is_empty());
-        assert_eq!(events, file.events, "seed {seed}");
+        let expected: Vec<wire::Event> =
+            file.events.iter().map(|e| wire::Event::new(0, e)).collect();
+        assert_eq!(events, expected, "seed {seed}");
     }
 }
 
@@ -271,4 +274,195 @@ fn a_serial_port_at_120_hz_gives_the_file_run_events() {
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("streamed 360 frames live"), "{out}");
     assert_eq!(event_lines(&out), expected);
+}
+
+/// The JSON lines' events (`{"event": …}` only, whatever else a line holds).
+fn events_of(out: &str) -> Vec<String> {
+    out.lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v.get("event").is_some())
+        .map(|v| serde_json::json!({"event": v["event"]}).to_string())
+        .collect()
+}
+
+#[test]
+fn replay_drives_the_host_device_over_a_pty_through_corrupted_bytes_and_the_recording_replays() {
+    let Some(pair) = stprim_tests::pty_pair() else {
+        return;
+    };
+    let dir = temp_dir("live-packets");
+    let s = generate(&SynthSpec {
+        frames: 360,
+        ..SynthSpec::reference(seed_base(5500))
+    });
+    let dict = dir.join("dict.json");
+    std::fs::write(&dict, s.dictionary.to_json()).unwrap();
+    let file = dir.join("frames.csv");
+    std::fs::write(&file, csv_lines(&s.frames, 8).join("\n") + "\n").unwrap();
+    let expected = file_run_events(&dict, &file);
+    assert!(expected.len() >= 3, "{expected:?}");
+    let record = dir.join("packets.bin");
+    let device = {
+        let (end, dict, record) = (pair.device_end.clone(), dict.clone(), record.clone());
+        std::thread::spawn(move || {
+            run_cli(&[
+                "stream",
+                "--dict",
+                dict.to_str().unwrap(),
+                "--port",
+                &end,
+                "--framing",
+                "packets",
+                "--window",
+                "128",
+                "--duration",
+                "9",
+                "--record",
+                record.to_str().unwrap(),
+                "--json",
+            ])
+        })
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    let (code, replayed, err) = run_cli(&[
+        "replay",
+        "--port",
+        &pair.host_end,
+        "--input",
+        file.to_str().unwrap(),
+        "--dict",
+        dict.to_str().unwrap(),
+        "--rate",
+        "120",
+        "--inject-errors",
+        "0.01",
+        "--seed",
+        "7",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("window 128"),
+        "the device says its window: {err}"
+    );
+    assert_eq!(event_lines(&replayed), expected, "replay's events");
+    let (code, out, err) = device.join().unwrap();
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(events_of(&out), expected, "the host device's own events");
+    let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    let summary = &summary["summary"];
+    assert_eq!(summary["frames"], 360, "{summary}");
+    assert_eq!(summary["missing"], 0, "{summary}");
+    let bad = summary["bad_packets"].as_u64().unwrap();
+    assert!(bad > 0, "1 % of the bytes corrupted must show: {summary}");
+    assert_eq!(
+        err.lines().filter(|l| l.contains(": byte ")).count() as u64,
+        bad,
+        "each bad packet named by its byte: {err}"
+    );
+    // What was received, replayed from the file, gives the same events.
+    let (code, out, err) = run_cli(&[
+        "stream",
+        "--dict",
+        dict.to_str().unwrap(),
+        "--input",
+        record.to_str().unwrap(),
+        "--framing",
+        "packets",
+        "--window",
+        "128",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(events_of(&out), expected, "the recording's events");
+}
+
+/// Two ptys joined by socat under fixed names (so that a new socat brings
+/// the same names back), or `None` without socat.
+fn linked_ptys(dir: &std::path::Path) -> Option<(std::process::Child, String, String)> {
+    let (a, b) = (dir.join("sensor"), dir.join("host"));
+    let child = std::process::Command::new("socat")
+        .arg("pty,raw,echo=0,link=".to_string() + a.to_str().unwrap())
+        .arg("pty,raw,echo=0,link=".to_string() + b.to_str().unwrap())
+        .stderr(std::process::Stdio::null())
+        .spawn();
+    let Ok(child) = child else {
+        assert!(
+            std::env::var("STPRIM_REQUIRE_SERIAL").as_deref() != Ok("1"),
+            "socat is required here"
+        );
+        return None;
+    };
+    let start = Instant::now();
+    while !(a.exists() && b.exists()) {
+        assert!(
+            start.elapsed() < Duration::from_secs(5),
+            "socat made no ptys"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Some((
+        child,
+        a.to_str().unwrap().to_string(),
+        b.to_str().unwrap().to_string(),
+    ))
+}
+
+#[test]
+fn with_reconnect_a_port_that_goes_away_is_waited_for_and_the_stream_goes_on() {
+    let dir = temp_dir("live-reconnect");
+    let Some((mut socat, sensor, host)) = linked_ptys(&dir) else {
+        return;
+    };
+    let s = generate(&SynthSpec {
+        frames: 240,
+        ..SynthSpec::reference(seed_base(5600))
+    });
+    let dict = dir.join("dict.json");
+    std::fs::write(&dict, s.dictionary.to_json()).unwrap();
+    let lines = csv_lines(&s.frames, 8);
+    let encoder = {
+        let (dict, host) = (dict.clone(), host.clone());
+        std::thread::spawn(move || {
+            run_cli(&[
+                "stream",
+                "--dict",
+                dict.to_str().unwrap(),
+                "--port",
+                &host,
+                "--reconnect",
+                "--window",
+                "128",
+                "--duration",
+                "6",
+            ])
+        })
+    };
+    let send = |port: &str, lines: &[String]| {
+        let mut port = std::fs::OpenOptions::new().write(true).open(port).unwrap();
+        for line in lines {
+            writeln!(port, "{line}").unwrap();
+            port.flush().unwrap();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        // Let the reader take everything before the line goes away.
+        std::thread::sleep(Duration::from_millis(300));
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    send(&sensor, &lines[..121]);
+    let _ = socat.kill();
+    let _ = socat.wait();
+    std::thread::sleep(Duration::from_millis(500));
+    let Some((mut socat, sensor, _)) = linked_ptys(&dir) else {
+        return;
+    };
+    std::thread::sleep(Duration::from_millis(500));
+    send(&sensor, &lines[121..]);
+    let (code, out, err) = encoder.join().unwrap();
+    let _ = socat.kill();
+    let _ = socat.wait();
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains("streamed 240 frames live")
+            && out.contains("the port went away and came back;"),
+        "every frame, before and after: {out}"
+    );
 }

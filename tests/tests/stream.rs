@@ -38,11 +38,11 @@ fn streamed_activations_are_feasible_and_explain_the_data() {
     for seed in base..base + 6 {
         let s = generate(&spec(seed));
         let run = run_default(&s, 3);
-        let (f, violation) = evaluate_activations(&s.dictionary, &s.frames, &run.finals, 1.3);
+        let (f, violation) = evaluate_activations(&s.dictionary, &s.frames, None, &run.finals, 1.3);
         assert!(violation <= 1e-5, "seed {seed}");
         // Better than no activations at all (how close it comes to the
         // batch optimum: `default_streaming_is_within_one_percent_of_batch`).
-        let (zero, _) = evaluate_activations(&s.dictionary, &s.frames, &[], 1.3);
+        let (zero, _) = evaluate_activations(&s.dictionary, &s.frames, None, &[], 1.3);
         assert!(f < 0.5 * zero, "seed {seed}: {f} vs {zero}");
         assert_eq!(run.counters.rejected, 0);
         assert_eq!(run.reports.len(), 400);
@@ -151,7 +151,7 @@ fn skipped_indices_are_missing_frames() {
     .unwrap();
     assert_eq!(run.counters.missing, 30);
     assert_eq!(run.reports.len(), 370);
-    let (_, violation) = evaluate_activations(&s.dictionary, &s.frames, &run.finals, 1.3);
+    let (_, violation) = evaluate_activations(&s.dictionary, &s.frames, None, &run.finals, 1.3);
     assert!(violation <= 1e-5);
 }
 
@@ -377,7 +377,8 @@ fn streamed_and_batch(
         |_| {},
     )
     .unwrap();
-    let (streamed, violation) = evaluate_activations(&s.dictionary, &s.frames, &run.finals, 1.3);
+    let (streamed, violation) =
+        evaluate_activations(&s.dictionary, &s.frames, None, &run.finals, 1.3);
     assert!(
         violation <= 1e-5,
         "streamed activations infeasible by {violation}"

@@ -61,7 +61,7 @@ fn streamed_ratio_of(
     assert!(run.counters.rejected == 0 && run.reports.len() == l);
     // Activations made final while the stream went on, not at its end.
     let early: usize = run.reports.iter().map(|r| r.finals).sum();
-    let (streamed, violation) = evaluate_activations(dict, v, &run.finals, delta);
+    let (streamed, violation) = evaluate_activations(dict, v, None, &run.finals, delta);
     assert!(violation <= 1e-5, "{name}: infeasible by {violation}");
     let batch = stprim::infer::encode::encode(dict, v, None, delta)
         .unwrap()
@@ -180,4 +180,87 @@ fn receding_horizon_bound() {
         );
         assert!(ratio >= 1.0 - 1e-6);
     }
+}
+
+#[test]
+fn a_walk_sent_into_a_pty_at_120_hz_gives_the_file_run_events_within_50_ms() {
+    let Some(pair) = stprim_tests::pty_pair() else {
+        return;
+    };
+    let dict = demo_dictionary();
+    let dir = temp_dir("stream-cmu-pty");
+    let dict_path = dir.join("walk.json");
+    std::fs::write(&dict_path, dict.to_json()).unwrap();
+    let (raw, _) = trial(dict, "35_02");
+    let lines: Vec<String> = raw
+        .chunks_exact(59)
+        .map(|f| {
+            f.iter()
+                .map(|v| v.to_string())
+                .collect::<Vec<_>>()
+                .join(" ")
+        })
+        .collect();
+    let file = dir.join("35_02.txt");
+    std::fs::write(&file, lines.join("\n") + "\n").unwrap();
+    // A window of two primitive lengths, so that events are final while
+    // the walk goes on (at the default window nothing is before its end).
+    let window = (2 * dict.lengths.iter().max().unwrap()).to_string();
+    let (code, out, err) = run_cli(&[
+        "stream",
+        "--dict",
+        dict_path.to_str().unwrap(),
+        "--input",
+        file.to_str().unwrap(),
+        "--window",
+        &window,
+        "--no-batch",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let expected = stprim_tests::event_lines(&out);
+    assert!(!expected.is_empty(), "35_02 gives events: {out}");
+    let sensor = {
+        let end = pair.device_end.clone();
+        std::thread::spawn(move || {
+            use std::io::Write;
+            std::thread::sleep(std::time::Duration::from_millis(300));
+            let mut port = std::fs::OpenOptions::new().write(true).open(end).unwrap();
+            let start = std::time::Instant::now();
+            for (k, line) in lines.iter().enumerate() {
+                let due = start + std::time::Duration::from_secs_f64(k as f64 / 120.0);
+                std::thread::sleep(due.saturating_duration_since(std::time::Instant::now()));
+                write!(port, "{line}\r\n").unwrap();
+            }
+            port.flush().unwrap();
+        })
+    };
+    let seconds = (raw.len() as f64 / 59.0 / 120.0 + 2.0).to_string();
+    let (code, out, err) = run_cli(&[
+        "stream",
+        "--dict",
+        dict_path.to_str().unwrap(),
+        "--port",
+        &pair.host_end,
+        "--duration",
+        &seconds,
+        "--window",
+        &window,
+        "--json",
+    ]);
+    sensor.join().unwrap();
+    assert_eq!(code, 0, "{err}");
+    let live: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let events: Vec<String> = live
+        .iter()
+        .filter(|v| v.get("event").is_some())
+        .map(|v| serde_json::json!({"event": v["event"]}).to_string())
+        .collect();
+    assert_eq!(events, expected, "the file run's events");
+    let summary = &live.last().unwrap()["summary"];
+    assert_eq!(summary["frames"], raw.len() / 59, "{summary}");
+    let median = summary["delay_ms_median"].as_f64().unwrap();
+    assert!(median < 50.0, "{summary}");
 }

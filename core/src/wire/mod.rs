@@ -192,6 +192,19 @@ pub struct Event {
 }
 
 impl Event {
+    /// An encoder's event as sent when the frame `seq` made it final (a
+    /// primitive index beyond `u16` saturates).
+    pub fn new(seq: u32, e: &crate::stream::Event) -> Event {
+        Event {
+            seq,
+            primitive: u16::try_from(e.primitive).unwrap_or(u16::MAX),
+            first: e.first,
+            centre: e.centre,
+            strength: e.strength,
+            observed: e.observed,
+        }
+    }
+
     /// The strength-weighted mean onset frame (`first + centre`, in `f64`
     /// so that a long stream's frame numbers keep their fraction).
     pub fn onset(&self) -> f64 {

@@ -5,7 +5,7 @@ use super::{say, Sources};
 use crate::error::{write_file, Error, Result};
 use crate::infer::encode::encode;
 use crate::infer::encode::reconstruction_in;
-use crate::io::csv::{format_activations, format_frames, read_mask, Activation, Frames};
+use crate::io::csv::{format_activations, read_mask, write_frames, Activation, Frames};
 use crate::io::dictionary::{Dictionary, DEFAULT_DELTA};
 use crate::io::input::{in_dictionary_space, read_input};
 use serde_json::json;
@@ -17,7 +17,9 @@ use std::time::Instant;
 pub(super) struct Args {
     #[command(flatten)]
     pub sources: Sources,
-    /// One 0/1 per row (0 = missing frame).
+    /// One value a frame: 0 or false (missing), 1 or true (observed), as
+    /// CSV rows or a `.npy` array. Frames with a NaN or an empty value are
+    /// missing without it.
     #[arg(long, value_name = "M.csv")]
     pub mask: Option<PathBuf>,
     /// Coverage bound δ [default: the dictionary's, else 1.3].
@@ -26,13 +28,14 @@ pub(super) struct Args {
     /// Write the nonzero activations as CSV `primitive,onset,strength`.
     #[arg(long, value_name = "A.csv")]
     pub out: Option<PathBuf>,
-    /// Write the reconstruction ŷ as CSV, one frame a row, in the input's
+    /// Write the reconstruction ŷ as CSV (a `.npy` array if the name ends
+    /// so), one frame a row, in the input's
     /// channels (the raw ones, through the stored PCA, when the input is
     /// raw); masked frames too (the model's fill-in).
     #[arg(long, value_name = "R.csv")]
     pub reconstruction: Option<PathBuf>,
-    /// Write the residual y − ŷ as CSV, in the input's channels; masked
-    /// frames have empty fields.
+    /// Write the residual y − ŷ as CSV (or `.npy`), in the input's
+    /// channels; masked frames have empty fields (NaN in `.npy`).
     #[arg(long, value_name = "E.csv")]
     pub residual: Option<PathBuf>,
     /// Write the occurrences as CSV `primitive,onset,strength,observed,first,last`:
@@ -68,26 +71,13 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
     if let Some(pre) = &dict.preprocessing {
         accepted.push(pre.raw_channels());
     }
-    let frames = read_input(input, &accepted)?;
+    let mut frames = read_input(input, &accepted)?;
+    let mask = match mask_path {
+        Some(p) => frames.observed(input, Some((read_mask(p)?, p)))?,
+        None => frames.observed(input, None)?,
+    };
     let values = in_dictionary_space(&dict, &frames);
     let l = values.len() / d;
-    let mask = match mask_path {
-        Some(p) => {
-            let m = read_mask(p)?;
-            if m.len() != l {
-                return Err(Error::file(
-                    p,
-                    format!(
-                        "{} mask rows, but {} has {l} frames",
-                        m.len(),
-                        input.display()
-                    ),
-                ));
-            }
-            Some(m)
-        }
-        None => None,
-    };
     let delta = delta.or(dict.delta).unwrap_or(DEFAULT_DELTA);
     if !(delta.is_finite() && delta >= 0.0) {
         return Err(Error::new(format!(
@@ -201,8 +191,7 @@ fn write_fit(
     let yhat = reconstruction_in(dict, frames, acts);
     let names = frames.names.as_deref();
     if let Some(p) = &a.reconstruction {
-        let text = format_frames(names, &yhat, frames.channels, None);
-        write_file(p, text.as_bytes())?;
+        write_frames(p, names, &yhat, frames.channels, None)?;
     }
     if let Some(p) = &a.residual {
         let residual: Vec<f64> = frames
@@ -211,10 +200,7 @@ fn write_fit(
             .zip(&yhat)
             .map(|(y, f)| y - f)
             .collect();
-        write_file(
-            p,
-            format_frames(names, &residual, frames.channels, mask).as_bytes(),
-        )?;
+        write_frames(p, names, &residual, frames.channels, mask)?;
     }
     Ok(())
 }

@@ -80,9 +80,10 @@ struct Sources {
     #[arg(long, value_name = "D.json")]
     dict: PathBuf,
     /// Frames, one per row, D comma-separated values (a header row of
-    /// names is allowed); M raw values when the dictionary stores a
-    /// projection; or an AMC or BVH motion (an AMC's ASF beside it) for a
-    /// dictionary trained on motion capture.
+    /// names is allowed; a NaN or empty value makes the frame missing); M
+    /// raw values when the dictionary stores a projection; a `.npy` array
+    /// (frames × channels); or an AMC or BVH motion (an AMC's ASF beside
+    /// it) for a dictionary trained on motion capture.
     #[arg(long, value_name = "Y.csv")]
     input: PathBuf,
 }
@@ -146,9 +147,14 @@ pub(super) fn event_line(e: &stprim_core::stream::Event) -> String {
     event_json(e.primitive, e.onset(), e.strength, e.observed)
 }
 
-/// What the JSON line of an event holds under `"event"`.
-pub(super) fn event_fields(e: &stprim_core::stream::Event) -> serde_json::Value {
-    event_value(e.primitive, e.onset(), e.strength, e.observed)
+/// The JSON line of an event a device sent (the same as [`event_line`]).
+pub(super) fn device_event_line(e: &stprim_core::wire::Event) -> String {
+    event_json(usize::from(e.primitive), e.onset(), e.strength, e.observed)
+}
+
+/// What the JSON line of an event a device sent holds under `"event"`.
+pub(super) fn device_event_fields(e: &stprim_core::wire::Event) -> serde_json::Value {
+    event_value(usize::from(e.primitive), e.onset(), e.strength, e.observed)
 }
 
 fn event_value(primitive: usize, onset: f64, strength: f32, observed: f32) -> serde_json::Value {

@@ -56,12 +56,7 @@ pub(super) struct ReplayOptions {
     pub json: bool,
 }
 
-use super::round_onset;
-
-fn event_line(e: &Event) -> String {
-    // The same line as `stprim stream` prints, so the two can be compared.
-    super::event_json(usize::from(e.primitive), e.onset(), e.strength, e.observed)
-}
+use super::{device_event_line, round_onset};
 
 fn describe(info: &Info) -> String {
     format!(
@@ -94,7 +89,8 @@ pub(super) fn cmd_replay(
             accepted.push(pre.raw_channels());
         }
     }
-    let frames = read_input(&o.input, &accepted)?;
+    let mut frames = read_input(&o.input, &accepted)?;
+    let mask = frames.observed(&o.input, None)?;
     let port = open_port(&o.port, o.baud)?;
     let mut link = Link::new(port, o.port.clone());
     link.answer_timeout = Duration::from_millis(o.timeout_ms);
@@ -136,7 +132,7 @@ pub(super) fn cmd_replay(
         link.inject_errors(o.inject_errors, o.seed);
     }
     let total = values.len() / channels.max(1);
-    let run = replay_frames(&mut link, &values, channels, space, o.rate)?;
+    let run = replay_frames(&mut link, &values, channels, mask.as_deref(), space, o.rate)?;
     for (k, code, detail) in &run.refused {
         let _ = writeln!(
             err,
@@ -148,7 +144,7 @@ pub(super) fn cmd_replay(
     let c = run.counters;
     let seconds = run.seconds;
     for e in &events {
-        say(out, event_line(e))?;
+        say(out, device_event_line(e))?;
     }
     let summary = json!({"summary": {
         "frames": total,

@@ -12,6 +12,15 @@ use serde_json::json;
 use std::io::Write;
 use std::path::PathBuf;
 
+/// How frames arrive on a live input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(super) enum Framing {
+    /// One text line a frame.
+    Text,
+    /// Wire protocol packets.
+    Packets,
+}
+
 #[derive(Debug, clap::Args)]
 pub(super) struct Args {
     /// Dictionary: JSON, or a blob from `stprim export`.
@@ -28,6 +37,16 @@ pub(super) struct Args {
     /// Baud rate of --port (ignored by ptys).
     #[arg(long, default_value_t = 115_200)]
     pub baud: u32,
+    /// How frames arrive on live input: text lines, or the wire protocol's
+    /// frame packets (what `stprim replay` and a stprim board send, COBS
+    /// framed). Packets go through the device's own code; on --port it
+    /// answers as a device does, so `stprim replay` can drive it.
+    #[arg(long, value_enum, default_value_t = Framing::Text)]
+    pub framing: Framing,
+    /// On --port: when the port goes away (an adapter unplugged), wait for
+    /// it to come back and go on instead of ending.
+    #[arg(long, requires = "port")]
+    pub reconnect: bool,
     /// Read the input live (frame by frame; lines that are not frames are
     /// counted and skipped as missing frames) even when it is a regular
     /// file: how a recording made with --record replays.
@@ -103,6 +122,7 @@ pub(super) fn run(a: &Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<
     };
     let live = a.port.is_some()
         || a.live
+        || a.framing == Framing::Packets
         || a.input.as_deref().is_some_and(|p| {
             p.as_os_str() == "-" || std::fs::metadata(p).is_ok_and(|m| !m.is_file())
         });
@@ -130,24 +150,37 @@ fn stream(a: &Args, options: &StreamOptions, out: &mut dyn Write) -> Result<()> 
     if let Some(pre) = &dict.preprocessing {
         accepted.push(pre.raw_channels());
     }
-    let frames = read_input(input, &accepted)?;
+    let mut frames = read_input(input, &accepted)?;
+    let mask = frames.observed(input, None)?;
     let mut lines = Vec::new();
-    let run = stream_frames(&dict, &frames.values, frames.channels, None, options, |o| {
-        if let stprim_core::stream::Output::Event(e) = o {
-            lines.push(event_line(e));
-        }
-    })?;
+    let run = stream_frames(
+        &dict,
+        &frames.values,
+        frames.channels,
+        mask.as_deref(),
+        options,
+        |o| {
+            if let stprim_core::stream::Output::Event(e) = o {
+                lines.push(event_line(e));
+            }
+        },
+    )?;
     for l in &lines {
         say(out, l.clone())?;
     }
     let values = in_dictionary_space(&dict, &frames);
-    let (objective, violation) =
-        evaluate_activations(&dict, &values, &run.finals, f64::from(run.config.delta));
+    let (objective, violation) = evaluate_activations(
+        &dict,
+        &values,
+        mask.as_deref(),
+        &run.finals,
+        f64::from(run.config.delta),
+    );
     let batch = if no_batch {
         None
     } else {
         Some(
-            encode(&dict, &values, None, f64::from(run.config.delta))?
+            encode(&dict, &values, mask.as_deref(), f64::from(run.config.delta))?
                 .certificate
                 .objective,
         )

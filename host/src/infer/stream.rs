@@ -101,13 +101,14 @@ pub fn fixed_dictionary(dict: &Dictionary) -> Result<Box<HostDictionary>> {
     Ok(fixed)
 }
 
-/// The configuration `options` ask for, checked against the window.
+/// The configuration `options` ask for, checked against the window, and
+/// the window (of a dictionary as the device holds it: its δ is the
+/// blob's, the JSON's or the default).
 pub fn config_for(
-    dict: &Dictionary,
     fixed: &HostDictionary,
     options: &StreamOptions,
 ) -> Result<(StreamConfig, usize)> {
-    let qmax = dict.lengths.iter().copied().max().unwrap_or(1);
+    let qmax = fixed.primitives().max_length().max(1);
     let window = options
         .window
         .unwrap_or((DEFAULT_WINDOW_PRIMITIVES * qmax).min(DEFAULT_MAX_WINDOW));
@@ -160,10 +161,9 @@ pub fn config_for(
     if let Some(f) = options.min_observed {
         config.min_observed = f;
     }
-    config.delta = options
-        .delta
-        .or(dict.delta)
-        .unwrap_or(crate::io::dictionary::DEFAULT_DELTA) as f32;
+    if let Some(delta) = options.delta {
+        config.delta = delta as f32;
+    }
     Ok((config, window))
 }
 
@@ -180,7 +180,7 @@ pub fn stream_frames(
     mut on_output: impl FnMut(&Output),
 ) -> Result<StreamRun> {
     let fixed = fixed_dictionary(dict)?;
-    let (config, window) = config_for(dict, &fixed, options)?;
+    let (config, window) = config_for(&fixed, options)?;
     let mut encoder = new_encoder(&fixed, config)?;
     let raw = channels != dict.channels;
     let mut finals = Vec::new();
@@ -265,10 +265,12 @@ pub fn dense_activations(dict: &Dictionary, frames: usize, acts: &[Activation]) 
 
 /// The SPEC §2 objective `½ Σ_t ||y_t − ŷ_t||²` of activations given as a
 /// list (as streamed), over `frames` in the dictionary's space, and their
-/// largest constraint violation for coverage bound `delta`.
+/// largest constraint violation for coverage bound `delta`; frames with
+/// `mask[t] == false` do not count.
 pub fn evaluate_activations(
     dict: &Dictionary,
     frames: &[f64],
+    mask: Option<&[bool]>,
     acts: &[Activation],
     delta: f64,
 ) -> (f64, f64) {
@@ -277,7 +279,7 @@ pub fn evaluate_activations(
     let prims = dict.primitives();
     let mut yhat = vec![0.0; frames.len()];
     prims.reconstruct(&a, &mut yhat);
-    let objective = stprim_core::model::masked_half_sq_error(frames, &yhat, None, dict.channels);
+    let objective = stprim_core::model::masked_half_sq_error(frames, &yhat, mask, dict.channels);
     let mut coverage = vec![0.0; l];
     let violation = stprim_core::solver::max_violation(&prims, &a, delta, &mut coverage);
     (objective, violation)

@@ -1,8 +1,9 @@
 //! The CSV files of the CLI: frames (one frame a row), masks (one 0/1 a row)
 //! and activations (`primitive,onset,strength`).
 //!
-//! Rows are comma-separated; spaces around values are ignored, blank lines
-//! are skipped, CRLF and LF both work. A first row that is not all numbers is
+//! Rows are comma-separated (or, without a comma, separated by spaces or
+//! tabs, as `numpy.savetxt` writes); spaces around values are ignored,
+//! blank lines are skipped, CRLF and LF both work. A first row that is not all numbers is
 //! a header (channel names for frames).
 
 use crate::error::{quoted, read_file, Error, Result};
@@ -18,6 +19,20 @@ pub struct Frames {
     pub values: Vec<f64>,
     /// Header names, if the file had a header.
     pub names: Option<Vec<String>>,
+    /// Frames with a gap (a value that is NaN or empty, held as NaN): each
+    /// frame's index and the line (or row) it came from.
+    pub gaps: Vec<Gap>,
+}
+
+/// A frame with a value missing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Gap {
+    /// Frame index.
+    pub frame: usize,
+    /// Line (CSV) or row (NumPy) it came from, from 1.
+    pub line: usize,
+    /// The first missing value's column, from 1.
+    pub column: usize,
 }
 
 impl Frames {
@@ -29,6 +44,77 @@ impl Frames {
     /// No frames at all.
     pub fn is_empty(&self) -> bool {
         self.values.is_empty()
+    }
+
+    /// The frames to encode: `mask` (from `mask_path`), with the frames
+    /// that have gaps marked missing, or `None` when every frame is
+    /// observed. A gap in a frame the mask keeps is an error, and the
+    /// values of missing frames become 0 (they do not enter the objective).
+    pub fn observed(
+        &mut self,
+        path: &Path,
+        mask: Option<(Vec<bool>, &Path)>,
+    ) -> Result<Option<Vec<bool>>> {
+        let n = self.len();
+        let mut keep = match mask {
+            Some((m, mask_path)) => {
+                if m.len() != n {
+                    return Err(Error::file(
+                        mask_path,
+                        format!(
+                            "{} mask rows, but {} has {n} frames",
+                            m.len(),
+                            path.display()
+                        ),
+                    ));
+                }
+                if let Some(g) = self.gaps.iter().find(|g| m[g.frame]) {
+                    return Err(Error::line(
+                        path,
+                        g.line,
+                        format!(
+                            "column {}: no value (NaN or empty), but {} marks frame {} observed",
+                            g.column,
+                            mask_path.display(),
+                            g.frame
+                        ),
+                    ));
+                }
+                Some(m)
+            }
+            None if self.gaps.is_empty() => None,
+            None => Some(vec![true; n]),
+        };
+        if let Some(k) = keep.as_mut() {
+            for g in &self.gaps {
+                k[g.frame] = false;
+            }
+        }
+        let c = self.channels.max(1);
+        if let Some(k) = &keep {
+            for (row, &kept) in self.values.chunks_exact_mut(c).zip(k) {
+                if !kept {
+                    row.fill(0.0);
+                }
+            }
+        }
+        Ok(keep)
+    }
+
+    /// An error when a frame has a gap (for what needs every frame).
+    pub fn complete(&self, path: &Path) -> Result<()> {
+        match self.gaps.first() {
+            Some(g) => Err(Error::line(
+                path,
+                g.line,
+                format!(
+                    "column {}: no value (NaN or empty): training needs every frame \
+                     (frames with gaps can be encoded and streamed)",
+                    g.column
+                ),
+            )),
+            None => Ok(()),
+        }
     }
 }
 
@@ -57,6 +143,7 @@ pub fn parse_frames(text: &str, path: &Path, expected: &[usize]) -> Result<Frame
     let mut channels = 0;
     let mut values = Vec::new();
     let mut names = None;
+    let mut gaps = Vec::new();
     let mut first = true;
     for (k, line) in text.lines().enumerate() {
         let line_no = k + 1;
@@ -64,7 +151,12 @@ pub fn parse_frames(text: &str, path: &Path, expected: &[usize]) -> Result<Frame
         if line.is_empty() {
             continue;
         }
-        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        // Commas, or (numpy.savetxt's default) spaces and tabs.
+        let fields: Vec<&str> = if line.contains(',') {
+            line.split(',').map(str::trim).collect()
+        } else {
+            line.split_whitespace().collect()
+        };
         if first {
             first = false;
             let header = !fields.iter().all(|f| is_number(f));
@@ -95,7 +187,21 @@ pub fn parse_frames(text: &str, path: &Path, expected: &[usize]) -> Result<Frame
                 format!("expected {channels} values, found {}", fields.len()),
             ));
         }
+        let frame = values.len() / channels.max(1);
         for (c, f) in fields.iter().enumerate() {
+            // A gap: what numpy and pandas write for a missing value (and
+            // `format_frames` for a masked frame).
+            if f.is_empty() || f.eq_ignore_ascii_case("nan") {
+                if gaps.last().is_none_or(|g: &Gap| g.frame != frame) {
+                    gaps.push(Gap {
+                        frame,
+                        line: line_no,
+                        column: c + 1,
+                    });
+                }
+                values.push(f64::NAN);
+                continue;
+            }
             let v: f64 = f.parse().map_err(|_| {
                 Error::line(
                     path,
@@ -123,6 +229,7 @@ pub fn parse_frames(text: &str, path: &Path, expected: &[usize]) -> Result<Frame
         channels,
         values,
         names,
+        gaps,
     })
 }
 
@@ -131,8 +238,12 @@ fn alternatives(v: &[usize]) -> String {
     parts.join(" or ")
 }
 
-/// Reads a mask: one `0` (missing) or `1` (observed) a row.
+/// Reads a mask: one `0` (missing) or `1` (observed) a row (or a `.npy`
+/// array of them).
 pub fn read_mask(path: &Path) -> Result<Vec<bool>> {
+    if crate::io::npy::is_npy(path) {
+        return crate::io::npy::read_npy_mask(path);
+    }
     parse_mask(&text(path)?, path)
 }
 
@@ -167,6 +278,24 @@ pub fn parse_mask(text: &str, path: &Path) -> Result<Vec<bool>> {
         }
     }
     Ok(mask)
+}
+
+/// Writes frames to `path`: a `.npy` array if it ends so, else CSV (see
+/// [`format_frames`]).
+pub fn write_frames(
+    path: &Path,
+    names: Option<&[String]>,
+    frames: &[f64],
+    channels: usize,
+    keep: Option<&[bool]>,
+) -> Result<()> {
+    if crate::io::npy::is_npy(path) {
+        return crate::io::npy::write_npy_frames(path, frames, channels, keep);
+    }
+    crate::error::write_file(
+        path,
+        format_frames(names, frames, channels, keep).as_bytes(),
+    )
 }
 
 /// Frames as CSV: a header of `names` (`ch0`, `ch1`, … if none), then one

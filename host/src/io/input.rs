@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 /// How an input file is read.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum InputFormat {
-    /// By the extension: `.amc`, `.bvh`, anything else CSV.
+    /// By the extension: `.amc`, `.bvh`, `.npy`, anything else CSV.
     Auto,
     /// CMU ASF/AMC motion (the ASF from `--asf`, else `NN.asf` beside it).
     Amc,
@@ -19,6 +19,8 @@ pub enum InputFormat {
     Bvh,
     /// CSV, one frame a row.
     Csv,
+    /// NumPy `.npy`, a frames × channels array.
+    Npy,
 }
 
 impl InputFormat {
@@ -28,6 +30,7 @@ impl InputFormat {
         match self {
             InputFormat::Auto if ext("amc") => InputFormat::Amc,
             InputFormat::Auto if ext("bvh") => InputFormat::Bvh,
+            InputFormat::Auto if ext("npy") => InputFormat::Npy,
             InputFormat::Auto => InputFormat::Csv,
             f => f,
         }
@@ -51,7 +54,8 @@ pub fn asf_for(path: &Path, asf: Option<&Path>) -> PathBuf {
 }
 
 /// Reads an input of frames: an AMC motion (59 channels, its ASF beside it
-/// as NN.asf) or CSV accepting the given channel counts.
+/// as NN.asf), BVH, a `.npy` array or CSV, accepting the given channel
+/// counts.
 pub fn read_input(path: &Path, accepted: &[usize]) -> Result<Frames> {
     read_input_as(path, accepted, InputFormat::Auto, None)
 }
@@ -69,6 +73,7 @@ pub fn read_input_as(
             crate::io::mocap::read_amc(path, &sk)?.without_root_translation()
         }
         InputFormat::Bvh => crate::io::bvh::read_bvh(path)?,
+        InputFormat::Npy => return crate::io::npy::read_npy_frames(path, accepted),
         _ => return read_frames(path, accepted),
     };
     if !accepted.is_empty() && !accepted.contains(&motion.channels.len()) {
@@ -84,6 +89,7 @@ pub fn read_input_as(
         channels: motion.channels.len(),
         values: motion.values,
         names: Some(motion.channels),
+        gaps: Vec::new(),
     })
 }
 

@@ -1,4 +1,5 @@
-//! Reading and writing what stprim works on: frames as CSV ([`csv`]), CMU
+//! Reading and writing what stprim works on: frames as CSV ([`csv`]) or
+//! NumPy arrays ([`npy`]), CMU
 //! motion capture ([`mocap`]), BVH ([`bvh`]), dictionaries as JSON or the
 //! device blob ([`dictionary`]), and activations as CSV. Every error names
 //! the file and the line (or byte) it is about.
@@ -9,3 +10,4 @@ pub mod dictionary;
 pub mod input;
 pub mod lines;
 pub mod mocap;
+pub mod npy;

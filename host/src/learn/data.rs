@@ -35,6 +35,7 @@ pub fn load_training(
     for path in inputs {
         let is_amc = format.of(path) == InputFormat::Amc;
         let f = read_input_as(path, &[], format, asf)?;
+        f.complete(path)?;
         if width.is_none() {
             names = f.names.clone();
         }

@@ -341,8 +341,8 @@ fn replay_drives_the_host_device_over_a_pty_through_corrupted_bytes_and_the_reco
     ]);
     assert_eq!(code, 0, "{err}");
     assert!(
-        err.contains("window 128"),
-        "the device says its window: {err}"
+        err.contains("latency 64"),
+        "the device says its latency: {err}"
     );
     assert_eq!(event_lines(&replayed), expected, "replay's events");
     let (code, out, err) = device.join().unwrap();

@@ -240,3 +240,56 @@ fn a_live_stream_from_standard_input_ends_at_ctrl_c_with_its_summary() {
     let frames = summary["summary"]["frames"].as_u64().unwrap();
     assert!((299..310).contains(&frames), "{summary}");
 }
+
+#[test]
+fn frames_piped_into_standard_input_give_the_file_run_events() {
+    use std::io::Write;
+    use std::process::Stdio;
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
+    let frames = std::fs::read(format!("{root}/data/example/frames.csv")).unwrap();
+    let events = |out: &[u8]| -> Vec<String> {
+        String::from_utf8_lossy(out)
+            .lines()
+            .filter(|l| l.starts_with("{\"event\""))
+            .map(str::to_string)
+            .collect()
+    };
+    let file = Command::new(env!("CARGO_BIN_EXE_stprim"))
+        .args([
+            "stream",
+            "--dict",
+            "data/example/dict.json",
+            "--input",
+            "data/example/frames.csv",
+            "--no-batch",
+        ])
+        .current_dir(root)
+        .output()
+        .unwrap();
+    assert!(file.status.success());
+    let expected = events(&file.stdout);
+    assert!(!expected.is_empty());
+    let mut child = Command::new(env!("CARGO_BIN_EXE_stprim"))
+        .args(["stream", "--dict", "data/example/dict.json", "--input", "-"])
+        .current_dir(root)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    stdin.write_all(&frames).unwrap();
+    drop(stdin);
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(events(&out.stdout), expected);
+    let summary = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        summary.contains("live from standard input (0 bad lines"),
+        "{summary}"
+    );
+}

@@ -293,3 +293,165 @@ fn frames_piped_into_standard_input_give_the_file_run_events() {
         "{summary}"
     );
 }
+
+/// The shell commands of a Markdown text: every line of its ```sh blocks
+/// (indented ones too).
+fn shell_commands(markdown: &str) -> Vec<String> {
+    let mut commands = Vec::new();
+    let mut inside = false;
+    for line in markdown.lines() {
+        let line = line.trim();
+        if line.starts_with("```") {
+            inside = !inside && line == "```sh";
+            continue;
+        }
+        if inside && !line.is_empty() && !line.starts_with('#') {
+            commands.push(line.to_string());
+        }
+    }
+    commands
+}
+
+/// A small recording of a 20-frame motif six times with gaps and noise, as
+/// CSV with a header: what the "your own data" steps take as a user's.
+fn made_up_recording(seed: u64) -> String {
+    let mut state = seed;
+    let mut uniform = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut text = String::from("x,y,z\n");
+    for _ in 0..6 {
+        let gap = 3 + (uniform() * 12.0) as usize;
+        let motif = (0..20).map(|k| {
+            let t = k as f64 / 19.0;
+            let taper = (std::f64::consts::PI * t).sin();
+            [
+                2.0 * (2.0 * std::f64::consts::PI * t).sin() * taper * taper,
+                2.0 * (3.0 * std::f64::consts::PI * t).cos() * taper,
+                4.0 * (t - 0.5) * taper,
+            ]
+        });
+        for frame in std::iter::repeat_n([0.0; 3], gap).chain(motif) {
+            let noisy: Vec<String> = frame
+                .iter()
+                .map(|v| format!("{:.5}", v + 0.1 * (uniform() - 0.5)))
+                .collect();
+            text += &(noisy.join(",") + "\n");
+        }
+    }
+    text
+}
+
+#[test]
+fn every_readme_command_runs_as_written_or_is_run_by_a_named_test() {
+    let root = std::path::PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/.."));
+    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    let commands = shell_commands(&readme);
+    assert!(commands.len() >= 10, "{commands:?}");
+    // What cannot run here as written (a sensor, a serial adapter, the
+    // whole test suite, a 30 s training), and the test that runs it.
+    let covered: &[(&str, &str, &str)] = &[
+        (
+            "cargo run --release -p stprim -- demo",
+            "tests/tests/stream_cmu.rs",
+            "fn demo_dictionary",
+        ),
+        ("./ci.sh", ".ci/run", "./ci.sh"),
+        (
+            "my-sensor | ",
+            "host/tests/cli.rs",
+            "fn frames_piped_into_standard_input_give_the_file_run_events",
+        ),
+        (
+            "stprim stream --dict primitives.json --port",
+            "tests/tests/live.rs",
+            "fn a_serial_port_at_120_hz_gives_the_file_run_events",
+        ),
+        (
+            "stprim stream --dict D.json --port",
+            "tests/tests/live.rs",
+            "fn replay_drives_the_host_device_over_a_pty",
+        ),
+        (
+            "stprim replay --port",
+            "tests/tests/live.rs",
+            "fn replay_drives_the_host_device_over_a_pty",
+        ),
+    ];
+    let dir = std::env::temp_dir().join(format!("stprim-readme-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::os::unix::fs::symlink(root.join("data"), dir.join("data")).unwrap();
+    std::fs::write(dir.join("recording.csv"), made_up_recording(1)).unwrap();
+    std::fs::write(dir.join("other.csv"), made_up_recording(2)).unwrap();
+    let mut ran = 0;
+    for command in &commands {
+        if let Some((_, file, needle)) = covered.iter().find(|c| command.starts_with(c.0)) {
+            let text = std::fs::read_to_string(root.join(file)).unwrap();
+            assert!(
+                text.contains(needle),
+                "{command}: {file} no longer has {needle}"
+            );
+            continue;
+        }
+        let (input, command_line) = match command.split_once(" | ") {
+            Some((left, right)) => {
+                let file = left.strip_prefix("cat ").expect("only `cat FILE |` pipes");
+                (Some(std::fs::read(dir.join(file)).unwrap()), right)
+            }
+            None => (None, command.as_str()),
+        };
+        let args = command_line
+            .strip_prefix("cargo run --release -p stprim -- ")
+            .or_else(|| command_line.strip_prefix("stprim "))
+            .unwrap_or_else(|| panic!("not a stprim command, and no test named for it: {command}"));
+        let mut child = Command::new(env!("CARGO_BIN_EXE_stprim"))
+            .args(args.split_whitespace())
+            .current_dir(&dir)
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut stdin = child.stdin.take().unwrap();
+        if let Some(bytes) = input {
+            use std::io::Write;
+            stdin.write_all(&bytes).unwrap();
+        }
+        drop(stdin);
+        let out = child.wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "{command}\n{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        ran += 1;
+    }
+    assert!(ran >= 8, "ran {ran} of {}", commands.len());
+    // The worked example says what it finds: the nine occurrences, each 2
+    // to 3 frames (to the hundredth) after its true onset.
+    let truth = std::fs::read_to_string(root.join("data/example/truth.csv")).unwrap();
+    let found = std::fs::read_to_string(dir.join("example-occurrences.csv")).unwrap();
+    let onsets = |text: &str| -> Vec<(usize, f64)> {
+        text.lines()
+            .skip(1)
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                (f[0].parse().unwrap(), f[1].parse().unwrap())
+            })
+            .collect()
+    };
+    let (truth, found) = (onsets(&truth), onsets(&found));
+    assert_eq!(found.len(), truth.len(), "{found:?}");
+    for (p, s) in &truth {
+        assert!(
+            found.iter().any(|(q, t)| q == p && (1.995..=3.149).contains(&(t - s))),
+            "true onset {s} of primitive {p} not found: {found:?}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -449,7 +449,9 @@ fn every_readme_command_runs_as_written_or_is_run_by_a_named_test() {
     assert_eq!(found.len(), truth.len(), "{found:?}");
     for (p, s) in &truth {
         assert!(
-            found.iter().any(|(q, t)| q == p && (1.995..=3.149).contains(&(t - s))),
+            found
+                .iter()
+                .any(|(q, t)| q == p && (1.995..=3.149).contains(&(t - s))),
             "true onset {s} of primitive {p} not found: {found:?}"
         );
     }

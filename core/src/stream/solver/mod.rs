@@ -195,6 +195,31 @@ impl Horizon {
     }
 }
 
+/// The frames held most recently (the last [`RECENT`]).
+#[derive(Default)]
+pub(super) struct Recent {
+    frames: [Option<i64>; RECENT],
+    next: usize,
+}
+
+/// Held frames protected from release.
+const RECENT: usize = 4;
+
+impl Recent {
+    fn push(&mut self, t: i64) {
+        self.frames[self.next % RECENT] = Some(t);
+        self.next += 1;
+    }
+
+    pub(super) fn contains(&self, t: i64) -> bool {
+        self.frames.contains(&Some(t))
+    }
+
+    fn any(&self) -> bool {
+        self.next > 0
+    }
+}
+
 /// One frame's work on the rings and the working set.
 // The encoder's shape (channels, primitives, length, window, free set,
 // held frames): Rust repeats const parameters on every impl block.
@@ -595,7 +620,10 @@ impl<
     fn iterate(&mut self, iterations: usize, exact: usize, certify: bool) -> (Outcome, usize) {
         self.prune_held();
         let mut exact_budget = exact;
-        let mut last_held: Option<i64> = None;
+        // Frames held since the last entering, protected from release (a
+        // released frame that blocks the next step again is the cycling of
+        // degenerate, nearly dependent coverage rows).
+        let mut recent = Recent::default();
         for it in 0..iterations {
             let mut at_optimum = true;
             if self.set.len > 0 {
@@ -605,7 +633,7 @@ impl<
                 let (block, moved) = self.line_step();
                 if let Some(block) = block {
                     if let Block::Frame(t) = block {
-                        last_held = Some(t);
+                        recent.push(t);
                     }
                     if !self.apply_block(block) {
                         return (Outcome::Full, it + 1);
@@ -620,8 +648,7 @@ impl<
                     !moved || ((self.last_alpha - 1.0).abs() <= FULL_STEP && self.stationary());
             }
             if at_optimum {
-                if self.release_held(last_held) {
-                    last_held = None;
+                if self.release_held(&recent) {
                     continue;
                 }
                 match self.price(&mut exact_budget, certify) {
@@ -631,7 +658,12 @@ impl<
                                 return (Outcome::Full, it + 1);
                             }
                         }
-                        last_held = None;
+                        recent = Recent::default();
+                    }
+                    // Optimal only with every multiplier of the right
+                    // sign, the protected frames' too.
+                    Ok(_) if recent.any() && self.release_held(&Recent::default()) => {
+                        recent = Recent::default();
                     }
                     Ok(_) => return (Outcome::Optimal, it + 1),
                     Err(()) => return (Outcome::Budget, it + 1),

@@ -468,12 +468,12 @@ impl<
 
     /// Releases the held frame whose multiplier is most negative (below
     /// the tolerance), except `keep`; `true` if one was.
-    pub(super) fn release_held(&mut self, keep: Option<i64>) -> bool {
+    pub(super) fn release_held(&mut self, keep: &super::Recent) -> bool {
         let tol = OPTIMALITY * self.scale();
         let mut worst = None;
         let mut value = -tol;
         for k in 0..self.set.held_len {
-            if Some(self.set.held[k]) == keep {
+            if keep.contains(self.set.held[k]) {
                 continue;
             }
             if self.set.multipliers[k] < value {

@@ -69,6 +69,33 @@ fn usage_errors_exit_2_and_input_errors_exit_1() {
 }
 
 #[test]
+fn max_memory_bounds_the_batch_solve_and_is_checked() {
+    let encode = |gib: &str| {
+        stprim(&[
+            "--max-memory",
+            gib,
+            "encode",
+            "--dict",
+            "data/example/dict.json",
+            "--input",
+            "data/example/frames.csv",
+        ])
+    };
+    // The example needs a few MiB.
+    assert!(encode("0.1").status.success());
+    let out = encode("0.0001");
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("data/example/frames.csv") && err.contains("over the limit of 0 MiB"),
+        "{err}"
+    );
+    for bad in ["0", "-1", "nan"] {
+        assert_eq!(encode(bad).status.code(), Some(2), "--max-memory {bad}");
+    }
+}
+
+#[test]
 fn train_writes_dictionary_and_report() {
     let dir = std::env::temp_dir().join(format!("stprim-train-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);

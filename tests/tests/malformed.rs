@@ -116,4 +116,38 @@ fn malformed_inputs_are_refused_with_the_file_and_line() {
         &short,
         "",
     );
+
+    // A small dictionary whose solve would need gigabytes: 2 000 one-frame
+    // primitives over 120 frames, and one primitive of 10⁶ frames. Refused
+    // with the sizes before anything is allocated.
+    let many = format!(
+        "{{\"primitives\": [{}]}}",
+        (0..2000)
+            .map(|k| format!("{{\"weights\": [[{}]]}}", 1.0 + 0.001 * f64::from(k)))
+            .collect::<Vec<_>>()
+            .join(",")
+    );
+    let many = write("many.json", many.as_bytes());
+    let long = format!(
+        "{{\"primitives\": [{{\"weights\": [{}]}}]}}",
+        vec!["[0.001]"; 1_000_000].join(",")
+    );
+    let long = write("long.json", long.as_bytes());
+    let frames = write("f120.csv", "0.5\n".repeat(120).as_bytes());
+    for d in [&many, &long] {
+        let (code, out, err) = run_cli(&[
+            "encode",
+            "--dict",
+            d.to_str().unwrap(),
+            "--input",
+            frames.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 1, "{out}{err}");
+        assert!(
+            err.contains("f120.csv")
+                && err.contains("MiB of memory")
+                && err.contains("over the limit of 4096 MiB"),
+            "{err}"
+        );
+    }
 }

@@ -23,6 +23,11 @@ pub(crate) use crate::error::say;
 #[derive(Debug, Parser)]
 #[command(name = "stprim", version, about, long_about = None)]
 pub struct Cli {
+    /// Most memory, in GiB, a batch solve (encode, train, the experiments,
+    /// stream's batch comparison) may allocate; a larger problem is
+    /// refused before anything is allocated, with its sizes.
+    #[arg(long, global = true, value_name = "GIB", default_value_t = 4.0)]
+    max_memory: f64,
     #[command(subcommand)]
     command: Command,
 }
@@ -117,6 +122,15 @@ where
             return code;
         }
     };
+    if !(cli.max_memory.is_finite() && cli.max_memory > 0.0) {
+        let _ = writeln!(
+            err,
+            "error: --max-memory {}: expected a number of GiB above 0",
+            cli.max_memory
+        );
+        return 2;
+    }
+    crate::infer::encode::set_max_workspace((cli.max_memory * (1u64 << 30) as f64) as u64);
     match dispatch(cli.command, out, err) {
         Ok(()) => 0,
         Err(e) => {

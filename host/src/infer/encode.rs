@@ -7,6 +7,56 @@ use stprim_core::problem::Problem;
 use stprim_core::solver::{solve, Certificate, Outcome, Settings, Workspace};
 use stprim_core::Real;
 
+/// The most memory a batch solve's workspace may take by default, in bytes
+/// (4 GiB): a small dictionary of many short primitives, or one very long
+/// primitive, can ask for more than a machine has. `stprim --max-memory`
+/// raises it.
+pub const DEFAULT_MAX_WORKSPACE: u64 = 4 << 30;
+
+static MAX_WORKSPACE: std::sync::atomic::AtomicU64 =
+    std::sync::atomic::AtomicU64::new(DEFAULT_MAX_WORKSPACE);
+
+/// Sets the most memory a batch solve's workspace may take, in bytes.
+pub fn set_max_workspace(bytes: u64) {
+    MAX_WORKSPACE.store(bytes, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The most memory a batch solve's workspace may take, in bytes.
+pub fn max_workspace() -> u64 {
+    MAX_WORKSPACE.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// Bytes of `problem`'s workspace, and of its activations.
+pub fn workspace_bytes<T: Real>(problem: &Problem<'_, T>) -> u64 {
+    let len = problem.workspace_len();
+    let reals = len.reals.saturating_add(problem.activation_len());
+    (reals as u64)
+        .saturating_mul(std::mem::size_of::<T>() as u64)
+        .saturating_add((len.indices as u64).saturating_mul(std::mem::size_of::<usize>() as u64))
+}
+
+/// An error unless `problem`'s workspace fits [`max_workspace`]: checked
+/// before anything is allocated.
+pub fn check_workspace<T: Real>(problem: &Problem<'_, T>) -> Result<()> {
+    let need = workspace_bytes(problem);
+    let limit = max_workspace();
+    if need <= limit {
+        return Ok(());
+    }
+    let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
+    Err(Error::new(format!(
+        "cannot encode: the solver would need {:.0} MiB of memory for {} frames and {} primitives \
+         ({} activations, the longest primitive {} frames), over the limit of {:.0} MiB \
+         (`stprim --max-memory GIB …` raises it)",
+        mib(need),
+        problem.frame_count(),
+        problem.primitives.count(),
+        problem.activation_len(),
+        problem.primitives.max_length(),
+        mib(limit)
+    )))
+}
+
 /// Calls the allocation-free solver with a workspace allocated for
 /// `problem`: the host's way to use it. `activations` needs
 /// `problem.activation_len()` entries.
@@ -92,6 +142,7 @@ pub fn encode_with(
     problem
         .validate()
         .map_err(|e| Error::new(format!("cannot encode: {e}")))?;
+    check_workspace(&problem)?;
     let mut activations = vec![0.0; problem.activation_len()];
     let certificate = solve_allocated(&problem, settings, &mut activations);
     if let Outcome::BadInput(e) = certificate.outcome {

@@ -151,3 +151,23 @@ fn malformed_inputs_are_refused_with_the_file_and_line() {
         );
     }
 }
+
+#[test]
+fn a_dictionary_without_primitives_is_not_exported() {
+    let dir = temp_dir("malformed-empty");
+    let empty = dir.join("empty.json");
+    std::fs::write(&empty, r#"{"primitives": [], "channel_names": ["x", "y"]}"#).unwrap();
+    let out = dir.join("empty.bin");
+    refused(
+        &["export", "--dict", "{}", "--out", out.to_str().unwrap()],
+        &empty,
+        "no primitives",
+    );
+    assert!(!out.exists());
+    let (code, shown, err) = run_cli(&["inspect", empty.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        shown.contains("no primitives: well-formed, but encode, stream and a device refuse it"),
+        "{shown}"
+    );
+}

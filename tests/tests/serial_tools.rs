@@ -365,3 +365,39 @@ fn garbage_on_the_line_is_counted_by_the_device() {
     drop(pair);
     let _ = device.join();
 }
+
+#[test]
+fn listen_skips_an_event_whose_values_are_not_finite() {
+    let dir = temp_dir("listen-nan");
+    let capture = dir.join("nan.cap");
+    let mut writer = stprim::link::CaptureWriter::create(&capture).unwrap();
+    let event = |strength: f32, centre: f32| wire::Event {
+        seq: 10,
+        primitive: 1,
+        first: 4,
+        centre,
+        strength,
+        observed: 1.0,
+    };
+    for e in [
+        event(0.75, 0.5),
+        event(f32::NAN, 0.5),
+        event(0.8, f32::INFINITY),
+    ] {
+        let mut b = [0u8; MAX_PACKET];
+        let n = Message::Event(e).encode(&mut b).unwrap();
+        writer
+            .record(stprim::link::Direction::FromDevice, &b[..n])
+            .unwrap();
+    }
+    drop(writer);
+    let (code, out, err) = run_cli(&["listen", "--input", capture.to_str().unwrap(), "--json"]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(
+        out.lines().filter(|l| l.starts_with("{\"event\"")).count(),
+        1,
+        "{out}"
+    );
+    assert_eq!(out.matches("not a finite number").count(), 2, "{out}");
+    assert!(out.contains("\"bad_events\":2"), "{out}");
+}

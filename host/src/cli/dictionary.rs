@@ -42,6 +42,12 @@ pub(super) fn export(a: ExportArgs, out: &mut dyn Write) -> Result<()> {
         no_preprocessing,
     } = a;
     let mut d = Dictionary::load(&dict)?;
+    if d.lengths.is_empty() {
+        return Err(Error::file(
+            &dict,
+            "has no primitives: nothing to export (a device and `stream` need at least one)",
+        ));
+    }
     if no_preprocessing {
         d.preprocessing = None;
     }
@@ -92,6 +98,7 @@ fn show(path: &Path, json: bool, out: &mut dyn Write) -> Result<()> {
             "raw_channels": raw,
             "delta": dict.delta,
             "scale": dict.scale,
+            "usable": !dict.lengths.is_empty(),
         });
         return say(out, v.to_string());
     }
@@ -132,5 +139,8 @@ fn show(path: &Path, json: bool, out: &mut dyn Write) -> Result<()> {
             .map_or("unset (1.3 when encoding)".into(), |d| d.to_string()),
         dict.scale.map_or("unset".into(), |d| d.to_string())
     );
+    if dict.lengths.is_empty() {
+        s += "\nno primitives: well-formed, but encode, stream and a device refuse it";
+    }
     say(out, s)
 }

@@ -222,6 +222,8 @@ struct Printer<'o> {
     json: bool,
     status: bool,
     events: u64,
+    /// Events with a value that is not a finite number, skipped.
+    bad_events: u64,
     statuses: u64,
     last: Option<stprim_core::wire::DeviceCounters>,
 }
@@ -266,6 +268,23 @@ impl Printer<'_> {
                     ..
                 } = e;
                 let onset = e.onset();
+                // A device sends finite events; one that is not (a
+                // foreign or broken sender, its CRC right) is reported,
+                // not passed on as an event.
+                if !(onset.is_finite() && strength.is_finite() && observed.is_finite()) {
+                    self.bad_events += 1;
+                    let w = format!(
+                        "an event of primitive {primitive} (final at frame {seq}) with a value that is not a finite number: onset {onset}, strength {strength}, observed {observed} (skipped)"
+                    );
+                    return say(
+                        self.out,
+                        if self.json {
+                            json!({"warning": w}).to_string()
+                        } else {
+                            format!("warning: {w}")
+                        },
+                    );
+                }
                 self.events += 1;
                 if self.json {
                     say(
@@ -334,7 +353,7 @@ impl Printer<'_> {
         if self.json {
             say(
                 self.out,
-                json!({"summary": {"events": self.events, "statuses": self.statuses,
+                json!({"summary": {"events": self.events, "bad_events": self.bad_events, "statuses": self.statuses,
                     "corrupt_packets_received": corrupt, "device_frames": c.frames,
                     "device_rejected": c.rejected, "device_missing": c.missing,
                     "device_corrupt": c.corrupt, "device_dropped": c.dropped}})
@@ -344,8 +363,8 @@ impl Printer<'_> {
             say(
                 self.out,
                 format!(
-                    "{} events, {} statuses, {corrupt} corrupt packets received; device counters: {} frames, {} rejected, {} missing, {} corrupt, {} bytes dropped",
-                    self.events, self.statuses, c.frames, c.rejected, c.missing, c.corrupt, c.dropped
+                    "{} events ({} not finite, skipped), {} statuses, {corrupt} corrupt packets received; device counters: {} frames, {} rejected, {} missing, {} corrupt, {} bytes dropped",
+                    self.events, self.bad_events, self.statuses, c.frames, c.rejected, c.missing, c.corrupt, c.dropped
                 ),
             )
         }
@@ -368,6 +387,7 @@ pub(super) fn cmd_listen(
         json: o.json,
         status: o.status,
         events: 0,
+        bad_events: 0,
         statuses: 0,
         last: None,
     };

@@ -273,6 +273,7 @@ fn refusal(e: StreamError) -> (Code, u32) {
         StreamError::OutOfOrder { .. } => (Code::OutOfOrder, 0),
         StreamError::DictionaryMismatch
         | StreamError::EmptyDictionary
+        | StreamError::WeightsTooLarge
         | StreamError::Project(ProjectError::NoPreprocessing) => (Code::NoDictionary, 0),
         StreamError::LatencyTooLong { .. }
         | StreamError::BadConfig

@@ -222,3 +222,83 @@ fn the_firmware_takes_a_dictionary_over_the_line() {
     assert_eq!(got, event_lines(&expect));
     assert!(q.child.try_wait().unwrap().is_none(), "QEMU exited");
 }
+
+/// Huge (up to the value limit), subnormal and alternating-sign frames,
+/// and frames over the limit, sent over the wire: the firmware refuses and
+/// counts what is over the limit, its events are finite and the host's
+/// (which refuses the same frames), and it lives on.
+#[test]
+fn the_firmware_takes_extreme_frames_and_refuses_what_is_over_the_limit() {
+    let Some(mut q) = boot() else { return };
+    let dir = stprim_tests::temp_dir("qemu-extreme");
+    let limit = stprim_core::stream::MAX_VALUE;
+    let mut csv = String::new();
+    let mut over = 0;
+    for t in 0..400 {
+        let sign = if t % 2 == 0 { 1.0f32 } else { -1.0 };
+        let frame: Vec<f32> = match (t / 40) % 4 {
+            0 => (0..8)
+                .map(|c| {
+                    if c % 2 == 0 {
+                        sign * limit
+                    } else {
+                        -sign * limit * 0.5
+                    }
+                })
+                .collect(),
+            1 => (0..8).map(|c| f32::from_bits(1 + c) * sign).collect(),
+            2 if t % 5 == 0 => {
+                over += 1;
+                vec![sign * limit * 4.0; 8]
+            }
+            _ => (0..8).map(|c| sign * (c as f32 - 3.5)).collect(),
+        };
+        let fields: Vec<String> = frame.iter().map(|v| format!("{v:e}")).collect();
+        csv += &(fields.join(",") + "\n");
+    }
+    let input = dir.join("extreme.csv");
+    std::fs::write(&input, csv).unwrap();
+    let dict = repo("firmware/data/cmu35.json");
+    let (code, out, err) = run_cli(&[
+        "replay",
+        "--port",
+        &q.pty,
+        "--input",
+        input.to_str().unwrap(),
+        "--dict",
+        dict.to_str().unwrap(),
+        "--threshold",
+        "0",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(summary["summary"]["refused"], over, "{summary}");
+    let events = event_lines(&out);
+    for e in &events {
+        let v: serde_json::Value = serde_json::from_str(e).unwrap();
+        let strength = v["event"]["strength"].as_f64().unwrap();
+        assert!(strength.is_finite() && strength >= 0.0, "{e}");
+    }
+    let (code, host, err) = run_cli(&[
+        "stream",
+        "--dict",
+        dict.to_str().unwrap(),
+        "--input",
+        input.to_str().unwrap(),
+        "--window",
+        "128",
+        "--free-limit",
+        "32",
+        "--threshold",
+        "0",
+        "--no-batch",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(host.contains(&format!("({over} rejected")), "{host}");
+    assert_eq!(events, event_lines(&host), "the host's events");
+    // The device lives on.
+    let (again, _, _) = replay(&q, "35_03", &[]);
+    assert_eq!(again, stream("35_03"));
+    assert!(q.child.try_wait().unwrap().is_none(), "QEMU exited");
+}

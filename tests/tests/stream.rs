@@ -669,3 +669,96 @@ fn reference_configuration_is_within_one_percent_and_finds_the_occurrences() {
     println!("events against the truth: F1 {f1:.3}");
     assert!(f1 >= 0.95, "F1 {f1}");
 }
+
+/// Huge (up to the value limit), tiny (subnormal) and alternating-sign
+/// frames, with a dictionary of ordinary weights and one of huge weights:
+/// every final activation is finite and in the box, every frame's coverage
+/// within δ, and what is over the limit is refused and counted.
+#[test]
+fn extreme_frames_give_finite_feasible_activations_and_the_limit_follows_the_dictionary() {
+    let s = generate(&spec(11));
+    for weight_scale in [1.0f64, 1e9] {
+        let mut dict = s.dictionary.clone();
+        dict.weights.iter_mut().for_each(|w| *w *= weight_scale);
+        let fixed = fixed_dictionary(&dict).unwrap();
+        let config = StreamConfig::for_dictionary(&*fixed, 120);
+        let mut enc = stprim::infer::stream::new_encoder(&fixed, config).unwrap();
+        let limit = enc.value_limit();
+        let largest = dict.weights.iter().fold(0.0f64, |m, w| m.max(w.abs())) as f32;
+        assert_eq!(
+            limit,
+            stprim_core::stream::value_limit(
+                largest,
+                3 * dict.lengths.iter().max().unwrap(),
+                3 * stprim::infer::stream::MAX_WINDOW,
+                config.delta
+            )
+        );
+        assert!(
+            limit > 0.0 && limit <= stprim_core::stream::MAX_VALUE,
+            "{limit}"
+        );
+        let mut finals = Vec::new();
+        let mut rejected = 0;
+        for t in 0..600i64 {
+            let sign = if t % 2 == 0 { 1.0 } else { -1.0 };
+            let frame: [f32; 3] = match (t / 50) % 4 {
+                0 => [sign * limit, -sign * limit, sign * limit * 0.5],
+                1 => [f32::from_bits(1), -f32::from_bits(7), 1e-38],
+                2 => [sign * limit * 2.0, 0.0, 0.0],
+                _ => [sign, -sign, 0.5 * sign],
+            };
+            match enc.push(&fixed, t, &frame, |o| finals.push(o)) {
+                Ok(_) => {}
+                Err(StreamError::NonFinite { channel: 0 }) => rejected += 1,
+                Err(e) => panic!("frame {t}: {e}"),
+            }
+        }
+        enc.flush(&fixed, |o| finals.push(o));
+        assert_eq!(rejected, 150, "the frames over the limit");
+        assert_eq!(enc.counters().rejected, 150);
+        let mut coverage = std::collections::BTreeMap::<i64, f32>::new();
+        for o in &finals {
+            if let stprim_core::stream::Output::Activation(a) = o {
+                assert!(
+                    a.strength.is_finite() && (0.0..=1.0).contains(&a.strength),
+                    "{a:?}"
+                );
+                for t in a.onset..a.onset + dict.lengths[a.primitive] as i64 {
+                    *coverage.entry(t).or_default() += a.strength;
+                }
+            }
+        }
+        for (t, v) in coverage {
+            assert!(v <= config.delta * (1.0 + 1e-4), "frame {t}: {v}");
+        }
+    }
+}
+
+#[test]
+fn the_value_limit_follows_the_dictionary_and_absurd_weights_are_refused() {
+    use stprim_core::stream::{value_limit, MAX_VALUE};
+    // Ordinary weights: the fixed cap.
+    assert_eq!(value_limit(2.0, 512, 1024, 1.3), MAX_VALUE);
+    // Weights near f32's range: the window's squared residuals bound it,
+    // sqrt(f32::MAX / (4 · window)), less the reconstruction δ · w.
+    let w = 1.275e17f32;
+    let expected = (f32::MAX / (4.0 * 3072.0)).sqrt() - 1.3 * w;
+    let got = value_limit(w, 180, 3072, 1.3);
+    assert!(got > 0.0 && got < MAX_VALUE, "{got}");
+    assert!(
+        (got - expected).abs() <= 1e-3 * expected,
+        "{got} vs {expected}"
+    );
+    // Beyond: no value is safe, and the encoder refuses the dictionary.
+    assert_eq!(value_limit(1e18, 180, 3072, 1.3), 0.0);
+    let s = generate(&spec(11));
+    let mut dict = s.dictionary.clone();
+    dict.weights.iter_mut().for_each(|w| *w *= 1e19);
+    let fixed = fixed_dictionary(&dict).unwrap();
+    let config = StreamConfig::for_dictionary(&*fixed, 120);
+    assert_eq!(
+        stprim::infer::stream::boxed_encoder(&fixed, config).err(),
+        Some(StreamError::WeightsTooLarge)
+    );
+}

@@ -92,6 +92,9 @@ pub enum StreamError {
     WindowNotPowerOfTwo,
     /// The dictionary has no primitives.
     EmptyDictionary,
+    /// The dictionary's weights are so large that its own sums overflow
+    /// `f32` (no frame value would be safe: see [`value_limit`]).
+    WeightsTooLarge,
     /// A frame does not have one value per channel.
     WrongLength {
         /// Values expected.
@@ -129,12 +132,15 @@ impl core::fmt::Display for StreamError {
             ),
             StreamError::WindowNotPowerOfTwo => f.write_str("the window is not a power of two"),
             StreamError::EmptyDictionary => f.write_str("the dictionary has no primitives"),
+            StreamError::WeightsTooLarge => {
+                f.write_str("the dictionary's weights are too large for the encoder's f32 arithmetic")
+            }
             StreamError::WrongLength { expected, actual } => {
                 write!(f, "a frame of {actual} values, expected {expected}")
             }
             StreamError::NonFinite { channel } => write!(
                 f,
-                "channel {channel} is not a finite number (or too large to square)"
+                "channel {channel} is not a finite number (or is beyond the encoder's value limit)"
             ),
             StreamError::OutOfOrder { previous, index } => {
                 write!(f, "frame {index} does not come after frame {previous}")
@@ -149,6 +155,27 @@ impl core::fmt::Display for StreamError {
 
 impl core::error::Error for StreamError {}
 
-/// Frame values beyond this are refused: the squared norm of a frame of
-/// `D ≤ 2¹⁶` such values, and of its residual, stays finite in `f32`.
+/// Frame values beyond this are always refused: the squared norm of a
+/// frame of `D ≤ 2¹⁶` such values, and of its residual, stays finite in
+/// `f32`. A dictionary can lower the limit ([`value_limit`]).
 pub const MAX_VALUE: f32 = 1e15;
+
+/// The largest frame value an encoder takes with a dictionary whose largest
+/// weight is `largest_weight`, `support` values (`max Q · D`) to a
+/// primitive and `window` values (`N · D`) in its window, at coverage bound
+/// `delta`: a residual is then at most the value plus `delta ·
+/// largest_weight` (the coverage bounds the reconstruction), and with a
+/// factor of 4 to spare neither the window's squared residuals nor a
+/// gradient (a support's weights times residuals) overflows `f32`.
+/// Never more than [`MAX_VALUE`]; 0 if the weights alone overflow.
+pub fn value_limit(largest_weight: f32, support: usize, window: usize, delta: f32) -> f32 {
+    let reconstruction = delta * largest_weight;
+    let energy = libm::sqrtf(f32::MAX / (4.0 * window.max(1) as f32));
+    let gradient = f32::MAX / (4.0 * support.max(1) as f32 * largest_weight.max(f32::MIN_POSITIVE));
+    let limit = energy.min(gradient) - reconstruction;
+    if limit.is_finite() && limit > 0.0 {
+        limit.min(MAX_VALUE)
+    } else {
+        0.0
+    }
+}

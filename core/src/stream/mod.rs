@@ -68,8 +68,8 @@ use ring::{slot, Rings};
 use solver::{Horizon, Outcome, Solver, WorkingSet};
 
 pub use config::{
-    StreamConfig, StreamError, DEFAULT_ITERATIONS, DEFAULT_ROTATION, FLUSH_ITERATIONS, MAX_VALUE,
-    REFRESH_FRAMES,
+    value_limit, StreamConfig, StreamError, DEFAULT_ITERATIONS, DEFAULT_ROTATION, FLUSH_ITERATIONS,
+    MAX_VALUE, REFRESH_FRAMES,
 };
 pub use occurrence::{Event, OccurrenceConfig};
 pub use report::{Counters, FinalActivation, FrameReport, Output};
@@ -114,6 +114,8 @@ pub struct StreamEncoder<
     crc: u32,
     // Bound to a dictionary by `rebuild`.
     bound: bool,
+    // The largest frame value taken (see `value_limit`).
+    value_limit: f32,
     norms: [f32; P],
     energies: [[f32; Q]; P],
     rings: Rings<D, P, N>,
@@ -169,6 +171,7 @@ impl<
             },
             crc: 0,
             bound: false,
+            value_limit: 0.0,
             norms: [0.0; P],
             energies: [[0.0; Q]; P],
             rings: Rings::new(),
@@ -232,6 +235,7 @@ impl<
         self.crc = dict.crc();
         self.norms = [0.0; P];
         self.energies = [[0.0; Q]; P];
+        let mut largest_weight = 0.0f32;
         for p in 0..prims.count() {
             let mut sum = 0.0;
             for q in 0..prims.length(p) {
@@ -240,6 +244,18 @@ impl<
                 self.energies[p][q] = sum;
             }
             self.norms[p] = libm::sqrtf(sum);
+            for &w in prims.primitive(p) {
+                largest_weight = largest_weight.max(w.abs());
+            }
+        }
+        self.value_limit = value_limit(
+            largest_weight,
+            qmax * dict.channels(),
+            N * dict.channels(),
+            config.delta,
+        );
+        if self.value_limit <= 0.0 {
+            return Err(StreamError::WeightsTooLarge);
         }
         self.bound = true;
         Ok(())
@@ -271,6 +287,14 @@ impl<
     /// The configuration.
     pub fn config(&self) -> &StreamConfig {
         &self.config
+    }
+
+    /// The largest frame value the encoder takes (larger ones are refused
+    /// as [`StreamError::NonFinite`]): the smaller of [`MAX_VALUE`] and
+    /// what keeps every `f32` sum it forms finite with the dictionary it is
+    /// bound to (see [`value_limit`]); 0 when unbound.
+    pub fn value_limit(&self) -> f32 {
+        self.value_limit
     }
 
     /// Counters of accepted, rejected and missing frames, and of how the
@@ -318,9 +342,9 @@ impl<
             })
         } else if let Some(channel) = frame.iter().position(|v| !v.is_finite()) {
             Some(StreamError::NonFinite { channel })
-        } else if let Some(channel) = frame.iter().position(|v| v.abs() > MAX_VALUE) {
-            // Squares of larger values overflow the residual's energy, and
-            // with it every gradient.
+        } else if let Some(channel) = frame.iter().position(|v| v.abs() > self.value_limit) {
+            // Larger values could overflow the residuals' energy or a
+            // gradient in `f32`.
             Some(StreamError::NonFinite { channel })
         } else if self.started && index <= self.now {
             Some(StreamError::OutOfOrder {

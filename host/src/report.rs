@@ -21,94 +21,182 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
     /// Draw as vertical stems from 0 instead of a line.
     pub stems: bool,
+    /// Draw dashed (told apart from a solid line in print, not by colour
+    /// alone).
+    pub dashed: bool,
 }
 
-fn nice(v: f64) -> String {
-    if v == 0.0 {
-        "0".into()
-    } else if v.abs() >= 1e4 || v.abs() < 1e-2 {
-        format!("{v:.2e}")
-    } else {
-        format!("{v:.3}")
+impl Series {
+    /// A solid line.
+    pub fn line(label: impl Into<String>, points: Vec<(f64, f64)>) -> Series {
+        Series {
+            label: label.into(),
+            points,
+            stems: false,
+            dashed: false,
+        }
     }
 }
 
-/// An SVG line plot.
-pub fn plot(title: &str, xlabel: &str, series: &[Series]) -> String {
-    let (w, h) = (720.0, 300.0);
-    let (l, r, t, b) = (70.0, 150.0, 30.0, 45.0);
-    let pts = series.iter().flat_map(|s| s.points.iter());
+/// Round tick positions over `lo ..= hi`: steps of 1, 2, 2.5 or 5 times a
+/// power of ten (at least 1 when `integer`), about six of them; the axis range
+/// widened to the outer ticks, and the decimals a label needs.
+fn ticks(lo: f64, hi: f64, integer: bool) -> (f64, f64, Vec<f64>, usize) {
+    let raw = ((hi - lo) / 6.0).max(f64::MIN_POSITIVE);
+    let magnitude = 10f64.powf(raw.log10().floor());
+    let mut step = [1.0, 2.0, 2.5, 5.0, 10.0]
+        .iter()
+        .map(|m| m * magnitude)
+        .find(|&s| s >= raw * (1.0 - 1e-9))
+        .unwrap_or(10.0 * magnitude);
+    if integer {
+        step = step.max(1.0).round();
+    }
+    // The outer ticks at or just beyond the data (a value on a tick, up to
+    // rounding, is its own outer tick).
+    let first = (lo / step + 1e-9).floor() * step;
+    let last = (hi / step - 1e-9).ceil() * step;
+    let count = ((last - first) / step).round() as usize;
+    let at: Vec<f64> = (0..=count.min(20))
+        .map(|k| first + k as f64 * step)
+        .collect();
+    // The fewest decimals that write the step exactly.
+    let decimals = (0..12)
+        .find(|&d| {
+            let scaled = step * 10f64.powi(d as i32);
+            (scaled - scaled.round()).abs() <= 1e-6 * scaled
+        })
+        .unwrap_or(12);
+    (first, last, at, decimals)
+}
+
+/// A tick label: `decimals` places, or powers of ten for very large and
+/// very small values (`2.5e-4`), never `-0`.
+fn tick_label(v: f64, decimals: usize) -> String {
+    // A tick at zero, up to rounding (and never "-0").
+    let v = if (v * 10f64.powi(decimals.min(12) as i32)).abs() < 0.5 {
+        0.0
+    } else {
+        v
+    };
+    if v != 0.0 && (v.abs() >= 1e5 || decimals > 4) {
+        let text = format!("{v:.1e}");
+        return text.replace(".0e", "e");
+    }
+    format!("{v:.decimals$}")
+}
+
+/// Axis labels of a panel.
+pub struct Axes<'a> {
+    /// Under the x axis.
+    pub x: &'a str,
+    /// Beside the y axis (with its unit).
+    pub y: &'a str,
+}
+
+/// Draws one panel (axes, round ticks, labels, series and their legend) at
+/// `(x, y)` of size `w × h` into `s`.
+fn panel(
+    s: &mut String,
+    at: (f64, f64, f64, f64),
+    title: &str,
+    axes: &Axes<'_>,
+    series: &[Series],
+) {
+    let (px, py, w, h) = at;
+    let (l, r, t, b) = (px + 64.0, px + w - 150.0, py + 26.0, py + h - 42.0);
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for &(x, y) in pts {
-        x0 = x0.min(x);
-        x1 = x1.max(x);
-        y0 = y0.min(y);
-        y1 = y1.max(y);
+    for &(x, y) in series.iter().flat_map(|s| s.points.iter()) {
+        if x.is_finite() && y.is_finite() {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
     }
     if series.iter().any(|s| s.stems) {
         y0 = y0.min(0.0);
         y1 = y1.max(0.0);
     }
-    if x0 >= x1 || x0.is_nan() || x1.is_nan() {
+    if x0 > x1 {
+        (x0, x1) = (0.0, 1.0);
+    }
+    if y0 > y1 {
+        (y0, y1) = (0.0, 1.0);
+    }
+    if x1 - x0 <= 0.0 {
         x1 = x0 + 1.0;
     }
-    if y0 >= y1 || y0.is_nan() || y1.is_nan() {
-        y1 = y0 + 1.0;
+    if y1 - y0 <= 0.0 {
+        (y0, y1) = (y0 - 0.5, y1 + 0.5);
     }
-    let sx = |x: f64| l + (x - x0) / (x1 - x0) * (w - l - r);
-    let sy = |y: f64| h - b - (y - y0) / (y1 - y0) * (h - t - b);
-    let mut s = String::new();
+    let integer_x = series
+        .iter()
+        .flat_map(|s| s.points.iter())
+        .all(|&(x, _)| x.fract() == 0.0);
+    let (x0, x1, xt, xd) = ticks(x0, x1, integer_x);
+    let (y0, y1, yt, yd) = ticks(y0, y1, false);
+    let sx = |x: f64| l + (x - x0) / (x1 - x0) * (r - l);
+    let sy = |y: f64| b - (y - y0) / (y1 - y0) * (b - t);
     let _ = write!(
         s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">"#
+        r#"<text x="{l}" y="{}" font-size="13" font-weight="bold">{}</text>"#,
+        py + 16.0,
+        escape(title)
     );
-    let _ = write!(s, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
-    let _ = write!(
-        s,
-        r#"<text x="{}" y="18" font-size="14" font-weight="bold">{title}</text>"#,
-        l
-    );
-    // Axes and ticks.
+    for &y in &yt {
+        let _ = write!(
+            s,
+            r##"<line x1="{l}" x2="{r}" y1="{0}" y2="{0}" stroke="#e4e4e4"/><text x="{1}" y="{2}" text-anchor="end">{3}</text>"##,
+            sy(y),
+            l - 5.0,
+            sy(y) + 4.0,
+            tick_label(y, yd)
+        );
+    }
+    for &x in &xt {
+        let _ = write!(
+            s,
+            r##"<line x1="{0}" x2="{0}" y1="{b}" y2="{1}" stroke="#444"/><text x="{0}" y="{2}" text-anchor="middle">{3}</text>"##,
+            sx(x),
+            b + 4.0,
+            b + 17.0,
+            tick_label(x, xd)
+        );
+    }
     let _ = write!(
         s,
         r##"<rect x="{l}" y="{t}" width="{}" height="{}" fill="none" stroke="#444"/>"##,
-        w - l - r,
-        h - t - b
+        r - l,
+        b - t
     );
-    for k in 0..=4 {
-        let fx = x0 + (x1 - x0) * k as f64 / 4.0;
-        let fy = y0 + (y1 - y0) * k as f64 / 4.0;
-        let _ = write!(
-            s,
-            r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#,
-            sx(fx),
-            h - b + 16.0,
-            nice(fx)
-        );
-        let _ = write!(
-            s,
-            r#"<text x="{}" y="{}" text-anchor="end">{}</text>"#,
-            l - 6.0,
-            sy(fy) + 4.0,
-            nice(fy)
-        );
-        let _ = write!(
-            s,
-            r##"<line x1="{l}" x2="{0}" y1="{1}" y2="{1}" stroke="#eee"/>"##,
-            w - r,
-            sy(fy)
-        );
-    }
     let _ = write!(
         s,
-        r#"<text x="{}" y="{}" text-anchor="middle">{xlabel}</text>"#,
-        (l + w - r) / 2.0,
-        h - 8.0
+        r#"<text x="{}" y="{}" text-anchor="middle">{}</text>"#,
+        (l + r) / 2.0,
+        b + 33.0,
+        escape(axes.x)
+    );
+    let _ = write!(
+        s,
+        r#"<text transform="translate({},{}) rotate(-90)" text-anchor="middle">{}</text>"#,
+        px + 14.0,
+        (t + b) / 2.0,
+        escape(axes.y)
     );
     for (i, ser) in series.iter().enumerate() {
         let color = COLORS[i % COLORS.len()];
+        let dash = if ser.dashed {
+            r#" stroke-dasharray="6 3""#
+        } else {
+            ""
+        };
         if ser.stems {
-            for &(x, y) in &ser.points {
+            for &(x, y) in ser
+                .points
+                .iter()
+                .filter(|p| p.0.is_finite() && p.1.is_finite())
+            {
                 let _ = write!(
                     s,
                     r#"<line x1="{0}" x2="{0}" y1="{1}" y2="{2}" stroke="{color}" stroke-width="1.5"/>"#,
@@ -121,72 +209,141 @@ pub fn plot(title: &str, xlabel: &str, series: &[Series]) -> String {
             let path: Vec<String> = ser
                 .points
                 .iter()
+                .filter(|p| p.0.is_finite() && p.1.is_finite())
                 .map(|&(x, y)| format!("{:.1},{:.1}", sx(x), sy(y)))
                 .collect();
             let _ = write!(
                 s,
-                r#"<polyline fill="none" stroke="{color}" stroke-width="1.5" points="{}"/>"#,
+                r#"<polyline fill="none" stroke="{color}" stroke-width="1.5"{dash} points="{}"/>"#,
                 path.join(" ")
             );
         }
-        let ly = t + 14.0 + 16.0 * i as f64;
+        let ly = t + 10.0 + 16.0 * i as f64;
+        if ly > b {
+            continue;
+        }
         let _ = write!(
             s,
-            r#"<line x1="{0}" x2="{1}" y1="{ly}" y2="{ly}" stroke="{color}" stroke-width="3"/>"#,
-            w - r + 10.0,
-            w - r + 30.0
-        );
-        let _ = write!(
-            s,
-            r#"<text x="{}" y="{}">{}</text>"#,
-            w - r + 36.0,
+            r#"<line x1="{0}" x2="{1}" y1="{ly}" y2="{ly}" stroke="{color}" stroke-width="2.5"{dash}/><text x="{2}" y="{3}">{4}</text>"#,
+            r + 10.0,
+            r + 34.0,
+            r + 40.0,
             ly + 4.0,
-            ser.label
+            escape(&ser.label)
         );
+    }
+}
+
+fn escape(text: &str) -> String {
+    text.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
+
+const PANEL: (f64, f64) = (720.0, 260.0);
+
+/// An SVG line plot: round ticks, both axes labelled, a legend that shows
+/// each line's colour and style.
+pub fn plot(title: &str, axes: &Axes<'_>, series: &[Series]) -> String {
+    small_multiples(&[(title.to_string(), series)], axes)
+}
+
+/// Several panels of the same axes, one under the other, in one SVG.
+pub fn small_multiples(panels: &[(String, &[Series])], axes: &Axes<'_>) -> String {
+    let (w, h) = PANEL;
+    let height = h * panels.len().max(1) as f64;
+    let mut s = format!(
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{height}" font-family="sans-serif" font-size="12"><rect width="{w}" height="{height}" fill="white"/>"#
+    );
+    for (k, (title, series)) in panels.iter().enumerate() {
+        panel(&mut s, (0.0, h * k as f64, w, h), title, axes, series);
     }
     s.push_str("</svg>\n");
     s
 }
 
+/// The sequence a report shows, encoded with the dictionary.
+pub struct View<'a> {
+    /// What it is ("training sequence 1", "held-out 35_02").
+    pub name: String,
+    /// Its frames, in the dictionary's channels.
+    pub frames: &'a [f64],
+    /// Its activations (the layout of `Primitives::activation_index`).
+    pub activations: &'a [f64],
+    /// Its objective ½ Σ_t ||y_t − ŷ_t||², as `encode` prints it.
+    pub objective: f64,
+    /// The coverage bound it was encoded with.
+    pub delta: f64,
+}
+
 /// Writes the training report into `dir`: `primitives.svg`,
 /// `activations.svg`, `reconstruction.svg`, `objective.svg`, `index.html`.
+/// Every channel is drawn (one panel a primitive and a channel), data
+/// solid and reconstruction dashed, axes in frames (seconds when `rate` is
+/// known) and in the dictionary's units.
 pub fn write_report(
     dir: &Path,
     dict: &Dictionary,
     report: &TrainReport,
-    frames: &[f64],
-    activations: &[f64],
+    view: &View<'_>,
     rate: Option<f64>,
 ) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::file(dir, format!("cannot create: {e}")))?;
     let d = dict.channels;
     let prims = dict.primitives();
-    // Primitives: each channel over its length, primitives side by side.
-    let mut series = Vec::new();
-    let mut offset = 0.0;
+    let (frames, activations) = (view.frames, view.activations);
+    let units = if dict.preprocessing.is_some() {
+        "value (PCA units)"
+    } else {
+        "value (data units)"
+    };
+    let names: Vec<String> = (0..d)
+        .map(|c| match (&dict.channel_names, &dict.preprocessing) {
+            (Some(n), _) if n.len() == d => n[c].clone(),
+            (_, Some(_)) => format!("PC{}", c + 1),
+            _ => format!("channel {c}"),
+        })
+        .collect();
+    let (time, time_label) = match rate {
+        Some(r) => (1.0 / r, "time (s)"),
+        None => (1.0, "frame"),
+    };
+    // Primitives: a panel each, every channel.
+    let mut panels = Vec::new();
     for p in 0..prims.count() {
-        for c in 0..d.min(4) {
-            let pts = (0..prims.length(p))
-                .map(|q| (offset + q as f64, prims.column(p, q)[c]))
-                .collect();
-            series.push(Series {
-                label: format!("p{p} ch{c}"),
-                points: pts,
-                stems: false,
-            });
-        }
-        offset += prims.length(p) as f64 + 5.0;
+        let series: Vec<Series> = (0..d)
+            .map(|c| {
+                Series::line(
+                    names[c].clone(),
+                    (0..prims.length(p))
+                        .map(|q| (q as f64 * time, prims.column(p, q)[c]))
+                        .collect(),
+                )
+            })
+            .collect();
+        panels.push((
+            format!("Primitive {p} ({} frames)", prims.length(p)),
+            series,
+        ));
     }
+    let panels: Vec<(String, &[Series])> =
+        panels.iter().map(|(t, s)| (t.clone(), &s[..])).collect();
     write_file(
         &dir.join("primitives.svg"),
-        plot(
-            "Primitives (channels over their frames)",
-            "frame (primitives side by side)",
-            &series,
+        small_multiples(
+            &panels,
+            &Axes {
+                x: if rate.is_some() {
+                    "time into the primitive (s)"
+                } else {
+                    "frame of the primitive"
+                },
+                y: units,
+            },
         )
         .as_bytes(),
     )?;
-    // Activations: strength per onset, one row of stems per primitive.
+    // Activations: strength per onset, stems, a colour a primitive.
     let l = frames.len() / d;
     let mut series = Vec::new();
     let mut k = 0;
@@ -195,63 +352,85 @@ pub fn write_report(
         let mut pts = Vec::new();
         for j in 0..prims.onsets(p, l) {
             if activations[k] != 0.0 {
-                pts.push(((first + j as isize) as f64, activations[k]));
+                pts.push(((first + j as isize) as f64 * time, activations[k]));
             }
             k += 1;
         }
         series.push(Series {
-            label: format!("primitive {p}"),
-            points: pts,
             stems: true,
+            ..Series::line(format!("primitive {p}"), pts)
         });
     }
     write_file(
         &dir.join("activations.svg"),
         plot(
-            "Activations a_p(s) on the first training sequence",
-            "onset frame s",
+            &format!("Activations on {}", view.name),
+            &Axes {
+                x: if rate.is_some() {
+                    "onset (s)"
+                } else {
+                    "onset frame"
+                },
+                y: "strength a_p(s)",
+            },
             &series,
         )
         .as_bytes(),
     )?;
-    // Data against reconstruction.
+    // Data against reconstruction: a panel a channel.
     let mut yhat = vec![0.0; frames.len()];
     prims.reconstruct(activations, &mut yhat);
-    let mut series = Vec::new();
-    for c in 0..d.min(2) {
-        series.push(Series {
-            label: format!("data ch{c}"),
-            points: (0..l).map(|t| (t as f64, frames[t * d + c])).collect(),
-            stems: false,
-        });
-        series.push(Series {
-            label: format!("recon ch{c}"),
-            points: (0..l).map(|t| (t as f64, yhat[t * d + c])).collect(),
-            stems: false,
-        });
-    }
+    let panels: Vec<(String, Vec<Series>)> = (0..d)
+        .map(|c| {
+            let data = Series::line(
+                "data",
+                (0..l)
+                    .map(|t| (t as f64 * time, frames[t * d + c]))
+                    .collect(),
+            );
+            let recon = Series {
+                dashed: true,
+                ..Series::line(
+                    "reconstruction",
+                    (0..l).map(|t| (t as f64 * time, yhat[t * d + c])).collect(),
+                )
+            };
+            (format!("{}: {}", view.name, names[c]), vec![data, recon])
+        })
+        .collect();
+    let panels: Vec<(String, &[Series])> =
+        panels.iter().map(|(t, s)| (t.clone(), &s[..])).collect();
     write_file(
         &dir.join("reconstruction.svg"),
-        plot(
-            "Data and reconstruction (first training sequence)",
-            "frame",
-            &series,
+        small_multiples(
+            &panels,
+            &Axes {
+                x: time_label,
+                y: units,
+            },
         )
         .as_bytes(),
     )?;
-    let series = [Series {
-        label: "objective".into(),
-        points: report
+    let series = [Series::line(
+        "objective",
+        report
             .objective
             .iter()
             .enumerate()
             .map(|(i, &f)| ((i + 1) as f64, f))
             .collect(),
-        stems: false,
-    }];
+    )];
     write_file(
         &dir.join("objective.svg"),
-        plot("Training objective per iteration", "iteration", &series).as_bytes(),
+        plot(
+            "Training objective per iteration",
+            &Axes {
+                x: "iteration",
+                y: "objective (data scaled to unit RMS)",
+            },
+            &series,
+        )
+        .as_bytes(),
     )?;
     let seconds = |q: usize| rate.map_or(String::new(), |r| format!(" ({:.2} s)", q as f64 / r));
     let lengths: Vec<String> = report
@@ -259,30 +438,38 @@ pub fn write_report(
         .iter()
         .map(|&q| format!("{q} frames{}", seconds(q)))
         .collect();
+    let nonzero = activations.iter().filter(|&&a| a != 0.0).count();
     let html = format!(
         "<!doctype html><html><head><meta charset=\"utf-8\"><title>stprim training report</title></head>\
          <body style=\"font-family:sans-serif;max-width:760px;margin:auto\"><h1>stprim training report</h1>\
-         <p>{} primitive(s) kept: {}. {} iterations, objective {:.6e} → {:.6e}, {:.2} s. Data RMS {:.4}.</p>\
+         <p>{} primitive(s) kept: {}. {} iterations ({}), training objective {:.6e} → {:.6e}, {:.2} s. Data RMS {:.4}.</p>\
+         <p>Shown below: {}, {l} frames, encoded at δ = {}: {nonzero} nonzero activations, objective ½ Σ ‖y − ŷ‖² = {:.4e}.</p>\
          <h2>Primitives</h2><img src=\"primitives.svg\"><h2>Activations</h2><img src=\"activations.svg\">\
-         <h2>Data and reconstruction</h2><img src=\"reconstruction.svg\"><h2>Objective</h2><img src=\"objective.svg\">\
+         <h2>Data (solid) and reconstruction (dashed)</h2><img src=\"reconstruction.svg\"><h2>Objective</h2><img src=\"objective.svg\">\
          </body></html>\n",
         report.kept,
         lengths.join(", "),
         report.objective.len(),
+        report.stop.name(),
         report.objective.first().copied().unwrap_or(0.0),
         report.objective.last().copied().unwrap_or(0.0),
         report.seconds,
-        report.scale
+        report.scale,
+        escape(&view.name),
+        view.delta,
+        view.objective,
     );
     write_file(&dir.join("index.html"), html.as_bytes())
 }
 
-/// The report of a training run, on its first sequence (re-encoded with the
-/// final dictionary at δ_train).
+/// The report of a training run on `frames`, `name`d (the first training
+/// sequence, or a held-out one), encoded with the final dictionary at
+/// `delta`.
 pub fn write_training_report(
     dir: &Path,
     dict: &Dictionary,
     report: &crate::learn::train::TrainReport,
+    name: &str,
     frames: &[f64],
     delta: f64,
     mocap: bool,
@@ -292,8 +479,103 @@ pub fn write_training_report(
         dir,
         dict,
         report,
-        frames,
-        &enc.activations,
+        &View {
+            name: name.to_string(),
+            frames,
+            activations: &enc.activations,
+            objective: enc.certificate.objective,
+            delta,
+        },
         mocap.then_some(crate::io::mocap::CMU_RATE),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ticks_are_round_and_cover_the_data() {
+        let (lo, hi, at, decimals) = ticks(0.0, 1.108, false);
+        assert!(
+            lo == 0.0 && (hi - 1.2).abs() < 1e-12 && decimals == 1,
+            "{lo} {hi} {decimals}"
+        );
+        assert_eq!(at.len(), 7);
+        let (lo, hi, at, _) = ticks(-70.3, 75.0, false);
+        assert!(
+            (lo + 75.0).abs() < 1e-9 && (hi - 75.0).abs() < 1e-9,
+            "{lo} {hi}"
+        );
+        assert!(
+            at.iter()
+                .all(|t| ((t / 25.0).round() - t / 25.0).abs() < 1e-9),
+            "{at:?}"
+        );
+        let (_, _, at, decimals) = ticks(0.0, 1.4, false);
+        assert_eq!(decimals, 2, "{at:?}");
+        // Iterations: whole numbers only.
+        let (_, _, at, decimals) = ticks(1.0, 3.0, true);
+        assert_eq!(decimals, 0);
+        assert!(at.iter().all(|t| (t.round() - t).abs() < 1e-9), "{at:?}");
+        assert_eq!(tick_label(-0.0000000001, 2), "0.00");
+        assert_eq!(tick_label(2.5e-6, 7), "2.5e-6");
+        assert_eq!(tick_label(150000.0, 0), "1.5e5");
+        assert_eq!(tick_label(33.25, 0), "33");
+    }
+
+    #[test]
+    fn a_report_draws_every_channel_labels_both_axes_and_dashes_the_reconstruction() {
+        let dir = std::env::temp_dir().join(format!("stprim-report-{}", std::process::id()));
+        let frames = [
+            vec![vec![1.0, 0.0, -1.0], vec![0.5, 0.5, 0.0]],
+            vec![vec![0.0, 2.0, 0.0]],
+        ];
+        let mut dict = Dictionary::from_frames(3, &frames);
+        dict.channel_names = Some(vec!["hip".into(), "knee".into(), "ankle".into()]);
+        let y: Vec<f64> = (0..60).map(|k| ((k * 7) % 5) as f64 * 0.3).collect();
+        let enc = encode(&dict, &y, None, 1.3).unwrap();
+        let report = TrainReport {
+            stop: crate::learn::train::Stop::Converged,
+            alternations: 3,
+            objective: vec![3.0, 2.0, 1.5],
+            kept: 2,
+            lengths: vec![2, 1],
+            selections: Vec::new(),
+            restarts: Vec::new(),
+            scale: 1.0,
+            seconds: 0.1,
+            wstep_gap: 0.0,
+        };
+        let view = View {
+            name: "held-out walk".into(),
+            frames: &y,
+            activations: &enc.activations,
+            objective: enc.certificate.objective,
+            delta: 1.3,
+        };
+        write_report(&dir, &dict, &report, &view, None).unwrap();
+        let svg = std::fs::read_to_string(dir.join("reconstruction.svg")).unwrap();
+        for name in ["hip", "knee", "ankle"] {
+            assert!(
+                svg.contains(&format!("held-out walk: {name}")),
+                "a panel for {name}"
+            );
+        }
+        assert_eq!(
+            svg.matches("stroke-dasharray").count(),
+            6,
+            "reconstructions and their legend dashed"
+        );
+        assert_eq!(svg.matches("rotate(-90)").count(), 3, "a y label a panel");
+        assert!(svg.contains("value (data units)"));
+        let html = std::fs::read_to_string(dir.join("index.html")).unwrap();
+        assert!(
+            html.contains("held-out walk") && html.contains(&format!("{:.4e}", view.objective))
+        );
+        let objective = std::fs::read_to_string(dir.join("objective.svg")).unwrap();
+        // Iterations 1..3: whole-number ticks only.
+        assert!(!objective.contains(">1.5<") && objective.contains(">iteration<"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

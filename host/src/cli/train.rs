@@ -177,9 +177,6 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
             grown.join(", ")
         );
     }
-    if let Some(dir) = &report_dir {
-        write_training_report(dir, &dict, &report, &seqs[0], delta, is_mocap(&input))?;
-    }
     // The channels keep their names: the dictionary's own, or the raw
     // ones its projection takes.
     match pre {
@@ -188,6 +185,18 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
             dict.preprocessing = Some(pre);
         }
         None => dict.channel_names = names.filter(|n| n.len() == dict.channels),
+    }
+    if let Some(dir) = &report_dir {
+        let name = format!("the first training sequence ({})", input[0].display());
+        write_training_report(
+            dir,
+            &dict,
+            &report,
+            &name,
+            &seqs[0],
+            delta,
+            is_mocap(&input),
+        )?;
     }
     write_file(&path, dict.to_json().as_bytes())?;
     if json {

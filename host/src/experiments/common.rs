@@ -356,6 +356,7 @@ pub(super) fn series_by_method(
                 .map(|r| (r[x].as_f64().unwrap_or(0.0), r[y].as_f64().unwrap_or(0.0)))
                 .collect(),
             stems: false,
+            dashed: false,
         })
         .filter(|s| !s.points.is_empty())
         .collect()

@@ -9,7 +9,7 @@ use crate::io::input::{read_input, InputFormat};
 use crate::learn::data::{load_training, TrainingData};
 use crate::learn::lengths::cycle_lengths;
 use crate::learn::train::{train, TrainOptions};
-use crate::report::write_training_report;
+use crate::report::{write_report, View};
 use std::path::{Path, PathBuf};
 use stprim_core::solver::Outcome;
 
@@ -100,7 +100,6 @@ impl Demo {
         };
         let (mut dict, report) = train(&seqs, channels, &options, progress)?;
         let report_dir = out_dir.join("report");
-        write_training_report(&report_dir, &dict, &report, &seqs[0], options.delta, true)?;
         dict.preprocessing = pre;
         let dict_path = out_dir.join("walk.json");
         write_file(&dict_path, dict.to_json().as_bytes())?;
@@ -112,6 +111,26 @@ impl Demo {
             .map(|p| p.project(&test.values, dict.channels))
             .unwrap_or_default();
         let enc = encode(&dict, &v, None, 1.3)?;
+        // The report shows the held-out trial, as the summary does.
+        let name = self
+            .test
+            .file_stem()
+            .map_or("the held-out trial".into(), |n| {
+                format!("held-out {}", n.to_string_lossy())
+            });
+        write_report(
+            &report_dir,
+            &dict,
+            &report,
+            &View {
+                name,
+                frames: &v,
+                activations: &enc.activations,
+                objective: enc.certificate.objective,
+                delta: 1.3,
+            },
+            Some(crate::io::mocap::CMU_RATE),
+        )?;
         let acts = enc.nonzero(&dict);
         let acts_path = out_dir.join("35_02-activations.csv");
         write_file(&acts_path, format_activations(&acts).as_bytes())?;

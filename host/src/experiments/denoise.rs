@@ -151,7 +151,10 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
                         "Denoising, {activity}, {}-D PCA: RMS error in {what}",
                         dims[0]
                     ),
-                    "noise variance",
+                    &crate::report::Axes {
+                        x: "noise variance",
+                        y: "RMS error",
+                    },
                     &series,
                 )
                 .as_bytes(),

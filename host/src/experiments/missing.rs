@@ -109,6 +109,7 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
         .iter()
         .enumerate()
         .map(|(g, gap)| Series {
+            dashed: false,
             label: format!("gap {gap}"),
             points: variants
                 .iter()
@@ -128,7 +129,7 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
         &dir.join("missing.svg"),
         plot(
             "Missing data: RMS error on the missing frames (59 channels); 0 ours, 1 ours (random init), 2 mp, 3 mp-refractory, 4 sc",
-            "variant",
+            &crate::report::Axes { x: "variant", y: "RMS error (data units)" },
             &series,
         )
         .as_bytes(),

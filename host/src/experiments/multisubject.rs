@@ -113,7 +113,10 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
         &dir.join("multisubject.svg"),
         plot(
             "Two subjects running, noise variance 100: RMS error in PCA space",
-            "primitives P",
+            &crate::report::Axes {
+                x: "primitives P",
+                y: "RMS error (PCA units)",
+            },
             &series,
         )
         .as_bytes(),

@@ -83,16 +83,30 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
             .collect();
         let method_dir = dir.join(name);
         if method == Method::Ours {
-            write_training_report(&method_dir, &dict, &report, &seqs[0], 1.0, true)?;
+            write_training_report(
+                &method_dir,
+                &dict,
+                &report,
+                "the training trial",
+                &seqs[0],
+                1.0,
+                true,
+            )?;
         } else if method != Method::Sc {
             // The report shows the method's own activations.
             let dense = crate::infer::stream::dense_activations(&dict, frames, &acts);
+            let objective = crate::learn::train::data_objective(&dict, &seqs[0], &dense);
             crate::report::write_report(
                 &method_dir,
                 &dict,
                 &report,
-                &seqs[0],
-                &dense,
+                &crate::report::View {
+                    name: format!("the training trial ({name}'s activations)"),
+                    frames: &seqs[0],
+                    activations: &dense,
+                    objective,
+                    delta: 1.0,
+                },
                 Some(crate::io::mocap::CMU_RATE),
             )?;
         } else {
@@ -117,6 +131,7 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
                 .map(|(k, &f)| ((k + 1) as f64, f / report.objective[0].max(1e-300)))
                 .collect(),
             stems: false,
+            dashed: false,
         });
         let line = if method == Method::Sc {
             format!(
@@ -151,7 +166,10 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
         &dir.join("objective.svg"),
         plot(
             "Training objective per iteration, relative to the first (Fig. 1 right)",
-            "iteration",
+            &crate::report::Axes {
+                x: "iteration",
+                y: "objective / first",
+            },
             &curves,
         )
         .as_bytes(),

@@ -201,6 +201,7 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
                 })
                 .collect(),
             stems: false,
+            dashed: false,
         };
         let mut lines = vec![
             series("e_test_mean", "test"),
@@ -213,7 +214,10 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
             &dir.join(format!("{parameter}.svg")),
             plot(
                 &format!("Sensitivity to {parameter}: RMS error in PCA space (walking, 2-D)"),
-                xlabel,
+                &crate::report::Axes {
+                    x: xlabel,
+                    y: "RMS error (PCA units)",
+                },
                 &lines,
             )
             .as_bytes(),

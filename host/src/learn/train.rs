@@ -604,7 +604,8 @@ fn train_once(
     Ok((dict, report))
 }
 
-pub(super) fn data_objective(dict: &Dictionary, frames: &[f64], acts: &[f64]) -> f64 {
+/// The data term ½ Σ_t ||y_t − ŷ_t||² of activations `acts` on `frames`.
+pub fn data_objective(dict: &Dictionary, frames: &[f64], acts: &[f64]) -> f64 {
     let prims = dict.primitives();
     let mut yhat = vec![0.0; frames.len()];
     prims.reconstruct(acts, &mut yhat);

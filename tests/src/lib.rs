@@ -216,6 +216,19 @@ pub fn random_instance(seed: u64, shape: &Shape) -> Instance {
     }
 }
 
+/// Solves with Clarabel and insists that it solved: an oracle that
+/// stopped early (iteration limit, numerical trouble, an infeasibility
+/// certificate) would make every comparison against it meaningless.
+pub fn clarabel_solved(solver: &mut DefaultSolver<f64>) -> SolverStatus {
+    solver.solve();
+    let status = solver.solution.status;
+    assert!(
+        matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved),
+        "the Clarabel oracle did not solve: {status:?}"
+    );
+    status
+}
+
 /// What the oracle found.
 #[derive(Debug, Clone)]
 pub struct OracleSolution {
@@ -330,7 +343,7 @@ pub fn oracle_within(inst: &Instance, lo: &[f64], hi: &[f64]) -> OracleSolution 
         .expect("settings");
     let mut solver =
         DefaultSolver::new(&p_mat, &q, &a_mat, &b, &cones, settings).expect("clarabel setup");
-    solver.solve();
+    clarabel_solved(&mut solver);
     let activations = solver.solution.x[..n].to_vec();
     let objective = inst.dense_objective(&activations);
     OracleSolution {

@@ -4,8 +4,8 @@
 //! norm bound (the Lagrange dual) as a second-order cone program.
 
 use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SecondOrderConeT,
-    SupportedConeT, ZeroConeT,
+    DefaultSettingsBuilder, DefaultSolver, NonnegativeConeT, SecondOrderConeT, SupportedConeT,
+    ZeroConeT,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -67,7 +67,7 @@ fn lasso_oracle(atoms: &[f64], d: usize, y: &[f64], beta: f64) -> f64 {
     let b = vec![0.0; n];
     let cones = [NonnegativeConeT(n)];
     let mut solver = DefaultSolver::new(&pm, &q, &a, &b, &cones, settings()).unwrap();
-    solver.solve();
+    stprim_tests::clarabel_solved(&mut solver);
     solver.solution.obj_val + 0.5 * y.iter().map(|v| v * v).sum::<f64>()
 }
 
@@ -175,7 +175,7 @@ fn dictionary_oracle(frames: &[f64], d: usize, codes: &[f64], k: usize, c: f64) 
     let pm = csc(n, n, &(nb..n).map(|i| (i, i, 1.0)).collect::<Vec<_>>());
     let q = vec![0.0; n];
     let mut solver = DefaultSolver::new(&pm, &q, &a, &b, &cones, settings()).unwrap();
-    solver.solve();
+    stprim_tests::clarabel_solved(&mut solver);
     solver.solution.obj_val
 }
 

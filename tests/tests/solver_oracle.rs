@@ -40,8 +40,9 @@ fn matches_clarabel_on_random_instances() {
             orc.objective, cert.gap, cert.iterations, cert.outcome, orc.status
         );
         assert_eq!(cert.outcome, Outcome::Converged, "seed {seed}");
+        // Both ways: an oracle that stopped short would show as ours below it.
         assert!(
-            rel < 1e-6,
+            rel.abs() < 1e-6,
             "seed {seed}: ours {ours} oracle {}",
             orc.objective
         );
@@ -102,11 +103,13 @@ fn f32_matches_clarabel_to_1e4() {
                 <= cert.gap as f64 * 1.01 + 1e-6 * orc.objective.max(1e-7 * inst.energy()),
             "seed {seed}: the certificate bounds the error"
         );
-        // Within 1e-4 relative, or, near an exact fit (objective ≪ data
-        // energy), within the f32 rounding level of the residual: 2e-6 of the
-        // data energy ½ Σ ||y_t||².
+        // Within 1e-4 relative, both ways; near an exact fit (an objective
+        // under 1 % of the data energy ½ Σ ||y_t||²) within the f32 rounding
+        // level of the residual instead, 2e-6 of that energy.
+        let near_exact = orc.objective < 1e-2 * inst.energy();
+        let slack = if near_exact { 2e-6 * inst.energy() } else { 0.0 };
         assert!(
-            ours - orc.objective <= 1e-4 * orc.objective + 2e-6 * inst.energy(),
+            (ours - orc.objective).abs() <= 1e-4 * orc.objective + slack,
             "seed {seed}: ours {ours} oracle {} energy {}",
             orc.objective,
             inst.energy()

@@ -3,7 +3,7 @@
 //! map, explicit second differences, one cone per group.
 
 use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, SecondOrderConeT, SupportedConeT, ZeroConeT,
+    DefaultSettingsBuilder, DefaultSolver, SecondOrderConeT, SupportedConeT, ZeroConeT,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -185,7 +185,7 @@ fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm, paper: bool) -> f
         .build()
         .unwrap();
     let mut solver = DefaultSolver::new(&pm, &q, &a, &b, &cones, settings).unwrap();
-    solver.solve();
+    stprim_tests::clarabel_solved(&mut solver);
     solver.solution.obj_val
 }
 

@@ -107,7 +107,11 @@ fn f32_matches_clarabel_to_1e4() {
         // under 1 % of the data energy ½ Σ ||y_t||²) within the f32 rounding
         // level of the residual instead, 2e-6 of that energy.
         let near_exact = orc.objective < 1e-2 * inst.energy();
-        let slack = if near_exact { 2e-6 * inst.energy() } else { 0.0 };
+        let slack = if near_exact {
+            2e-6 * inst.energy()
+        } else {
+            0.0
+        };
         assert!(
             (ours - orc.objective).abs() <= 1e-4 * orc.objective + slack,
             "seed {seed}: ours {ours} oracle {} energy {}",

@@ -200,3 +200,36 @@ pub fn fit_the_data(
         None => Ok(()),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_principal_period_is_the_generators_period() {
+        let mut state = 11u64;
+        let mut noise = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        };
+        for period in [37.0f64, 64.0, 101.0, 133.6] {
+            let x: Vec<f64> = (0..(6.0 * period) as usize)
+                .map(|t| {
+                    let phase = std::f64::consts::TAU * t as f64 / period;
+                    phase.sin()
+                        + 0.5 * (2.0 * phase + 1.0).sin()
+                        + 0.2 * (3.0 * phase).cos()
+                        + 0.1 * noise()
+                        + 4.0
+                })
+                .collect();
+            let found = principal_period(&x, 8, (1.8 * period) as usize);
+            assert!(
+                (found as f64 - period).abs() <= 1.0,
+                "period {period}: found {found}"
+            );
+        }
+    }
+}

@@ -116,3 +116,63 @@ fn malformed_files_name_file_and_line() {
         let _ = parse_amc(&String::from_utf8_lossy(&b), p, &sk);
     }
 }
+
+/// Every value the loader returns is the number the AMC file holds for
+/// that bone and degree of freedom, read here by splitting the text
+/// (frames are the lines that are a number alone; a bone line's values are
+/// in the order of its channels).
+#[test]
+fn every_amc_value_is_the_files_number() {
+    let skeleton = read_asf(&repo("data/cmu/35.asf")).unwrap();
+    for trial in ["35_01", "35_17", "09_03"] {
+        let (asf, amc) = if trial.starts_with("09") {
+            ("data/cmu/09.asf", format!("data/cmu/{trial}.amc"))
+        } else {
+            ("data/cmu/35.asf", format!("data/cmu/{trial}.amc"))
+        };
+        let skeleton = if trial.starts_with("09") {
+            read_asf(&repo(asf)).unwrap()
+        } else {
+            skeleton.clone()
+        };
+        let motion = read_amc(&repo(&amc), &skeleton).unwrap();
+        let text = std::fs::read_to_string(repo(&amc)).unwrap();
+        let mut frames: Vec<std::collections::HashMap<String, Vec<f64>>> = Vec::new();
+        for line in text.lines() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') || line.starts_with(':') {
+                continue;
+            }
+            if line.parse::<u64>().is_ok() {
+                frames.push(Default::default());
+                continue;
+            }
+            let mut parts = line.split_whitespace();
+            let bone = parts.next().unwrap().to_string();
+            let values = parts.map(|v| v.parse::<f64>().unwrap()).collect();
+            frames.last_mut().unwrap().insert(bone, values);
+        }
+        let c = motion.channels.len();
+        assert_eq!(motion.values.len(), frames.len() * c, "{trial}");
+        // Each channel's bone and its place among that bone's channels.
+        let mut place = Vec::new();
+        let mut seen = std::collections::HashMap::<String, usize>::new();
+        for name in &motion.channels {
+            let bone = name.split('.').next().unwrap().to_string();
+            let k = seen.entry(bone.clone()).or_insert(0);
+            place.push((bone, *k));
+            *k += 1;
+        }
+        for (t, frame) in frames.iter().enumerate() {
+            for (i, (bone, k)) in place.iter().enumerate() {
+                let expected = frame[bone][*k];
+                assert_eq!(
+                    motion.values[t * c + i],
+                    expected,
+                    "{trial} frame {t} {}",
+                    motion.channels[i]
+                );
+            }
+        }
+    }
+}

@@ -40,7 +40,8 @@ step "benchmarks compile"
 cargo test --workspace --benches --no-run
 
 step "the paper's experiments, quick (stprim reproduce --quick)"
-cargo run --release --quiet -p stprim -- reproduce --quick --out target/reproduce-quick
+# The test profile (optimized) reuses the binary the tests built.
+cargo run --profile test --quiet -p stprim -- reproduce --quick --out target/reproduce-quick
 
 if command -v flip-link >/dev/null; then
     if command -v qemu-system-arm >/dev/null; then

@@ -7,7 +7,7 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 
-step() { printf '\n==> %s\n' "$*"; }
+step() { printf '\n==> [%d s] %s\n' "$SECONDS" "$*"; }
 
 step "cargo fmt --check"
 cargo fmt --all -- --check
@@ -24,6 +24,15 @@ cargo clippy --workspace --all-targets -- -D warnings
 step "cargo test (host: core, host, integration tests)"
 # The QEMU tests need the firmware built first: `cargo xtask qemu` below.
 STPRIM_REQUIRE_QEMU=0 cargo test --workspace
+
+# The randomized oracle tests again on instances nobody has seen: a seed
+# base from the date (printed; STPRIM_FRESH_SEED=N replays a failure) besides
+# the fixed ones above.
+fresh=${STPRIM_FRESH_SEED:-$(date -u +%Y%m%d)}
+step "randomized tests at a fresh seed base: STPRIM_TEST_SEED=$fresh"
+STPRIM_TEST_SEED=$fresh cargo test -p stprim-tests --test solver_oracle --test wstep \
+    --test mp --test sc --test soft --test stream_exact --test blob --test fuzz \
+    --test device_sim --test cli_encode --test train_defaults
 
 step "cargo doc (warnings are errors)"
 RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
@@ -50,6 +59,7 @@ if command -v flip-link >/dev/null; then
         cargo xtask bench
         cargo xtask size
     else
+        [ "${STPRIM_REQUIRE_QEMU:-0}" != 1 ] || { echo "qemu-system-arm is required here"; exit 1; }
         step "firmware builds (qemu-system-arm not installed: QEMU tests not run)"
         cargo xtask firmware
     fi

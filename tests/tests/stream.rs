@@ -762,3 +762,60 @@ fn the_value_limit_follows_the_dictionary_and_absurd_weights_are_refused() {
         Some(StreamError::WeightsTooLarge)
     );
 }
+
+/// Pricing and the free set's stationarity judge a gradient by the same
+/// curvature, that of the observed frames: when they did not (frames
+/// missing in a support), pricing freed activations the free set at once
+/// found optimal, and the end-of-stream solve entered and bounded the same
+/// few until its iteration cap (found by fuzzing: the example CSV's bytes
+/// read as frames for the built-in dictionary, a third of them missing).
+#[test]
+fn with_frames_missing_the_end_of_stream_solve_reaches_the_optimum_without_cycling() {
+    use stprim_core::dictionary::Dictionary;
+    use stprim_core::stream::{StreamEncoder, FLUSH_ITERATIONS};
+    let mut dict = Box::new(Dictionary::<8, 4, 64, 0>::new());
+    dict.load(stprim_tests::fuzz::builtin_blob()).unwrap();
+    let bytes = std::fs::read(stprim_tests::repo("data/example/frames.csv")).unwrap();
+    let (mut rng, base) = (0u64, stprim_tests::seed_base(0));
+    for variant in 0..3u64 {
+        let config = StreamConfig::for_dictionary(&*dict, 128);
+        let mut enc = Box::new(StreamEncoder::<8, 4, 64, 128>::new(&*dict, config).unwrap());
+        let mut index = 0i64;
+        for (k, chunk) in bytes.chunks(33).enumerate() {
+            // The fuzz input's own index steps first; then random gaps.
+            let step = if variant == 0 {
+                i64::from(chunk[0] as i8 % 4).max(1)
+            } else {
+                rng = rng
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(base + variant);
+                1 + (rng >> 62) as i64
+            };
+            index += step;
+            let mut frame = [0.0f32; 8];
+            for (v, b) in frame.iter_mut().zip(chunk[1..].chunks_exact(4)) {
+                let x = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+                *v = if x.is_finite() && x.abs() < 1e3 {
+                    x
+                } else {
+                    (k % 7) as f32 * 1e-3
+                };
+            }
+            enc.push(&*dict, index, &frame, |_| {}).unwrap();
+        }
+        let before = enc.counters();
+        assert!(before.missing > 50, "{before:?}");
+        enc.flush(&*dict, |_| {});
+        let after = enc.counters();
+        assert_eq!(
+            after.optimal,
+            before.optimal + 1,
+            "variant {variant}: {after:?}"
+        );
+        let used = after.iterations - before.iterations;
+        assert!(
+            used < FLUSH_ITERATIONS as u64 / 20,
+            "variant {variant}: the end-of-stream solve took {used} iterations"
+        );
+    }
+}

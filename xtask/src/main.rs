@@ -7,7 +7,8 @@
 //!   replay` over a pty; then boots the defmt build and decodes its log
 //!   with `defmt-print` (if installed). Exits 0 only if all pass.
 //! - `bench`: the instruction count per frame under QEMU with `-icount`,
-//!   and the stack high-water mark.
+//!   and the stack high-water mark; fails when the mean or the worst frame
+//!   is more than 2 % off the figures docs/DESIGN.md states.
 //! - `size`: flash and RAM of the firmware ELF.
 //!
 //! Needs `flip-link` (`cargo install flip-link`) and the
@@ -177,17 +178,121 @@ fn defmt_log() -> Result<(), String> {
     }
 }
 
+/// How far the measured instructions a frame may be from the figures
+/// docs/DESIGN.md states (QEMU's `-icount` counts the same on every run:
+/// this is room for a small change, not for noise).
+const BENCH_TOLERANCE: f64 = 0.02;
+
+/// The numbers of one DESIGN.md table row, in order (`437 697` is one).
+fn row_numbers(row: &str) -> Vec<u64> {
+    let mut out = Vec::new();
+    let mut digits = String::new();
+    let mut chars = row.chars().peekable();
+    while let Some(c) = chars.next() {
+        if c.is_ascii_digit() {
+            digits.push(c);
+            // A space between digit groups is a thousands separator.
+            if chars.peek() == Some(&' ') {
+                let mut ahead = chars.clone();
+                ahead.next();
+                let group: String = ahead.take_while(char::is_ascii_digit).collect();
+                if group.len() == 3 {
+                    chars.next();
+                }
+            }
+        } else if !digits.is_empty() {
+            out.extend(digits.parse::<u64>().ok());
+            digits.clear();
+        }
+    }
+    out.extend(digits.parse::<u64>().ok());
+    out
+}
+
+/// The stated mean and worst instructions a frame: the row of
+/// docs/DESIGN.md's device table that names them ("mean M, max W").
+fn stated_cost() -> Result<(u64, u64), String> {
+    let path = root().join("docs/DESIGN.md");
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let row = text
+        .lines()
+        .find(|l| l.starts_with("| instructions per frame on the target"))
+        .ok_or_else(|| format!("{}: no row of instructions per frame", path.display()))?;
+    let cells: Vec<&str> = row.split('|').collect();
+    let measured = cells.get(2).copied().unwrap_or_default();
+    match row_numbers(measured)[..] {
+        [mean, max, ..] => Ok((mean, max)),
+        _ => Err(format!(
+            "{}: no `mean M, max W` in {measured:?}",
+            path.display()
+        )),
+    }
+}
+
+/// The number after `key` in the bench's output.
+fn after(out: &str, key: &str) -> Option<u64> {
+    let at = out.find(key)? + key.len();
+    out[at..].split_whitespace().next()?.parse().ok()
+}
+
+/// Runs the bench under QEMU and holds its figures to docs/DESIGN.md's,
+/// both ways: more than [`BENCH_TOLERANCE`] over is a regression, more
+/// than it under leaves the stated figure stale.
 fn bench() -> Result<(), String> {
     check_tool("qemu-system-arm", "apt-get install qemu-system-arm")?;
     firmware()?;
-    run(
-        "bench under qemu-system-arm -icount shift=10",
-        Command::new("qemu-system-arm")
-            .args(["-machine", "mps2-an386", "-cpu", "cortex-m4", "-nographic"])
-            .args(["-semihosting-config", "enable=on,target=native"])
-            .args(["-icount", "shift=10", "-kernel"])
-            .arg(elf("bench")),
-    )
+    eprintln!("xtask: bench under qemu-system-arm -icount shift=10");
+    let output = Command::new("qemu-system-arm")
+        .args(["-machine", "mps2-an386", "-cpu", "cortex-m4", "-nographic"])
+        .args(["-semihosting-config", "enable=on,target=native"])
+        .args(["-icount", "shift=10", "-kernel"])
+        .arg(elf("bench"))
+        .output()
+        .map_err(|e| format!("qemu-system-arm: {e}"))?;
+    let out = String::from_utf8_lossy(&output.stdout);
+    print!("{out}");
+    if !output.status.success() {
+        return Err(format!("bench: failed ({})", output.status));
+    }
+    let (mean, max) = match (after(&out, "answer): mean"), after(&out, " max ")) {
+        (Some(mean), Some(max)) => (mean, max),
+        _ => return Err("bench: no `mean M max W` line in its output".into()),
+    };
+    let (stated_mean, stated_max) = stated_cost()?;
+    let mut wrong = Vec::new();
+    for (what, measured, stated) in [("mean", mean, stated_mean), ("worst", max, stated_max)] {
+        let ratio = measured as f64 / stated as f64;
+        eprintln!("xtask: {what} {measured} instructions a frame, docs/DESIGN.md states {stated} ({ratio:.4}×)");
+        if (ratio - 1.0).abs() > BENCH_TOLERANCE {
+            wrong.push(format!(
+                "{what} {measured} is {ratio:.3}× the stated {stated} (tolerance {BENCH_TOLERANCE})"
+            ));
+        }
+    }
+    if wrong.is_empty() {
+        Ok(())
+    } else {
+        Err(format!(
+            "bench: {}; measure again and restate docs/DESIGN.md",
+            wrong.join("; ")
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn table_numbers_read_with_thousands_separators() {
+        assert_eq!(
+            super::row_numbers(" mean 437 697, max 706 484 "),
+            [437_697, 706_484]
+        );
+        assert_eq!(
+            super::row_numbers("27 720 + 1 648 bytes (28.7 KiB)"),
+            [27_720, 1_648, 28, 7]
+        );
+        assert_eq!(super::after("x: mean 12 max 34 instr", " max "), Some(34));
+    }
 }
 
 /// Section sizes of an ELF32 (little-endian), read from its section headers.

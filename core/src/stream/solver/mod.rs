@@ -77,6 +77,10 @@ pub const OPTIMALITY: f32 = 1e-5;
 /// optimum (activations are in `[0, 1]`, in `f32`).
 const ROUNDING_MOVE: f32 = 1e-6;
 
+/// A move, or a frame's coverage change, below this fraction of the step's
+/// largest is the rounding of one that is zero in exact arithmetic.
+const RELATIVE_ROUNDING: f32 = 1e-5;
+
 /// A frame's coverage change below this is rounding (the held frames' rows
 /// are satisfied to about this).
 const COVERAGE_ROUNDING: f32 = 1e-6;
@@ -624,13 +628,23 @@ impl<
         // released frame that blocks the next step again is the cycling of
         // degenerate, nearly dependent coverage rows).
         let mut recent = Recent::default();
+        // Iterations in a row that moved nothing: each adds or drops one
+        // constraint, so more than the working set can hold is cycling on
+        // degenerate (nearly dependent) constraints, which ends the solve
+        // where it is (feasible; what is left carries over).
+        let mut standing = 0usize;
+        let stall = 2 * (F.min(self.horizon.free_limit) + H.min(self.horizon.held_limit)) + 8;
         for it in 0..iterations {
+            if standing > stall {
+                return (Outcome::Budget, it);
+            }
             let mut at_optimum = true;
             if self.set.len > 0 {
                 if !self.newton_step() {
                     return (Outcome::Full, it);
                 }
                 let (block, moved) = self.line_step();
+                standing = if moved { 0 } else { standing + 1 };
                 if let Some(block) = block {
                     if let Block::Frame(t) = block {
                         recent.push(t);

@@ -48,14 +48,20 @@ impl<
         if q1 < q0 {
             return floor;
         }
-        // With frames missing in the range the curvature is smaller than
-        // the lags' energy: only the floor is safe.
-        if !self.all_observed(s + q0, s + q1) {
-            return floor;
-        }
         let energy = &self.energies[p];
-        let before = if q0 > 0 { energy[q0 as usize - 1] } else { 0.0 };
-        let seen = energy[q1 as usize] - before;
+        let before = |q: i64| if q > 0 { energy[q as usize - 1] } else { 0.0 };
+        let seen = if self.all_observed(s + q0, s + q1) {
+            energy[q1 as usize] - before(q0)
+        } else {
+            // The energy of the observed lags alone: the curvature the
+            // free set's stationarity is judged by once it enters (a
+            // smaller tolerance here would free what is already optimal
+            // there, and cycle).
+            (q0..=q1)
+                .filter(|&q| self.rings.observed[slot::<N>(s + q)])
+                .map(|q| energy[q as usize] - before(q))
+                .sum()
+        };
         (OPTIMALITY * seen).max(floor)
     }
 

@@ -8,8 +8,8 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::{
-    slot, Block, Moves, Solver, Target, COVERAGE_ROUNDING, DEPENDENT, OPTIMALITY, RIDGE,
-    ROUNDING_MOVE,
+    slot, Block, Moves, Solver, Target, COVERAGE_ROUNDING, DEPENDENT, OPTIMALITY,
+    RELATIVE_ROUNDING, RIDGE, ROUNDING_MOVE,
 };
 
 // The encoder's shape (channels, primitives, length, window, free set,
@@ -238,6 +238,13 @@ impl<
             let it = self.set.items[m];
             let x = self.rings.activation(it.p, it.s);
             let dm = self.set.direction[m];
+            if dm.abs() <= RELATIVE_ROUNDING * largest_move {
+                // Rounding of a move that is zero in exact arithmetic (the
+                // only free activation of a held frame): it must not block
+                // at a zero step, which frees the frame and cycles; the
+                // clamp keeps it in the box.
+                continue;
+            }
             let (limit, bound) = if dm < 0.0 {
                 (-x / dm, 0.0)
             } else if dm > 0.0 {
@@ -258,7 +265,10 @@ impl<
         for t in lo..=hi {
             let k = slot::<N>(t);
             let dc = self.scratch[k];
-            if dc <= 0.0 || !self.horizon.constrained(t) {
+            // A change that is the rounding of the moves (a frame whose
+            // row depends on the held frames') does not block either: what
+            // it leaves over δ, `restore_coverage` gives back.
+            if dc <= RELATIVE_ROUNDING * largest_move || !self.horizon.constrained(t) {
                 continue;
             }
             // A move that keeps the frame within δ up to rounding does not

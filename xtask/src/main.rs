@@ -279,22 +279,6 @@ fn bench() -> Result<(), String> {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn table_numbers_read_with_thousands_separators() {
-        assert_eq!(
-            super::row_numbers(" mean 437 697, max 706 484 "),
-            [437_697, 706_484]
-        );
-        assert_eq!(
-            super::row_numbers("27 720 + 1 648 bytes (28.7 KiB)"),
-            [27_720, 1_648, 28, 7]
-        );
-        assert_eq!(super::after("x: mean 12 max 34 instr", " max "), Some(34));
-    }
-}
-
 /// Section sizes of an ELF32 (little-endian), read from its section headers.
 fn sections(path: &Path) -> Result<Vec<(String, u32, u32)>, String> {
     let b = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
@@ -380,5 +364,21 @@ fn main() -> ExitCode {
             eprintln!("xtask: {e}");
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn table_numbers_read_with_thousands_separators() {
+        assert_eq!(
+            super::row_numbers(" mean 437 697, max 706 484 "),
+            [437_697, 706_484]
+        );
+        assert_eq!(
+            super::row_numbers("27 720 + 1 648 bytes (28.7 KiB)"),
+            [27_720, 1_648, 28, 7]
+        );
+        assert_eq!(super::after("x: mean 12 max 34 instr", " max "), Some(34));
     }
 }

@@ -219,8 +219,13 @@ pub struct Link<P: Read + Write> {
     rng: crate::synth::SplitMix,
     /// Bytes the injector changed.
     pub corrupted_bytes: u64,
-    /// Packets the injector changed (each one the device must count).
+    /// Packets the injector changed (each one the device must count, but
+    /// see `corrupted_delimiters`).
     pub corrupted_packets: u64,
+    /// Of those, packets whose delimiter (a zero byte: COBS leaves no other)
+    /// the injector changed: such a packet runs into the next one, and the
+    /// device counts the two as one corrupt packet.
+    pub corrupted_delimiters: u64,
 }
 
 /// How a frame fared.
@@ -252,6 +257,7 @@ impl<P: Read + Write> Link<P> {
             rng: crate::synth::SplitMix::new(1),
             corrupted_bytes: 0,
             corrupted_packets: 0,
+            corrupted_delimiters: 0,
         }
     }
 
@@ -285,13 +291,16 @@ impl<P: Read + Write> Link<P> {
         let bytes = &mut buf[..n];
         if self.corrupt_rate > 0.0 {
             let before = self.corrupted_bytes;
+            let mut delimiter = false;
             for b in bytes.iter_mut() {
                 if self.rng.uniform() < self.corrupt_rate {
+                    delimiter |= *b == 0;
                     *b ^= (self.rng.next_u64() % 255 + 1) as u8;
                     self.corrupted_bytes += 1;
                 }
             }
             self.corrupted_packets += u64::from(self.corrupted_bytes > before);
+            self.corrupted_delimiters += u64::from(delimiter);
         }
         if let Some(c) = self.capture.as_mut() {
             c.record(Direction::ToDevice, bytes)?;

@@ -156,7 +156,7 @@ fn host_events(dict: &Dictionary, frames: &stprim::io::csv::Frames) -> Vec<Event
 fn device_events(
     trial: &str,
     corrupt: Option<(f64, u64)>,
-) -> (Vec<EventBits>, stprim::link::ReplayRun, u64, u64) {
+) -> (Vec<EventBits>, stprim::link::ReplayRun, [u64; 2], u64) {
     let dict = Dictionary::load(&firmware("data/cmu35.json")).unwrap();
     let frames = walk(trial);
     let mut link = Link::new(simulated(), "simulated device");
@@ -181,7 +181,12 @@ fn device_events(
             )
         })
         .collect();
-    (events, run, link.corrupted_packets, link.resends)
+    (
+        events,
+        run,
+        [link.corrupted_packets, link.corrupted_delimiters],
+        link.resends,
+    )
 }
 
 #[test]
@@ -204,12 +209,18 @@ fn a_line_corrupting_one_byte_in_a_hundred_loses_nothing() {
     let base = stprim_tests::seed_base(3);
     for seed in base..base + 3 {
         let expect = host_events(&dict, &walk("35_02"));
-        let (got, run, corrupted, resends) = device_events("35_02", Some((0.01, seed)));
+        let (got, run, [corrupted, merged], resends) = device_events("35_02", Some((0.01, seed)));
         // Every corrupted packet was noticed and counted by the device (a
-        // corrupted delimiter can make one into two), sent again, and no
-        // event differs from the clean run.
+        // corrupted byte can make one into two, a corrupted delimiter two
+        // into one), sent again, and no event differs from the clean run.
         assert!(corrupted > 50, "seed {seed}: {corrupted}");
-        assert!(u64::from(run.counters.corrupt) >= corrupted, "seed {seed}");
+        // A packet whose delimiter was hit runs into the next: one for the
+        // device.
+        assert!(
+            u64::from(run.counters.corrupt) >= corrupted - merged,
+            "seed {seed}: {} of {corrupted} ({merged} delimiters)",
+            run.counters.corrupt
+        );
         assert!(resends >= corrupted, "seed {seed}");
         assert_eq!(got, expect, "seed {seed}");
         assert_eq!(run.counters.missing, 0);

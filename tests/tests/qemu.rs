@@ -147,8 +147,11 @@ fn the_firmware_survives_a_line_corrupting_one_byte_in_a_hundred() {
     let s = &summary["summary"];
     let corrupted = s["packets_corrupted_on_the_way"].as_u64().unwrap();
     let counted = s["corrupt_packets_seen_by_device"].as_u64().unwrap();
+    // A packet whose delimiter was hit runs into the next: one for the
+    // device.
+    let merged = s["delimiters_corrupted_on_the_way"].as_u64().unwrap();
     assert!(corrupted > 50, "{s}");
-    assert!(counted >= corrupted, "{s}\n{err}");
+    assert!(counted >= corrupted - merged, "{s}\n{err}");
     // No event the clean run lacks (nor one it has that this lacks).
     assert_eq!(got, expect);
     assert_eq!(s["missing"], 0);

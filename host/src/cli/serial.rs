@@ -156,6 +156,7 @@ pub(super) fn cmd_replay(
         "bytes_dropped_by_device": c.dropped,
         "bytes_corrupted_on_the_way": link.corrupted_bytes,
         "packets_corrupted_on_the_way": link.corrupted_packets,
+        "delimiters_corrupted_on_the_way": link.corrupted_delimiters,
         "resends": link.resends,
         "corrupt_packets_from_device": link.corrupt_received(),
         "seconds": seconds,

@@ -77,8 +77,8 @@ pub const OPTIMALITY: f32 = 1e-5;
 /// optimum (activations are in `[0, 1]`, in `f32`).
 const ROUNDING_MOVE: f32 = 1e-6;
 
-/// A move, or a frame's coverage change, below this fraction of the step's
-/// largest is the rounding of one that is zero in exact arithmetic.
+/// A frame's coverage change below this fraction of the step's largest
+/// move is the rounding of one that is zero in exact arithmetic.
 const RELATIVE_ROUNDING: f32 = 1e-5;
 
 /// A frame's coverage change below this is rounding (the held frames' rows

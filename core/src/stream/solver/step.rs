@@ -238,13 +238,6 @@ impl<
             let it = self.set.items[m];
             let x = self.rings.activation(it.p, it.s);
             let dm = self.set.direction[m];
-            if dm.abs() <= RELATIVE_ROUNDING * largest_move {
-                // Rounding of a move that is zero in exact arithmetic (the
-                // only free activation of a held frame): it must not block
-                // at a zero step, which frees the frame and cycles; the
-                // clamp keeps it in the box.
-                continue;
-            }
             let (limit, bound) = if dm < 0.0 {
                 (-x / dm, 0.0)
             } else if dm > 0.0 {

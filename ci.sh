@@ -54,7 +54,9 @@ cargo test --workspace --benches --no-run
 
 step "the paper's experiments, quick (stprim reproduce --quick)"
 # The test profile (optimized) reuses the binary the tests built.
-cargo run --profile test --quiet -p stprim -- reproduce --quick --out target/reproduce-quick
+# --check: every number as in the committed quick run (docs/reproduction-quick).
+cargo run --profile test --quiet -p stprim -- reproduce --quick --out target/reproduce-quick \
+    --check docs/reproduction-quick
 
 if command -v flip-link >/dev/null; then
     if command -v qemu-system-arm >/dev/null; then

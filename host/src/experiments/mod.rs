@@ -75,10 +75,113 @@ pub struct Settings {
     /// Fewer iterations, splits and settings (for CI).
     #[arg(long)]
     pub quick: bool,
+    /// Compare each experiment's results.json with the one under DIR (a
+    /// committed run, e.g. docs/reproduction-quick with --quick): every
+    /// number within --check-tolerance, timings aside; an error names each
+    /// difference.
+    #[arg(long, value_name = "DIR")]
+    pub check: Option<PathBuf>,
+    /// Relative tolerance of --check.
+    #[arg(long, value_name = "REL", default_value_t = 1e-6)]
+    pub check_tolerance: f64,
 }
 
-/// Runs one experiment, saying what it wrote on `out`.
+/// Runs one experiment, saying what it wrote on `out` (and, with
+/// `--check`, whether its results are the expected ones).
 pub fn run(experiment: Experiment, o: &Settings, out: &mut dyn Write) -> Result<()> {
+    run_only(experiment, o, out)?;
+    match (&o.check, experiment) {
+        (_, Experiment::Report) | (None, _) => Ok(()),
+        (Some(expected), _) => {
+            let name = experiment.name();
+            let differences = compare_results(
+                &o.out.join(name).join("results.json"),
+                &expected.join(name).join("results.json"),
+                o.check_tolerance,
+            )?;
+            if differences.is_empty() {
+                return say(
+                    out,
+                    format!("check: {name} agrees with {}", expected.display()),
+                );
+            }
+            let shown: Vec<&str> = differences.iter().take(20).map(String::as_str).collect();
+            Err(crate::error::Error::new(format!(
+                "check: {name}: {} of its numbers differ from {} by more than {} relative:\n  {}",
+                differences.len(),
+                expected.join(name).join("results.json").display(),
+                o.check_tolerance,
+                shown.join("\n  ")
+            )))
+        }
+    }
+}
+
+/// Keys that hold timings, not results.
+const TIMINGS: [&str; 1] = ["seconds"];
+
+/// Where two results.json files differ: numbers beyond `tolerance`
+/// (relative, with 1e-12 absolute for zeros), other values that are not
+/// equal, keys only one has; timings aside.
+pub fn compare_results(
+    actual: &std::path::Path,
+    expected: &std::path::Path,
+    tolerance: f64,
+) -> Result<Vec<String>> {
+    let read = |path: &std::path::Path| -> Result<serde_json::Value> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| crate::error::Error::new(format!("{}: {e}", path.display())))?;
+        serde_json::from_str(&text)
+            .map_err(|e| crate::error::Error::new(format!("{}: {e}", path.display())))
+    };
+    let mut differences = Vec::new();
+    walk(
+        &read(actual)?,
+        &read(expected)?,
+        "",
+        tolerance,
+        &mut differences,
+    );
+    Ok(differences)
+}
+
+fn walk(a: &serde_json::Value, e: &serde_json::Value, at: &str, tol: f64, out: &mut Vec<String>) {
+    use serde_json::Value;
+    match (a, e) {
+        (Value::Object(a), Value::Object(e)) => {
+            for (key, ev) in e {
+                if TIMINGS.contains(&key.as_str()) {
+                    continue;
+                }
+                match a.get(key) {
+                    Some(av) => walk(av, ev, &format!("{at}.{key}"), tol, out),
+                    None => out.push(format!("{at}.{key}: missing")),
+                }
+            }
+            for key in a.keys().filter(|k| !e.contains_key(*k)) {
+                out.push(format!("{at}.{key}: not expected"));
+            }
+        }
+        (Value::Array(a), Value::Array(e)) if a.len() == e.len() => {
+            for (k, (av, ev)) in a.iter().zip(e).enumerate() {
+                walk(av, ev, &format!("{at}[{k}]"), tol, out);
+            }
+        }
+        (Value::Number(a), Value::Number(e)) => {
+            let (x, y) = (
+                a.as_f64().unwrap_or(f64::NAN),
+                e.as_f64().unwrap_or(f64::NAN),
+            );
+            if !((x - y).abs() <= tol * y.abs() + 1e-12) {
+                out.push(format!("{at}: {x} (expected {y})"));
+            }
+        }
+        _ if a == e => {}
+        _ => out.push(format!("{at}: {a} (expected {e})")),
+    }
+}
+
+fn run_only(experiment: Experiment, o: &Settings, out: &mut dyn Write) -> Result<()> {
     match experiment {
         Experiment::Primitives => primitives::run(o, out),
         Experiment::Denoise => denoise::run(o, out),
@@ -122,4 +225,43 @@ pub fn reproduce(o: &Settings, out: &mut dyn Write) -> Result<()> {
             o.out.display()
         ),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::compare_results;
+
+    #[test]
+    fn results_compare_number_by_number_with_timings_aside() {
+        let dir = std::env::temp_dir().join(format!("stprim-compare-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let write = |name: &str, text: &str| {
+            let path = dir.join(name);
+            std::fs::write(&path, text).unwrap();
+            path
+        };
+        let expected = write(
+            "e.json",
+            r#"{"runs":[{"e":1.0,"m":"ours","seconds":3.0}],"n":10}"#,
+        );
+        let same = write(
+            "a.json",
+            r#"{"runs":[{"e":1.0000001,"m":"ours","seconds":9.0}],"n":10}"#,
+        );
+        assert!(compare_results(&same, &expected, 1e-6).unwrap().is_empty());
+        let moved = write(
+            "b.json",
+            r#"{"runs":[{"e":1.00001,"m":"mp"}],"n":10,"x":1}"#,
+        );
+        let d = compare_results(&moved, &expected, 1e-6).unwrap();
+        assert_eq!(d.len(), 3, "{d:?}");
+        assert!(d[0].starts_with(".runs[0].e: 1.00001"), "{d:?}");
+        assert!(d[1].starts_with(".runs[0].m"), "{d:?}");
+        assert_eq!(d[2], ".x: not expected");
+        assert!(compare_results(&dir.join("none.json"), &expected, 1e-6)
+            .unwrap_err()
+            .to_string()
+            .contains("none.json"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

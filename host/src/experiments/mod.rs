@@ -172,7 +172,9 @@ fn walk(a: &serde_json::Value, e: &serde_json::Value, at: &str, tol: f64, out: &
                 a.as_f64().unwrap_or(f64::NAN),
                 e.as_f64().unwrap_or(f64::NAN),
             );
-            if !((x - y).abs() <= tol * y.abs() + 1e-12) {
+            // NaN on either side differs.
+            let within = (x - y).abs() <= tol * y.abs() + 1e-12;
+            if !within {
                 out.push(format!("{at}: {x} (expected {y})"));
             }
         }

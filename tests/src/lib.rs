@@ -605,3 +605,61 @@ pub fn pty_pair() -> Option<PtyPair> {
     })
 }
 pub mod fuzz;
+
+/// The cells of the row of a table in `docs/DESIGN.md` that starts with
+/// `| {start}`: figures the document states, for tests that hold them.
+pub fn design_row(start: &str) -> Vec<String> {
+    let text = std::fs::read_to_string(repo("docs/DESIGN.md")).expect("docs/DESIGN.md");
+    let row = text
+        .lines()
+        .find(|l| l.starts_with(&format!("| {start}")))
+        .unwrap_or_else(|| panic!("docs/DESIGN.md has no row starting `| {start}`"));
+    row.trim_matches('|')
+        .split(" | ")
+        .map(|c| c.trim().to_string())
+        .collect()
+}
+
+/// The numbers in a table cell, in order: decimals (`1.0034`) and integers
+/// with spaces between digit groups (`437 697`).
+pub fn cell_numbers(cell: &str) -> Vec<f64> {
+    let mut out = Vec::new();
+    let mut number = String::new();
+    let chars: Vec<char> = cell.chars().collect();
+    for (k, &c) in chars.iter().enumerate() {
+        let grouped = c == ' '
+            && !number.is_empty()
+            && !number.contains('.')
+            && chars
+                .get(k + 1..k + 4)
+                .is_some_and(|g| g.iter().all(char::is_ascii_digit))
+            && chars.get(k + 4).is_none_or(|c| !c.is_ascii_digit());
+        if c.is_ascii_digit() || (c == '.' && !number.is_empty()) {
+            number.push(c);
+        } else if !grouped && !number.is_empty() {
+            out.extend(number.trim_end_matches('.').parse::<f64>().ok());
+            number.clear();
+        }
+    }
+    out.extend(number.trim_end_matches('.').parse::<f64>().ok());
+    out
+}
+
+#[cfg(test)]
+mod design_tests {
+    #[test]
+    fn cell_numbers_read_decimals_and_digit_groups() {
+        assert_eq!(
+            super::cell_numbers("1.0034 / 1.0047 / 1.0070"),
+            [1.0034, 1.0047, 1.0070]
+        );
+        assert_eq!(
+            super::cell_numbers("mean 438 200, max 707 219"),
+            [438_200.0, 707_219.0]
+        );
+        assert_eq!(
+            super::cell_numbers("25 / 26 / 26 / 26 / 25 events, every true occurrence found"),
+            [25.0, 26.0, 26.0, 26.0, 25.0]
+        );
+    }
+}

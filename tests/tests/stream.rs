@@ -819,3 +819,64 @@ fn with_frames_missing_the_end_of_stream_solve_reaches_the_optimum_without_cycli
         );
     }
 }
+
+/// The reference figures docs/DESIGN.md states, through the commands it
+/// names (`stprim synth`, then `stprim stream --window 128`), seeds 1-5:
+/// each ratio to its 4 decimals (the stream is deterministic), each event
+/// count exactly.
+#[test]
+fn the_reference_figures_docs_design_states_hold() {
+    let ratios = stprim_tests::design_row("the firmware's reference configuration");
+    let counts = stprim_tests::design_row("the same, events against the true onsets");
+    let (ratios, counts) = (
+        stprim_tests::cell_numbers(&ratios[1]),
+        stprim_tests::cell_numbers(&counts[1]),
+    );
+    assert_eq!(
+        (ratios.len(), counts.len()),
+        (5, 5),
+        "{ratios:?} {counts:?}"
+    );
+    for seed in 1..=5usize {
+        let dir = stprim_tests::temp_dir(&format!("reference-figures-{seed}"));
+        let d = dir.to_str().unwrap();
+        let (code, out, err) = stprim_tests::run_cli(&[
+            "synth",
+            "--channels",
+            "8",
+            "--lengths",
+            "64,64,64,64",
+            "--frames",
+            "2000",
+            "--seed",
+            &seed.to_string(),
+            "--out-dir",
+            d,
+        ]);
+        assert_eq!(code, 0, "{out}{err}");
+        let (code, out, err) = stprim_tests::run_cli(&[
+            "stream",
+            "--dict",
+            &format!("{d}/dict.json"),
+            "--input",
+            &format!("{d}/frames.csv"),
+            "--window",
+            "128",
+            "--json",
+        ]);
+        assert_eq!(code, 0, "{out}{err}");
+        let summary: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+        let summary = &summary["summary"];
+        let ratio = summary["ratio"].as_f64().unwrap();
+        assert!(
+            (ratio - ratios[seed - 1]).abs() <= 1e-4,
+            "seed {seed}: ratio {ratio:.5}, docs/DESIGN.md states {}",
+            ratios[seed - 1]
+        );
+        assert_eq!(
+            summary["events"].as_u64().unwrap(),
+            counts[seed - 1] as u64,
+            "seed {seed}: events, against docs/DESIGN.md"
+        );
+    }
+}

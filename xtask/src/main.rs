@@ -8,8 +8,10 @@
 //!   with `defmt-print` (if installed). Exits 0 only if all pass.
 //! - `bench`: the instruction count per frame under QEMU with `-icount`,
 //!   and the stack high-water mark; fails when the mean or the worst frame
-//!   is more than 2 % off the figures docs/DESIGN.md states.
-//! - `size`: flash and RAM of the firmware ELF.
+//!   is more than 2 % off the figures docs/DESIGN.md states (the stack
+//!   10 %).
+//! - `size`: flash and RAM of the firmware ELF, held to docs/DESIGN.md's
+//!   figures within 2 %.
 //!
 //! Needs `flip-link` (`cargo install flip-link`) and the
 //! `thumbv7em-none-eabihf` target; `qemu` and `bench` need
@@ -209,23 +211,37 @@ fn row_numbers(row: &str) -> Vec<u64> {
     out
 }
 
-/// The stated mean and worst instructions a frame: the row of
-/// docs/DESIGN.md's device table that names them ("mean M, max W").
-fn stated_cost() -> Result<(u64, u64), String> {
+/// The numbers of the "measured" cell of the row of docs/DESIGN.md's
+/// device table that starts with `start`.
+fn stated(start: &str) -> Result<Vec<u64>, String> {
     let path = root().join("docs/DESIGN.md");
     let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     let row = text
         .lines()
-        .find(|l| l.starts_with("| instructions per frame on the target"))
-        .ok_or_else(|| format!("{}: no row of instructions per frame", path.display()))?;
+        .find(|l| l.starts_with(start))
+        .ok_or_else(|| format!("{}: no row `{start}`", path.display()))?;
     let cells: Vec<&str> = row.split('|').collect();
-    let measured = cells.get(2).copied().unwrap_or_default();
-    match row_numbers(measured)[..] {
-        [mean, max, ..] => Ok((mean, max)),
-        _ => Err(format!(
-            "{}: no `mean M, max W` in {measured:?}",
-            path.display()
-        )),
+    Ok(row_numbers(cells.get(2).copied().unwrap_or_default()))
+}
+
+/// `measured` against the `stated` figure: within [`BENCH_TOLERANCE`]
+/// (`tolerance` for the stack), or a line saying how far off.
+fn held(what: &str, measured: u64, stated: u64, tolerance: f64) -> Option<String> {
+    let ratio = measured as f64 / stated.max(1) as f64;
+    eprintln!("xtask: {what} {measured}, docs/DESIGN.md states {stated} ({ratio:.4}×)");
+    ((ratio - 1.0).abs() > tolerance).then(|| {
+        format!("{what} {measured} is {ratio:.3}× the stated {stated} (tolerance {tolerance})")
+    })
+}
+
+fn verdict(wrong: Vec<String>, what: &str) -> Result<(), String> {
+    if wrong.is_empty() {
+        Ok(())
+    } else {
+        Err(format!(
+            "{what}: {}; measure again and restate docs/DESIGN.md",
+            wrong.join("; ")
+        ))
     }
 }
 
@@ -258,25 +274,34 @@ fn bench() -> Result<(), String> {
         (Some(mean), Some(max)) => (mean, max),
         _ => return Err("bench: no `mean M max W` line in its output".into()),
     };
-    let (stated_mean, stated_max) = stated_cost()?;
-    let mut wrong = Vec::new();
-    for (what, measured, stated) in [("mean", mean, stated_mean), ("worst", max, stated_max)] {
-        let ratio = measured as f64 / stated as f64;
-        eprintln!("xtask: {what} {measured} instructions a frame, docs/DESIGN.md states {stated} ({ratio:.4}×)");
-        if (ratio - 1.0).abs() > BENCH_TOLERANCE {
-            wrong.push(format!(
-                "{what} {measured} is {ratio:.3}× the stated {stated} (tolerance {BENCH_TOLERANCE})"
-            ));
-        }
-    }
-    if wrong.is_empty() {
-        Ok(())
-    } else {
-        Err(format!(
-            "bench: {}; measure again and restate docs/DESIGN.md",
-            wrong.join("; ")
-        ))
-    }
+    let cost = stated("| instructions per frame on the target")?;
+    let ram = stated("| RAM: statics")?;
+    let stack = after(&out, "bench: stack:");
+    let (Some(&stated_mean), Some(&stated_max), Some(&stated_stack), Some(stack)) =
+        (cost.first(), cost.get(1), ram.get(1), stack)
+    else {
+        return Err("bench: the stated figures or the stack line are missing".into());
+    };
+    let wrong: Vec<String> = [
+        held(
+            "mean instructions a frame",
+            mean,
+            stated_mean,
+            BENCH_TOLERANCE,
+        ),
+        held(
+            "worst instructions a frame",
+            max,
+            stated_max,
+            BENCH_TOLERANCE,
+        ),
+        // The stack's high-water mark moves with inlining: a looser hold.
+        held("stack bytes", stack, stated_stack, 0.1),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    verdict(wrong, "bench")
 }
 
 /// Section sizes of an ELF32 (little-endian), read from its section headers.
@@ -344,6 +369,32 @@ fn size() -> Result<(), String> {
         );
         for (name, n, _) in &s {
             println!("  {name:<16} {n:>7}");
+        }
+        if board == "mps2-an386" {
+            let (Some(&stated_flash), Some(&stated_ram)) = (
+                stated("| flash (")?.first(),
+                stated("| RAM: statics")?.first(),
+            ) else {
+                return Err("size: docs/DESIGN.md states no flash or RAM figure".into());
+            };
+            let wrong: Vec<String> = [
+                held(
+                    "flash bytes",
+                    u64::from(flash),
+                    stated_flash,
+                    BENCH_TOLERANCE,
+                ),
+                held(
+                    "static RAM bytes",
+                    u64::from(ram),
+                    stated_ram,
+                    BENCH_TOLERANCE,
+                ),
+            ]
+            .into_iter()
+            .flatten()
+            .collect();
+            verdict(wrong, "size")?;
         }
     }
     Ok(())

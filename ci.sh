@@ -47,16 +47,9 @@ cargo build -p stprim-core --target thumbv7em-none-eabihf --release
 step "stprim-core for thumbv6m-none-eabi (no atomics)"
 cargo build -p stprim-core --target thumbv6m-none-eabi --release
 
-# Built as tests (the test profile is optimized too), so they share the test
-# build's dependencies instead of a separate bench profile build.
-step "benchmarks compile"
-cargo test --workspace --benches --no-run
-
-step "the paper's experiments, quick (stprim reproduce --quick)"
-# The test profile (optimized) reuses the binary the tests built.
-# --check: every number as in the committed quick run (docs/reproduction-quick).
-cargo run --profile test --quiet -p stprim -- reproduce --quick --out target/reproduce-quick \
-    --check docs/reproduction-quick
+# The benchmarks are type-checked by clippy above; the paper's experiments
+# run quick in `cargo test` (tests/tests/baselines.rs), every number checked
+# against the committed quick run (docs/reproduction-quick).
 
 if command -v flip-link >/dev/null; then
     if command -v qemu-system-arm >/dev/null; then

@@ -149,11 +149,15 @@ fn one_cycle_long_primitive_survives_on_cmu_walking() {
     }
 }
 
-/// Runs `stprim experiment NAME --quick` on the bundled trials; returns the
-/// output directory, its `results.json` and what the command printed.
+/// Runs `stprim experiment NAME --quick` on the bundled trials, every
+/// number checked against the committed quick run
+/// (`docs/reproduction-quick`, what `stprim reproduce --quick` wrote);
+/// returns the output directory, its `results.json` and what the command
+/// printed.
 fn quick_experiment(name: &str) -> (std::path::PathBuf, serde_json::Value, String) {
     let dir = temp_dir(name);
     let data = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/cmu");
+    let expected = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/reproduction-quick");
     let (code, out, err) = run_cli(&[
         "experiment",
         name,
@@ -162,6 +166,8 @@ fn quick_experiment(name: &str) -> (std::path::PathBuf, serde_json::Value, Strin
         "--out",
         dir.to_str().unwrap(),
         "--quick",
+        "--check",
+        expected,
     ]);
     assert_eq!(code, 0, "{err}");
     let path = dir.join(name).join("results.json");

@@ -122,7 +122,7 @@ const TIMINGS: [&str; 1] = ["seconds"];
 
 /// Where two results.json files differ: numbers beyond `tolerance`
 /// (relative, with 1e-12 absolute for zeros), other values that are not
-/// equal, keys only one has; timings aside.
+/// equal (paths by their file names), keys only one has; timings aside.
 pub fn compare_results(
     actual: &std::path::Path,
     expected: &std::path::Path,
@@ -179,6 +179,12 @@ fn walk(a: &serde_json::Value, e: &serde_json::Value, at: &str, tol: f64, out: &
             }
         }
         _ if a == e => {}
+        // Input paths depend on where the run was started: their file names
+        // must agree.
+        (Value::String(x), Value::String(y))
+            if x.contains('/')
+                && y.contains('/')
+                && std::path::Path::new(x).file_name() == std::path::Path::new(y).file_name() => {}
         _ => out.push(format!("{at}: {a} (expected {e})")),
     }
 }

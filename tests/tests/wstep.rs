@@ -41,6 +41,62 @@ fn instance(seed: u64) -> Data {
     Data { d, lengths, seqs }
 }
 
+/// The W-step objective of `w` (packed with `stride` values a primitive),
+/// evaluated here from SPEC §3's definitions, not by the product: the data
+/// term (squared and halved, or the paper's plain norm), the smoothness
+/// (likewise, λ/2 Σ ||∇²W_p||² or λ Σ ||∇²W_p||) and η Ω(W).
+fn independent_objective(
+    data: &Data,
+    w: &[f64],
+    stride: usize,
+    (lambda, eta, norm): (f64, f64, GroupNorm),
+    paper: bool,
+) -> f64 {
+    let d = data.d;
+    let col = |p: usize, q: usize| &w[p * stride + q * d..p * stride + (q + 1) * d];
+    let mut residual = 0.0;
+    for (frames, acts) in &data.seqs {
+        let l = frames.len() / d;
+        for t in 0..l {
+            for c in 0..d {
+                let mut y_hat = 0.0;
+                let mut offset = 0;
+                for (p, &q_len) in data.lengths.iter().enumerate() {
+                    for q in 0..q_len {
+                        // a_p(s), s = t - q, stored at s + Q_p - 1.
+                        let s = t as isize - q as isize;
+                        y_hat += acts[offset + (s + q_len as isize - 1) as usize] * col(p, q)[c];
+                    }
+                    offset += l + q_len - 1;
+                }
+                residual += (frames[t * d + c] - y_hat).powi(2);
+            }
+        }
+    }
+    let mut curvature = 0.0;
+    let mut group = 0.0;
+    for (p, &q_len) in data.lengths.iter().enumerate() {
+        let mut c2 = 0.0;
+        for q in 1..q_len.saturating_sub(1) {
+            for c in 0..d {
+                c2 += (col(p, q + 1)[c] - 2.0 * col(p, q)[c] + col(p, q - 1)[c]).powi(2);
+            }
+        }
+        curvature += if paper { c2.sqrt() } else { 0.5 * c2 };
+        let norms = (0..q_len).map(|q| col(p, q).iter().map(|v| v * v).sum::<f64>());
+        group += match norm {
+            GroupNorm::L211 => norms.map(f64::sqrt).sum(),
+            GroupNorm::L221 => norms.sum::<f64>().sqrt(),
+        };
+    }
+    let data_term = if paper {
+        residual.sqrt()
+    } else {
+        0.5 * residual
+    };
+    data_term + lambda * curvature + eta * group
+}
+
 /// Clarabel's optimum of the W-step (variables: W packed, residuals, second
 /// differences, group epigraphs; for the paper's loss also the epigraphs of
 /// the residual norm and of each primitive's curvature norm).
@@ -231,14 +287,21 @@ fn w_step_matches_clarabel() {
         }
         let report = solve(&problem, &mut w, 1e-7, 20_000);
         let orc = oracle(&data, lambda, eta, norm, false);
-        let rel = (report.objective - orc) / orc.abs().max(1e-12);
+        // The returned W, evaluated here: what it reports is what it is.
+        let evaluated = independent_objective(&data, &w, stride, (lambda, eta, norm), false);
+        assert!(
+            (evaluated - report.objective).abs() <= 1e-12 * orc.abs().max(1e-12),
+            "k {k}: reports {} for a W worth {evaluated}",
+            report.objective
+        );
+        let rel = (evaluated - orc) / orc.abs().max(1e-12);
         println!(
             "k {k}: ours {:.10e} oracle {orc:.10e} rel {rel:.2e} iters {} step {:.1e}",
             report.objective, report.iterations, report.step
         );
         assert!(report.objective <= report.initial);
         assert!(report.converged, "k {k}: step {}", report.step);
-        assert!(rel.abs() < 1e-6, "k {k}: {} vs {orc}", report.objective);
+        assert!(rel.abs() < 1e-10, "k {k}: {evaluated} vs {orc}");
     }
 }
 
@@ -283,7 +346,13 @@ fn paper_loss_w_step_matches_clarabel() {
         }
         let report = stprim::learn::wstep::solve_paper(&problem, &mut w, 1e-4, 300);
         let orc = oracle(&data, lambda, eta, norm, true);
-        let rel = (report.objective - orc) / orc.abs().max(1e-12);
+        let evaluated = independent_objective(&data, &w, stride, (lambda, eta, norm), true);
+        assert!(
+            (evaluated - report.objective).abs() <= 1e-12 * orc.abs().max(1e-12),
+            "k {k}: reports {} for a W worth {evaluated}",
+            report.objective
+        );
+        let rel = (evaluated - orc) / orc.abs().max(1e-12);
         println!(
             "k {k}: ours {:.10e} oracle {orc:.10e} rel {rel:.2e} rounds {} step {:.1e}",
             report.objective, report.iterations, report.step

@@ -414,6 +414,16 @@ fn default_streaming_is_within_one_percent_of_batch() {
     ratios.sort_by(f64::total_cmp);
     println!("ratios {ratios:?}");
     assert!(ratios[7] <= 1.01, "over 1 %: {ratios:?}");
+    if std::env::var_os("STPRIM_TEST_SEED").is_none() {
+        // At the fixed seeds, the worst is the figure docs/DESIGN.md states.
+        let row = stprim_tests::design_row("the 8 sequences of");
+        let stated = stprim_tests::cell_numbers(&row[1])[0];
+        assert!(
+            (ratios[7] - stated).abs() <= 1e-4,
+            "worst {:.5}, docs/DESIGN.md states {stated}",
+            ratios[7]
+        );
+    }
 }
 
 #[test]

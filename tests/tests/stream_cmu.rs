@@ -134,13 +134,24 @@ fn held_out_walks_stream_within_one_percent_with_the_demo_dictionary() {
     let dict = demo_dictionary();
     let defaults = StreamOptions::default();
     let (mut raw, mut v) = (Vec::new(), Vec::new());
+    let (mut lowest, mut highest) = (f64::MAX, 0.0f64);
     for name in held_out_walks() {
         let (r, x) = trial(dict, &name);
         let ratio = streamed_ratio_of(dict, &name, &r, &x, &defaults);
         assert!(ratio <= 1.01, "{name}: ratio {ratio}");
+        (lowest, highest) = (lowest.min(ratio), highest.max(ratio));
         raw.extend(r);
         v.extend(x);
     }
+    // The range docs/DESIGN.md states, to its 4 decimals.
+    let row = stprim_tests::design_row("held-out CMU walks 35_02-35_13 with the dictionary");
+    let stated = stprim_tests::cell_numbers(&row[1]);
+    assert!(
+        (lowest - stated[0]).abs() <= 1e-4 && (highest - stated[1]).abs() <= 1e-4,
+        "ratios {lowest:.5}-{highest:.5}, docs/DESIGN.md states {}-{}",
+        stated[0],
+        stated[1]
+    );
     let ratio = streamed_ratio_of(dict, "35_02-35_13", &raw, &v, &defaults);
     assert!(
         ratio <= 1.01,

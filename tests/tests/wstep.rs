@@ -97,6 +97,25 @@ fn independent_objective(
     data_term + lambda * curvature + eta * group
 }
 
+/// The returned W's objective evaluated here, which must be what the solver
+/// reports, and its relative distance from the oracle's optimum.
+fn evaluated_against(
+    data: &Data,
+    w: &[f64],
+    stride: usize,
+    parameters: (f64, f64, GroupNorm),
+    paper: bool,
+    (reported, oracle): (f64, f64),
+) -> (f64, f64) {
+    let evaluated = independent_objective(data, w, stride, parameters, paper);
+    let scale = oracle.abs().max(1e-12);
+    assert!(
+        (evaluated - reported).abs() <= 1e-12 * scale,
+        "reports {reported} for a W worth {evaluated}"
+    );
+    (evaluated, (evaluated - oracle) / scale)
+}
+
 /// Clarabel's optimum of the W-step (variables: W packed, residuals, second
 /// differences, group epigraphs; for the paper's loss also the epigraphs of
 /// the residual norm and of each primitive's curvature norm).
@@ -288,13 +307,14 @@ fn w_step_matches_clarabel() {
         let report = solve(&problem, &mut w, 1e-7, 20_000);
         let orc = oracle(&data, lambda, eta, norm, false);
         // The returned W, evaluated here: what it reports is what it is.
-        let evaluated = independent_objective(&data, &w, stride, (lambda, eta, norm), false);
-        assert!(
-            (evaluated - report.objective).abs() <= 1e-12 * orc.abs().max(1e-12),
-            "k {k}: reports {} for a W worth {evaluated}",
-            report.objective
+        let (evaluated, rel) = evaluated_against(
+            &data,
+            &w,
+            stride,
+            (lambda, eta, norm),
+            false,
+            (report.objective, orc),
         );
-        let rel = (evaluated - orc) / orc.abs().max(1e-12);
         println!(
             "k {k}: ours {:.10e} oracle {orc:.10e} rel {rel:.2e} iters {} step {:.1e}",
             report.objective, report.iterations, report.step
@@ -346,13 +366,14 @@ fn paper_loss_w_step_matches_clarabel() {
         }
         let report = stprim::learn::wstep::solve_paper(&problem, &mut w, 1e-4, 300);
         let orc = oracle(&data, lambda, eta, norm, true);
-        let evaluated = independent_objective(&data, &w, stride, (lambda, eta, norm), true);
-        assert!(
-            (evaluated - report.objective).abs() <= 1e-12 * orc.abs().max(1e-12),
-            "k {k}: reports {} for a W worth {evaluated}",
-            report.objective
+        let (_, rel) = evaluated_against(
+            &data,
+            &w,
+            stride,
+            (lambda, eta, norm),
+            true,
+            (report.objective, orc),
         );
-        let rel = (evaluated - orc) / orc.abs().max(1e-12);
         println!(
             "k {k}: ours {:.10e} oracle {orc:.10e} rel {rel:.2e} rounds {} step {:.1e}",
             report.objective, report.iterations, report.step

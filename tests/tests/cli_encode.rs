@@ -96,6 +96,11 @@ fn export_inspect_and_encode_from_blob() {
     assert_eq!(v["channels"], 3);
     assert_eq!(v["lengths"], serde_json::json!([6, 9]));
     assert_eq!(v["kind"], "blob");
+    // Values as written, whatever the blob's f32 holds.
+    let (code, text, _) = run_cli(&["inspect", &bin]);
+    assert_eq!(code, 0);
+    assert!(text.contains("delta 1.3,"), "{text}");
+    assert!(!text.contains("1.2999"), "{text}");
     let (code, out2, _) = run_cli(&["inspect", &dict, "--json"]);
     assert_eq!(code, 0);
     let v2: serde_json::Value = serde_json::from_str(out2.trim()).unwrap();

@@ -133,11 +133,19 @@ fn show(path: &Path, json: bool, out: &mut dyn Write) -> Result<()> {
         ),
         None => "preprocessing: none (frames are encoded as given)\n".into(),
     };
+    // Values as a user wrote them: a blob keeps `f32`, whose shortest
+    // decimal is what was stored (1.3, not 1.2999999523162842).
+    let value = |v: f64| (v as f32).to_string();
     s += &format!(
-        "delta {}, scale {}",
+        "delta {}, data scale (RMS of the training data) {}",
         dict.delta
-            .map_or("unset (1.3 when encoding)".into(), |d| d.to_string()),
-        dict.scale.map_or("unset".into(), |d| d.to_string())
+            .map_or("not stored (1.3 when encoding)".into(), value),
+        match dict.scale {
+            None => "not stored".into(),
+            // A blob has no "unknown": it stores 1 then.
+            Some(v) if is_blob && v == 1.0 => "1 (a blob's value when it is not known)".into(),
+            Some(v) => value(v),
+        }
     );
     if dict.lengths.is_empty() {
         s += "\nno primitives: well-formed, but encode, stream and a device refuse it";

@@ -57,18 +57,24 @@ pub struct DemoRun {
     pub report: PathBuf,
 }
 
+/// `data/cmu` of the repository this binary was built from, where it is
+/// still there, else `data/cmu` of the working directory.
+pub fn bundled_cmu() -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("data/cmu");
+    if root.is_dir() {
+        root
+    } else {
+        PathBuf::from("data/cmu")
+    }
+}
+
 impl Demo {
     /// The bundled trials: `data/cmu` of this repository, else of the
     /// working directory.
     pub fn bundled() -> Demo {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("..")
-            .join("data/cmu");
-        let root = if root.is_dir() {
-            root
-        } else {
-            PathBuf::from("data/cmu")
-        };
+        let root = bundled_cmu();
         Demo {
             train: root.join("35_01.amc"),
             test: root.join("35_02.amc"),

@@ -60,8 +60,10 @@ impl Experiment {
 /// Where the experiments read and write, and how much they do.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Settings {
-    /// Directory of the CMU trials (`35.asf`, `35_01.amc`, …).
-    #[arg(long, value_name = "DIR", default_value = "data/cmu")]
+    /// Directory of the CMU trials (`35.asf`, `35_01.amc`, …); where the
+    /// working directory has no `data/cmu`, the repository's bundled
+    /// trials.
+    #[arg(long, value_name = "DIR", default_value = DEFAULT_DATA)]
     pub data: PathBuf,
     /// Where to write results and figures.
     #[arg(long, value_name = "DIR")]
@@ -86,9 +88,39 @@ pub struct Settings {
     pub check_tolerance: f64,
 }
 
+/// `--data`'s default, relative to the working directory.
+const DEFAULT_DATA: &str = "data/cmu";
+
+impl Settings {
+    /// These settings with `--data` resolved: the default `data/cmu`, where
+    /// the working directory has none, is the repository's bundled trials.
+    /// An error, before any work, when the directory holds no CMU skeleton
+    /// (`35.asf`), saying where to point `--data`.
+    fn with_data_resolved(&self, experiment: Experiment) -> Result<Settings> {
+        let mut o = self.clone();
+        if experiment == Experiment::Report {
+            return Ok(o);
+        }
+        if o.data == std::path::Path::new(DEFAULT_DATA) && !o.data.is_dir() {
+            o.data = demo::bundled_cmu();
+        }
+        let skeleton = o.data.join("35.asf");
+        if !skeleton.is_file() {
+            return Err(crate::error::Error::new(format!(
+                "{}: no CMU trials there ({} is missing): point --data at the directory of \
+                 the CMU trials (data/cmu of the stprim repository holds the bundled ones)",
+                o.data.display(),
+                skeleton.display()
+            )));
+        }
+        Ok(o)
+    }
+}
+
 /// Runs one experiment, saying what it wrote on `out` (and, with
 /// `--check`, whether its results are the expected ones).
 pub fn run(experiment: Experiment, o: &Settings, out: &mut dyn Write) -> Result<()> {
+    let o = &o.with_data_resolved(experiment)?;
     run_only(experiment, o, out)?;
     match (&o.check, experiment) {
         (_, Experiment::Report) | (None, _) => Ok(()),
@@ -198,14 +230,14 @@ fn run_only(experiment: Experiment, o: &Settings, out: &mut dyn Write) -> Result
         Experiment::Sensitivity => sensitivity::run(o, out),
         Experiment::Report => {
             let path = o.out.join("REPRODUCTION.md");
-            write_file(&path, reproduction::render(&o.out)?.as_bytes())?;
+            write_file(&path, reproduction::render(&o.out, o.quick)?.as_bytes())?;
             say(out, format!("report: {}", path.display()))
         }
     }
 }
 
-/// Every experiment in turn, with how long each took; the full run (not
-/// `quick`) ends with `REPRODUCTION.md`.
+/// Every experiment in turn, with how long each took, then
+/// `REPRODUCTION.md` (marked as a quick run's with `quick`).
 pub fn reproduce(o: &Settings, out: &mut dyn Write) -> Result<()> {
     let start = std::time::Instant::now();
     for experiment in Experiment::ALL {
@@ -220,11 +252,9 @@ pub fn reproduce(o: &Settings, out: &mut dyn Write) -> Result<()> {
             ),
         )?;
     }
-    if !o.quick {
-        let path = o.out.join("REPRODUCTION.md");
-        write_file(&path, reproduction::render(&o.out)?.as_bytes())?;
-        say(out, format!("reproduce: {}", path.display()))?;
-    }
+    let path = o.out.join("REPRODUCTION.md");
+    write_file(&path, reproduction::render(&o.out, o.quick)?.as_bytes())?;
+    say(out, format!("reproduce: {}", path.display()))?;
     say(
         out,
         format!(

@@ -39,8 +39,10 @@ fn verdict(holds: bool) -> &'static str {
 
 const METHODS: [&str; 4] = ["ours", "mp", "mp-refractory", "sc"];
 
-/// The document for the results under `dir`.
-pub fn render(dir: &Path) -> Result<String> {
+/// The document for the results under `dir`; `quick` says they are of a
+/// `--quick` run (fewer iterations and splits), whose verdicts follow the
+/// same rules from its own numbers.
+pub fn render(dir: &Path, quick: bool) -> Result<String> {
     let primitives = load(dir, "primitives")?;
     let denoise = load(dir, "denoise")?;
     let multisubject = load(dir, "multisubject")?;
@@ -70,7 +72,20 @@ pub fn render(dir: &Path) -> Result<String> {
         missing["splits"],
         sensitivity["splits"]
     );
-    data_section(w);
+    if quick {
+        let _ = writeln!(
+            w,
+            "**A quick run** (`--quick`: {} alternating iterations a training, one split, fewer \
+             settings): its numbers and verdicts are this run's, by the same rules as a full run's, and \
+             training this short can leave a claim short of holding where the full run holds it (the \
+             full run is in `docs/REPRODUCTION.md` of the repository).\n",
+            denoise["iterations"]
+        );
+    }
+    data_section(
+        w,
+        &[&primitives, &denoise, &multisubject, &missing, &sensitivity],
+    );
     primitives_section(w, &primitives);
     denoise_section(w, &denoise);
     multisubject_section(w, &multisubject);
@@ -82,7 +97,25 @@ pub fn render(dir: &Path) -> Result<String> {
     Ok(md)
 }
 
-fn data_section(w: &mut String) {
+/// Every trial a run used: its runs' test trials (each trained on the
+/// others of its set) and the trial of Figs. 1-2, sorted.
+fn trials_used(results: &[&Value]) -> Vec<String> {
+    let mut trials: Vec<String> = results
+        .iter()
+        .flat_map(|r| r["runs"].as_array().into_iter().flatten())
+        .filter_map(|run| run["test"].as_str().map(str::to_string))
+        .chain(results.iter().filter_map(|r| {
+            let trial = r["trial"].as_str()?;
+            let name = trial.rsplit('/').next()?;
+            Some(name.trim_end_matches(".amc").to_string())
+        }))
+        .collect();
+    trials.sort();
+    trials.dedup();
+    trials
+}
+
+fn data_section(w: &mut String, results: &[&Value]) {
     let _ = writeln!(
         w,
         "## Data\n\n\
@@ -91,7 +124,8 @@ fn data_section(w: &mut String) {
          35_02–35_11 as the paper. Running: 35_17, 35_18, 35_20–35_23 (the paper also used \
          35_24 and 35_25, which are not in the data available here). Several subjects: 09_03–09_06 \
          and 35_21–35_23 (the paper: 35_21, 35_23, 35_24, 35_25; 35_24 and 35_25 are not available, \
-         35_22 stands in). Figs. 1-2: 35_01.\n"
+         35_22 stands in). Figs. 1-2: 35_01. The trials this run used: {}.\n",
+        trials_used(results).join(", ")
     );
 }
 

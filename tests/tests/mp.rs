@@ -17,7 +17,7 @@ fn naive(
     mask: &[bool],
     threshold: f64,
     refractory: bool,
-) -> Vec<(usize, isize, f64)> {
+) -> (Vec<(usize, isize, f64)>, Option<usize>) {
     let l = y.len() / d;
     // Atoms: (p, s, vector over L·D restricted to observed frames).
     let mut atoms = Vec::new();
@@ -43,20 +43,33 @@ fn naive(
         .collect();
     let mut allowed = vec![true; atoms.len()];
     let mut picks = Vec::new();
+    let mut tie = None;
     for _ in 0..10_000 {
         let mut best = None;
+        let mut second = f64::NEG_INFINITY;
         for (k, (_, _, v, _)) in atoms.iter().enumerate() {
             if !allowed[k] {
                 continue;
             }
             let c: f64 = v.iter().zip(&r).map(|(a, b)| a * b).sum();
-            if best.is_none_or(|(_, bc)| c > bc) {
-                best = Some((k, c));
+            match best {
+                Some((_, bc)) if c <= bc => second = second.max(c),
+                _ => {
+                    second = second.max(best.map_or(f64::NEG_INFINITY, |(_, bc)| bc));
+                    best = Some((k, c));
+                }
             }
         }
         let Some((k, c)) = best else { break };
         if c < threshold {
             break;
+        }
+        // Two atoms within rounding of the best (exact ties are common: with
+        // one channel, every atom that sees a single frame is that frame's
+        // unit vector): either pick is matching pursuit, and the two
+        // implementations' rounding decides.
+        if tie.is_none() && c - second <= 1e-9 * (1.0 + c.abs()) {
+            tie = Some(picks.len());
         }
         let (p, s, v, n) = &atoms[k];
         for (ri, vi) in r.iter_mut().zip(v) {
@@ -71,7 +84,7 @@ fn naive(
             }
         }
     }
-    picks
+    (picks, tie)
 }
 
 #[test]
@@ -93,8 +106,11 @@ fn pursuit_matches_a_naive_reference() {
         let refractory = case % 2 == 1;
         let threshold = 0.05 + 0.05 * (case % 3) as f64;
         let prims = Primitives::new(d, &lengths, &w, stride).unwrap();
-        let acts = pursuit(&prims, &y, Some(&mask), threshold, refractory, 10_000);
-        let picks = naive(d, &lengths, &w, stride, &y, &mask, threshold, refractory);
+        let (mut picks, tie) = naive(d, &lengths, &w, stride, &y, &mask, threshold, refractory);
+        // Compared up to the first near tie (and as many picks of it on).
+        let compared = tie.unwrap_or(picks.len());
+        picks.truncate(compared);
+        let acts = pursuit(&prims, &y, Some(&mask), threshold, refractory, compared);
         let mut expect = vec![0.0; acts.len()];
         for &(p, s, a) in &picks {
             expect[prims.activation_index(p, s, l)] += a;

@@ -68,9 +68,14 @@ fn ours_f32(inst: &Instance) -> (stprim_core::solver::Certificate<f32>, Vec<f64>
     (cert, a.iter().map(|&v| v as f64).collect())
 }
 
+/// In `f32` a solve ends `Converged` within 1e-4 of Clarabel, or
+/// `Stalled` (rounding stopped the interior-point method and its polish
+/// first: 156 of 1 216 instances over 41 seed bases, docs/DESIGN.md), and
+/// then its certified gap bounds how far it is; never below Clarabel.
 #[test]
 fn f32_matches_clarabel_to_1e4() {
     let base = stprim_tests::seed_base(0) + 100;
+    let mut stalled = 0;
     for seed in base..base + 30 {
         let shape = Shape {
             channels: 1 + (seed as usize % 5),
@@ -112,15 +117,29 @@ fn f32_matches_clarabel_to_1e4() {
         } else {
             0.0
         };
+        // Both ways for a converged solve; a stalled one may be above
+        // Clarabel by what its certificate says (asserted above), never
+        // below it (an oracle that stopped short).
+        let above = if cert.outcome == Outcome::Stalled {
+            stalled += 1;
+            0.0
+        } else {
+            ours - orc.objective
+        };
         assert!(
-            (ours - orc.objective).abs() <= 1e-4 * orc.objective + slack,
-            "seed {seed}: ours {ours} oracle {} energy {}",
+            above <= 1e-4 * orc.objective + slack
+                && orc.objective - ours <= 1e-4 * orc.objective + slack,
+            "seed {seed}: ours {ours} oracle {} energy {} ({:?})",
             orc.objective,
-            inst.energy()
+            inst.energy(),
+            cert.outcome
         );
         // f32 rounding of a coverage sum of ~ΣQ terms.
         assert!(inst.dense_violation(&a) <= 1e-5, "seed {seed}");
     }
+    // 13 % of instances stall on average (about 4 of 30); a third would be
+    // a regression.
+    assert!(stalled <= 10, "{stalled} of 30 solves stalled");
 }
 
 #[test]

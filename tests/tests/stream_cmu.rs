@@ -55,6 +55,17 @@ fn streamed_ratio_of(
     v: &[f64],
     options: &StreamOptions,
 ) -> f64 {
+    streamed_run(dict, name, raw, v, options).0
+}
+
+/// The ratio and the events of streaming given raw frames (projection `v`).
+fn streamed_run(
+    dict: &Dictionary,
+    name: &str,
+    raw: &[f64],
+    v: &[f64],
+    options: &StreamOptions,
+) -> (f64, Vec<stprim_core::stream::Event>) {
     let delta = dict.delta.unwrap();
     let run = stream_frames(dict, raw, 59, None, options, |_| {}).unwrap();
     let l = v.len() / 2;
@@ -74,7 +85,7 @@ fn streamed_ratio_of(
         run.counters.optimal, run.counters.unfinished, run.counters.full,
         run.counters.solver.largest_free, run.events.len()
     );
-    ratio
+    (ratio, run.events)
 }
 
 /// One gait cycle of 35_01 in its 2-D PCA space, δ = 1.3.
@@ -135,10 +146,32 @@ fn held_out_walks_stream_within_one_percent_with_the_demo_dictionary() {
     let defaults = StreamOptions::default();
     let (mut raw, mut v) = (Vec::new(), Vec::new());
     let (mut lowest, mut highest) = (f64::MAX, 0.0f64);
+    let q = dict.lengths[0] as f64;
+    let (mut events, mut spacings) = (0, Vec::new());
     for name in held_out_walks() {
         let (r, x) = trial(dict, &name);
-        let ratio = streamed_ratio_of(dict, &name, &r, &x, &defaults);
+        let (ratio, found) = streamed_run(dict, &name, &r, &x, &defaults);
         assert!(ratio <= 1.01, "{name}: ratio {ratio}");
+        // One event a gait cycle: consecutive ones a cycle apart (within
+        // 15 % of the primitive's length), and no room for a whole cycle
+        // before the first or after the last.
+        let onsets: Vec<f64> = found.iter().map(|e| e.onset()).collect();
+        let frames = (x.len() / 2) as f64;
+        assert!(!onsets.is_empty(), "{name}: no event");
+        for pair in onsets.windows(2) {
+            let spacing = pair[1] - pair[0];
+            assert!(
+                (0.85 * q..=1.15 * q).contains(&spacing),
+                "{name}: events at {onsets:?}, {spacing} apart (the primitive is {q} frames)"
+            );
+            spacings.push(spacing.round());
+        }
+        assert!(
+            onsets[0] < 0.85 * q && frames - (onsets[onsets.len() - 1] + q) < 0.85 * q,
+            "{name}: a whole cycle without an event ({} frames, events at {onsets:?})",
+            frames
+        );
+        events += onsets.len();
         (lowest, highest) = (lowest.min(ratio), highest.max(ratio));
         raw.extend(r);
         v.extend(x);
@@ -151,6 +184,17 @@ fn held_out_walks_stream_within_one_percent_with_the_demo_dictionary() {
         "ratios {lowest:.5}-{highest:.5}, docs/DESIGN.md states {}-{}",
         stated[0],
         stated[1]
+    );
+    // The events docs/DESIGN.md states: how many, and the spacings' range.
+    let row = stprim_tests::design_row("the same, events (`--threshold 0.5`");
+    let stated = stprim_tests::cell_numbers(&row[1]);
+    let narrowest = spacings.iter().copied().fold(f64::MAX, f64::min);
+    let widest = spacings.iter().copied().fold(0.0, f64::max);
+    assert_eq!(
+        (events as f64, narrowest, widest),
+        (stated[0], stated[2], stated[3]),
+        "docs/DESIGN.md states {:?}",
+        row[1]
     );
     let ratio = streamed_ratio_of(dict, "35_02-35_13", &raw, &v, &defaults);
     assert!(

@@ -121,7 +121,7 @@ pub struct StreamEncoder<
     rings: Rings<D, P, N>,
     set: WorkingSet<F, H>,
     scratch: [f32; N],
-    grouper: occurrence::Grouper<P>,
+    grouper: occurrence::Grouper<P, Q>,
     // Where the rotation of exact gradients goes on.
     cursor: usize,
     started: bool,
@@ -506,11 +506,12 @@ impl<
     /// Emits the nonzero activations of onset `s` (now final) and passes
     /// them to the occurrence grouper.
     #[inline(never)]
+    // One copy whatever the caller's `emit` (a device's flash is tight).
     fn finalize(
         &mut self,
         prims: &crate::model::Primitives<'_, f32>,
         s: i64,
-        emit: &mut impl FnMut(Output),
+        emit: &mut dyn FnMut(Output),
         report: &mut FrameReport,
     ) {
         for p in 0..prims.count() {
@@ -560,7 +561,7 @@ impl<
     fn flush_occurrences(
         &mut self,
         prims: &crate::model::Primitives<'_, f32>,
-        emit: &mut impl FnMut(Output),
+        emit: &mut dyn FnMut(Output),
         report: &mut FrameReport,
     ) {
         for p in 0..prims.count() {
@@ -648,7 +649,7 @@ fn deliver(
     occurrence: Option<Event>,
     report: &mut FrameReport,
     counters: &mut Counters,
-    emit: &mut impl FnMut(Output),
+    emit: &mut dyn FnMut(Output),
 ) {
     match occurrence {
         Some(e) => {

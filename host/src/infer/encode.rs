@@ -214,11 +214,11 @@ pub fn occurrences(acts: &[Activation], radius: isize) -> Vec<Activation> {
 
 /// The events of a batch solution, grouped exactly as a stream groups its
 /// final activations (SPEC §8, [`stprim_core::stream::occurrence`]): per
-/// primitive, runs of nonzero activations whose consecutive onsets are at
-/// most a tenth of its length apart; an event when the run's total strength
-/// reaches `threshold` and the strength-weighted share of its supports in
-/// observed frames (of `frames`, `mask` false = missing) reaches
-/// `min_observed`. In primitive, then onset order.
+/// primitive, the activations within a tenth of its length of each peak of
+/// their mass; an event when an occurrence's total strength reaches
+/// `threshold` and the strength-weighted share of its supports in observed
+/// frames (of `frames`, `mask` false = missing) reaches `min_observed`. In
+/// primitive, then onset order.
 pub fn events(
     dict: &Dictionary,
     acts: &[Activation],
@@ -227,7 +227,7 @@ pub fn events(
     threshold: f32,
     min_observed: f32,
 ) -> Vec<stprim_core::stream::Event> {
-    use stprim_core::stream::occurrence::{group, OccurrenceConfig};
+    use stprim_core::stream::occurrence::{group, padding, OccurrenceConfig};
     let observed = |t: isize| t >= 0 && (t as usize) < frames && mask.is_none_or(|m| m[t as usize]);
     let mut out = Vec::new();
     for (p, &q) in dict.lengths.iter().enumerate() {
@@ -239,13 +239,20 @@ pub fn events(
             threshold,
             min_observed,
         };
-        let items = mine.iter().map(|a| {
+        // Every onset of the sequence, 1 − Q ..= frames − 1, and the
+        // padding the grouping looks past its ends.
+        let (first, last) = (1 - q as i64, frames as i64 - 1);
+        let pad = padding(&config);
+        let mut dense = vec![(0.0f32, 0.0f32); (last - first + 1) as usize + 2 * pad];
+        for a in &mine {
             let seen = (a.onset..a.onset + q as isize)
                 .filter(|&t| observed(t))
                 .count();
-            (a.onset as i64, a.strength as f32, seen as f32 / q as f32)
-        });
-        group(&config, items, |e, is_event| {
+            if let Some(slot) = dense.get_mut((a.onset as i64 - first) as usize + pad) {
+                *slot = (a.strength as f32, seen as f32 / q as f32);
+            }
+        }
+        group(&config, &dense, first, last, |e, is_event| {
             if is_event {
                 out.push(e);
             }

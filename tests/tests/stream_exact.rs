@@ -69,8 +69,8 @@ fn certified_stream_is_the_exact_receding_horizon() {
         )
         .unwrap();
         let whole = inst.dense_objective(&as_vector(&acts, &run.finals));
-        kkt_report(&inst, &as_vector(&acts, &run.finals));
         let ours = as_vector(&acts, &run.finals);
+        let (worst, gap) = kkt(&inst, &ours);
         for (k, &(p, s)) in acts.iter().enumerate() {
             if (ours[k] - oracle.activations[k]).abs() > 2e-3 {
                 println!(
@@ -80,14 +80,23 @@ fn certified_stream_is_the_exact_receding_horizon() {
             }
         }
         println!(
-            "seed {seed}: all live {whole:.6e} batch {batch:.6e} {:?}",
+            "seed {seed}: all live {whole:.6e} batch {batch:.6e}; KKT residuals at most {worst:.2} of \
+             the solver's tolerance, linearized gap {gap:.2e} {:?}",
             run.counters
         );
         // f32 residuals round at about 1e-7 of the data's energy.
         let floor = 2e-7 * inst.energy();
+        // At its optimum to the solver's tolerance (checked here from the
+        // frames), and so within 1e-5 of the batch optimum or, where the
+        // free set is ill-conditioned (frames missing: curvatures down to
+        // 3e-10 of the largest), within what those residuals bound.
         assert!(
-            (whole - batch).abs() <= 1e-5 * batch + floor,
-            "seed {seed}: all live {whole} vs batch {batch}"
+            worst <= 1.0,
+            "seed {seed}: KKT residuals {worst} of the tolerance"
+        );
+        assert!(
+            whole - batch <= 1e-5 * batch + floor + gap && batch - whole <= floor,
+            "seed {seed}: all live {whole} vs batch {batch} (gap bound {gap})"
         );
         let latency = 2 * qmax;
         let run = stream_frames(
@@ -117,56 +126,147 @@ fn certified_stream_is_the_exact_receding_horizon() {
     }
 }
 
-fn kkt_report(inst: &Instance, a: &[f64]) {
+/// The optimality of activations `a` of the whole problem, computed here
+/// from the frames (in `f64`): each activation's KKT residual with the best
+/// nonnegative multipliers of the frames whose coverage is at δ (coordinate
+/// descent on their squared residuals), over what the streaming solver
+/// allows it (its `OPTIMALITY`, 1e-5, of its curvature over the observed
+/// frames plus of the largest primitive energy, the tolerance of a held
+/// frame's multiplier; doubled for `f32` rounding), the worst of those
+/// ratios; and the linearized duality gap those multipliers give, an upper
+/// bound on the objective's excess over the optimum.
+fn kkt(inst: &Instance, a: &[f64]) -> (f64, f64) {
     let l = inst.frame_count();
     let d = inst.channels;
     let acts = inst.activations();
+    let observed = |t: usize| inst.mask.as_ref().is_none_or(|m| m[t]);
     let mut r = vec![0.0; l * d];
-    for t in 0..l {
+    for t in (0..l).filter(|&t| observed(t)) {
         for c in 0..d {
             r[t * d + c] = -inst.frames[t * d + c];
         }
     }
     let mut cov = vec![0.0; l];
+    let support =
+        |s: isize, q: usize| (s.max(0) as usize)..((s + q as isize).max(0) as usize).min(l);
     for (k, &(p, s)) in acts.iter().enumerate() {
-        for q in 0..inst.lengths[p] {
-            let t = s + q as isize;
-            if t >= 0 && (t as usize) < l {
-                cov[t as usize] += a[k];
+        for t in support(s, inst.lengths[p]) {
+            cov[t] += a[k];
+            if observed(t) {
+                let q = (t as isize - s) as usize;
                 for c in 0..d {
-                    r[t as usize * d + c] += a[k] * inst.w(p, q, c);
+                    r[t * d + c] += a[k] * inst.w(p, q, c);
                 }
             }
         }
     }
-    let (mut zero, mut free, mut one) = (0.0f64, 0.0f64, 0.0f64);
-    let mut wn = 0.0f64;
+    let (mut g, mut h) = (vec![0.0; acts.len()], vec![0.0; acts.len()]);
     for (k, &(p, s)) in acts.iter().enumerate() {
-        let mut g = 0.0;
-        let mut tight = false;
-        let mut w2 = 0.0;
-        for q in 0..inst.lengths[p] {
-            let t = s + q as isize;
-            if t >= 0 && (t as usize) < l {
-                tight |= cov[t as usize] > inst.delta - 1e-4;
-                for c in 0..d {
-                    g += inst.w(p, q, c) * r[t as usize * d + c];
-                    w2 += inst.w(p, q, c).powi(2);
-                }
+        for t in support(s, inst.lengths[p]).filter(|&t| observed(t)) {
+            let q = (t as isize - s) as usize;
+            for c in 0..d {
+                g[k] += inst.w(p, q, c) * r[t * d + c];
+                h[k] += inst.w(p, q, c).powi(2);
             }
         }
-        wn = wn.max(w2);
-        if tight {
-            continue;
-        }
-        if a[k] == 0.0 {
-            zero = zero.max(-g);
+    }
+    let tight: Vec<usize> = (0..l)
+        .filter(|&t| cov[t] > inst.delta * (1.0 - 1e-4))
+        .collect();
+    let covers = |k: usize, t: usize| {
+        let (p, s) = acts[k];
+        support(s, inst.lengths[p]).contains(&t)
+    };
+    let violation = |k: usize, reduced: f64| {
+        if a[k] <= 0.0 {
+            (-reduced).max(0.0)
         } else if a[k] >= 1.0 {
-            one = one.max(g);
+            reduced.max(0.0)
         } else {
-            free = free.max(g.abs());
+            reduced.abs()
+        }
+    };
+    let reduced = |u: &[f64]| -> Vec<f64> {
+        (0..acts.len())
+            .map(|k| {
+                g[k] + tight
+                    .iter()
+                    .zip(u)
+                    .filter(|(&t, _)| covers(k, t))
+                    .map(|(_, &ut)| ut)
+                    .sum::<f64>()
+            })
+            .collect()
+    };
+    // Coordinate descent on the multipliers: each minimizes the squared
+    // residuals of the activations covering its frame exactly (they are
+    // piecewise quadratic in it: Newton steps end in a few).
+    let mut u = vec![0.0; tight.len()];
+    let mut rg = reduced(&u);
+    for _ in 0..500 {
+        let mut moved = 0.0f64;
+        for (j, &t) in tight.iter().enumerate() {
+            let mine: Vec<usize> = (0..acts.len()).filter(|&k| covers(k, t)).collect();
+            let mut shift = 0.0f64;
+            for _ in 0..16 {
+                let (mut slope, mut curvature) = (0.0, 0.0);
+                for &k in &mine {
+                    let v = rg[k] + shift;
+                    let active = if a[k] <= 0.0 {
+                        v < 0.0
+                    } else if a[k] >= 1.0 {
+                        v > 0.0
+                    } else {
+                        true
+                    };
+                    if active {
+                        slope += v;
+                        curvature += 1.0;
+                    }
+                }
+                if curvature == 0.0 {
+                    break;
+                }
+                let next = (shift - slope / curvature).max(-u[j]);
+                if next == shift {
+                    break;
+                }
+                shift = next;
+            }
+            if shift != 0.0 {
+                u[j] += shift;
+                for &k in &mine {
+                    rg[k] += shift;
+                }
+                moved = moved.max(shift.abs());
+            }
+        }
+        if moved < 1e-15 {
+            break;
         }
     }
-    let cmax = cov.iter().cloned().fold(0.0, f64::max);
-    println!("kkt (frames not tight): at zero {zero:.3e}, free {free:.3e}, at one {one:.3e}; max coverage {cmax:.4}; max |w|^2 {wn:.3}");
+    let rg = reduced(&u);
+    // A held frame's multiplier may be negative down to 1e-5 of the largest
+    // primitive energy before the solver releases it.
+    let scale = (0..inst.lengths.len())
+        .map(|p| {
+            (0..inst.lengths[p])
+                .flat_map(|q| (0..d).map(move |c| (q, c)))
+                .map(|(q, c)| inst.w(p, q, c).powi(2))
+                .sum::<f64>()
+        })
+        .fold(0.0, f64::max);
+    let worst = (0..acts.len())
+        .map(|k| violation(k, rg[k]) / (2e-5 * (h[k] + scale)))
+        .fold(0.0, f64::max);
+    // gap = Σ_k max_{z ∈ [0, 1]} r_k (a_k − z) + Σ_t u_t (δ − c_t) ≥ f(a) − f*.
+    let gap: f64 = (0..acts.len())
+        .map(|k| rg[k] * a[k] - rg[k].min(0.0))
+        .sum::<f64>()
+        + tight
+            .iter()
+            .zip(&u)
+            .map(|(&t, &ut)| ut * (inst.delta - cov[t]))
+            .sum::<f64>();
+    (worst, gap.max(0.0))
 }

@@ -118,27 +118,29 @@ fn occurrence_at(r: usize, window: Window<'_>, c: usize, unclaimed: usize) -> Op
             0.0
         }
     };
-    let (lo, hi) = (c.checked_sub(2 * r)?, c + 2 * r);
-    if hi >= window.len() {
+    let hi = c + 2 * r;
+    if c < 2 * r || hi >= window.len() {
         return None;
     }
-    let mut own = 0.0f32;
-    for i in c - r..=c + r {
-        own += weight(i);
-    }
+    // Every mass summed the same way, from its first onset to its last:
+    // the same number whichever centre asks (a sliding sum would round
+    // differently from one centre to the next, and could lose a plateau's
+    // every onset).
+    let mass = |centre: usize| -> f32 {
+        let mut m = 0.0f32;
+        for i in centre - r..=centre + r {
+            m += weight(i);
+        }
+        m
+    };
+    let own = mass(c);
     if own <= 0.0 {
         return None;
     }
-    // The masses of the onsets within r, as a sliding sum (one pass).
-    let mut mass = 0.0f32;
-    for i in lo..=c {
-        mass += weight(i);
-    }
-    for centre in c - r..=c + r {
-        if (centre < c && mass >= own) || (centre > c && mass > own) {
+    for k in 1..=r {
+        if mass(c - k) >= own || mass(c + k) > own {
             return None;
         }
-        mass += weight(centre + r + 1) - weight(centre - r);
     }
     let mut found = Found {
         first: 0,
@@ -491,6 +493,75 @@ mod tests {
             grouped(&config(4), &[(0, 1.0, 1.0), (1, 1.0, 1.0)]).len(),
             2
         );
+    }
+
+    /// SPEC §8 spelled out over a map of onsets: every mass summed from
+    /// its first onset to its last (`f32`, as the product sums).
+    fn naive(config: &OccurrenceConfig, acts: &[(i64, f32, f32)]) -> Vec<(i64, f32)> {
+        let r = config.radius();
+        let at = |s: i64| acts.iter().find(|a| a.0 == s).map_or(0.0, |a| a.1);
+        let mut unclaimed = i64::MIN;
+        let mut out = Vec::new();
+        for c in (1 - config.length as i64)..FRAMES {
+            let mass = |x: i64| -> f32 {
+                let mut m = 0.0f32;
+                for s in x - r..=x + r {
+                    if s >= unclaimed {
+                        m += at(s);
+                    }
+                }
+                m
+            };
+            let own = mass(c);
+            let peak = own > 0.0 && (1..=r).all(|k| mass(c - k) < own && mass(c + k) <= own);
+            if !peak {
+                continue;
+            }
+            let members: Vec<(i64, f32)> = ((c - r).max(unclaimed)..=c + r)
+                .map(|s| (s, at(s)))
+                .filter(|m| m.1 != 0.0)
+                .collect();
+            let strength: f32 = members.iter().map(|m| m.1).sum();
+            out.push((members[0].0, strength));
+            unclaimed = c + r + 1;
+        }
+        out
+    }
+
+    #[test]
+    fn the_grouping_is_the_specs_rule_on_a_long_smeared_primitive() {
+        // CMU walking's shape: a 134-frame primitive, strong clusters a
+        // cycle apart and small activations on most onsets between them.
+        let c = OccurrenceConfig {
+            threshold: 0.0,
+            ..config(134)
+        };
+        for seed in 0..40u64 {
+            let mut state = 99u64 + seed;
+            let mut acts = Vec::new();
+            for onset in -133..FRAMES {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let u = (state >> 40) as f32 / (1u64 << 24) as f32;
+                let near = (onset - 60).rem_euclid(134) < 26;
+                let strength = match (near, u) {
+                    (true, u) if u < 0.7 => 0.02 + 0.1 * u,
+                    (false, u) if u < 0.5 => 0.03 * u,
+                    _ => 0.0,
+                };
+                if strength > 0.0 {
+                    acts.push((onset, strength, 1.0));
+                }
+            }
+            let found: Vec<(i64, f32)> = grouped(&c, &acts)
+                .into_iter()
+                .map(|(e, _)| (e.first, e.strength))
+                .collect();
+            let expected = naive(&c, &acts);
+            assert!(expected.len() >= 7, "{expected:?}");
+            assert_eq!(found, expected, "seed {seed}");
+        }
     }
 
     #[test]

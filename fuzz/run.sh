@@ -22,7 +22,9 @@ declare -A seeds=(
     [host_parsers]="../data/example"
     [amc]="../data/cmu"
 )
-declare -A max_len=([blob]=8192 [wire]=1024 [device]=4096 [stream]=2048 [host_parsers]=65536 [amc]=16384)
+# host_parsers' parsers are linear in the input: 4 KiB inputs reach their
+# structures at ten times the rate of 64 KiB ones.
+declare -A max_len=([blob]=8192 [wire]=1024 [device]=4096 [stream]=2048 [host_parsers]=4096 [amc]=16384)
 sanitizer=${STPRIM_FUZZ_SANITIZER:-none}
 cargo +nightly fuzz build -O -s "$sanitizer"
 for t in "${targets[@]}"; do

@@ -40,8 +40,9 @@ pub(super) struct Args {
     pub residual: Option<PathBuf>,
     /// Write the occurrences as CSV `primitive,onset,strength,observed,first,last`:
     /// each primitive's activations grouped as the stream groups them into
-    /// events (runs of onsets at most a tenth of its length apart; onset
-    /// strength-weighted), those of total strength ≥ --threshold.
+    /// events (the activations within a tenth of its length of each peak of
+    /// their mass; onset strength-weighted), those of total strength ≥
+    /// --threshold.
     #[arg(long, value_name = "O.csv")]
     pub occurrences: Option<PathBuf>,
     /// Least total strength of an occurrence.

@@ -173,10 +173,15 @@ fn kkt(inst: &Instance, a: &[f64]) -> (f64, f64) {
     let tight: Vec<usize> = (0..l)
         .filter(|&t| cov[t] > inst.delta * (1.0 - 1e-4))
         .collect();
-    let covers = |k: usize, t: usize| {
-        let (p, s) = acts[k];
-        support(s, inst.lengths[p]).contains(&t)
-    };
+    // The activations covering each frame at δ, found once.
+    let covering: Vec<Vec<usize>> = tight
+        .iter()
+        .map(|&t| {
+            (0..acts.len())
+                .filter(|&k| support(acts[k].1, inst.lengths[acts[k].0]).contains(&t))
+                .collect()
+        })
+        .collect();
     let violation = |k: usize, reduced: f64| {
         if a[k] <= 0.0 {
             (-reduced).max(0.0)
@@ -187,16 +192,13 @@ fn kkt(inst: &Instance, a: &[f64]) -> (f64, f64) {
         }
     };
     let reduced = |u: &[f64]| -> Vec<f64> {
-        (0..acts.len())
-            .map(|k| {
-                g[k] + tight
-                    .iter()
-                    .zip(u)
-                    .filter(|(&t, _)| covers(k, t))
-                    .map(|(_, &ut)| ut)
-                    .sum::<f64>()
-            })
-            .collect()
+        let mut r = g.clone();
+        for (mine, &uj) in covering.iter().zip(u) {
+            for &k in mine {
+                r[k] += uj;
+            }
+        }
+        r
     };
     // Coordinate descent on the multipliers: each minimizes the squared
     // residuals of the activations covering its frame exactly (they are
@@ -205,12 +207,11 @@ fn kkt(inst: &Instance, a: &[f64]) -> (f64, f64) {
     let mut rg = reduced(&u);
     for _ in 0..500 {
         let mut moved = 0.0f64;
-        for (j, &t) in tight.iter().enumerate() {
-            let mine: Vec<usize> = (0..acts.len()).filter(|&k| covers(k, t)).collect();
+        for (j, mine) in covering.iter().enumerate() {
             let mut shift = 0.0f64;
             for _ in 0..16 {
                 let (mut slope, mut curvature) = (0.0, 0.0);
-                for &k in &mine {
+                for &k in mine {
                     let v = rg[k] + shift;
                     let active = if a[k] <= 0.0 {
                         v < 0.0
@@ -235,7 +236,7 @@ fn kkt(inst: &Instance, a: &[f64]) -> (f64, f64) {
             }
             if shift != 0.0 {
                 u[j] += shift;
-                for &k in &mine {
+                for &k in mine {
                     rg[k] += shift;
                 }
                 moved = moved.max(shift.abs());

@@ -505,8 +505,8 @@ impl<
 
     /// Emits the nonzero activations of onset `s` (now final) and passes
     /// them to the occurrence grouper.
-    #[inline(never)]
     // One copy whatever the caller's `emit` (a device's flash is tight).
+    #[inline(never)]
     fn finalize(
         &mut self,
         prims: &crate::model::Primitives<'_, f32>,

@@ -18,7 +18,7 @@ declare -A seeds=(
     [blob]="../firmware/data"
     [wire]="../firmware/data"
     [device]="../firmware/data"
-    [stream]="../data/example"
+    [stream]="../data/example regressions/stream"
     [host_parsers]="../data/example"
     [amc]="../data/cmu"
 )

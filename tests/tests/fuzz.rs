@@ -204,6 +204,25 @@ fn stream_target() {
     drive("stream", 4, &stream_corpus(), 2 << 10, fuzz::stream);
 }
 
+/// Inputs libFuzzer found a fault with (`fuzz/regressions/TARGET/`), each
+/// through its target again.
+#[test]
+fn what_libfuzzer_found_stays_fixed() {
+    let targets: [(&str, fn(&[u8])); 1] = [("stream", fuzz::stream)];
+    let mut ran = 0;
+    for (name, target) in targets {
+        let dir = repo(&format!("fuzz/regressions/{name}"));
+        for entry in std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())) {
+            let path = entry.expect("directory entry").path();
+            let input = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            let outcome = std::panic::catch_unwind(|| target(&input));
+            assert!(outcome.is_ok(), "{name}: {} fails again", path.display());
+            ran += 1;
+        }
+    }
+    assert!(ran > 0, "no regression inputs found");
+}
+
 #[test]
 fn host_parsers_target() {
     let corpus = vec![

@@ -88,6 +88,12 @@ const COVERAGE_ROUNDING: f32 = 1e-6;
 /// The coverage the solver keeps is this fraction inside δ.
 const COVERAGE_MARGIN: f32 = 3e-5;
 
+/// Iterations between two sums of the coverage ring afresh: each adds at
+/// most a few half-ulps of δ to a frame's coverage (moves far below δ's
+/// ulp round away), so this many keep the drift within a third of
+/// [`COVERAGE_MARGIN`] (the long end-of-stream solves run thousands).
+const REBUILD_ITERATIONS: u32 = 64;
+
 /// Activations on a bound verified per pricing pass, worst estimate first.
 const CANDIDATES: usize = 8;
 
@@ -399,6 +405,7 @@ impl<
 
     /// The coverage of the frames live activations cover, summed afresh.
     fn rebuild_coverage(&mut self) {
+        self.set.since_rebuild = 0;
         let lo = self.horizon.oldest();
         let qmax = self.prims.max_length() as i64;
         let hi = self.horizon.now + qmax - 1;
@@ -635,6 +642,10 @@ impl<
         let mut standing = 0usize;
         let stall = 2 * (F.min(self.horizon.free_limit) + H.min(self.horizon.held_limit)) + 8;
         for it in 0..iterations {
+            self.set.since_rebuild += 1;
+            if self.set.since_rebuild >= REBUILD_ITERATIONS {
+                self.rebuild_coverage();
+            }
             if standing > stall {
                 return (Outcome::Budget, it);
             }

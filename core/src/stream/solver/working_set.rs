@@ -29,6 +29,8 @@ pub(crate) struct WorkingSet<const F: usize, const H: usize> {
     pub(super) multiplier_correction: [f32; H],
     // The held frames' Schur complement `A K⁻¹ Aᵀ`, factored in place.
     pub(super) schur: [[f32; H]; H],
+    // Iterations since the coverage ring was last summed afresh.
+    pub(super) since_rebuild: u32,
 }
 
 impl<const F: usize, const H: usize> WorkingSet<F, H> {
@@ -49,6 +51,7 @@ impl<const F: usize, const H: usize> WorkingSet<F, H> {
             multipliers: [0.0; H],
             multiplier_correction: [0.0; H],
             schur: [[0.0; H]; H],
+            since_rebuild: 0,
         }
     }
 

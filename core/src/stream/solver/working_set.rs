@@ -59,6 +59,7 @@ impl<const F: usize, const H: usize> WorkingSet<F, H> {
     pub fn clear(&mut self) {
         self.len = 0;
         self.held_len = 0;
+        self.since_rebuild = 0;
     }
 
     /// `H_ij`.

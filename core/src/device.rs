@@ -232,7 +232,10 @@ impl<
     }
 }
 
-fn send_message(message: &Message<'_>, send: &mut impl FnMut(&[u8])) {
+// Out of line, behind `dyn`: one copy of the encoding for every answer the
+// device sends (a device's flash is tight).
+#[inline(never)]
+fn send_message(message: &Message<'_>, send: &mut dyn FnMut(&[u8])) {
     let mut buf = [0u8; MAX_PACKET];
     // Every message the device sends fits MAX_PACKET by construction.
     if let Ok(n) = message.encode(&mut buf) {

@@ -208,7 +208,8 @@ fn stream_target() {
 /// through its target again.
 #[test]
 fn what_libfuzzer_found_stays_fixed() {
-    let targets: [(&str, fn(&[u8])); 1] = [("stream", fuzz::stream)];
+    type Target = fn(&[u8]);
+    let targets: [(&str, Target); 1] = [("stream", fuzz::stream)];
     let mut ran = 0;
     for (name, target) in targets {
         let dir = repo(&format!("fuzz/regressions/{name}"));

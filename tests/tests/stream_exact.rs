@@ -136,6 +136,13 @@ fn certified_stream_is_the_exact_receding_horizon() {
 /// ratios; and the linearized duality gap those multipliers give, an upper
 /// bound on the objective's excess over the optimum.
 fn kkt(inst: &Instance, a: &[f64]) -> (f64, f64) {
+    kkt_within(inst, a, &vec![true; a.len()])
+}
+
+/// [`kkt`] with only the activations `free` marks variable: the others are
+/// fixed where they are (final in a stream's window), in the residuals and
+/// the coverage but not in the conditions or the gap.
+fn kkt_within(inst: &Instance, a: &[f64], free: &[bool]) -> (f64, f64) {
     let l = inst.frame_count();
     let d = inst.channels;
     let acts = inst.activations();
@@ -178,7 +185,7 @@ fn kkt(inst: &Instance, a: &[f64]) -> (f64, f64) {
         .iter()
         .map(|&t| {
             (0..acts.len())
-                .filter(|&k| support(acts[k].1, inst.lengths[acts[k].0]).contains(&t))
+                .filter(|&k| free[k] && support(acts[k].1, inst.lengths[acts[k].0]).contains(&t))
                 .collect()
         })
         .collect();
@@ -258,10 +265,12 @@ fn kkt(inst: &Instance, a: &[f64]) -> (f64, f64) {
         })
         .fold(0.0, f64::max);
     let worst = (0..acts.len())
+        .filter(|&k| free[k])
         .map(|k| violation(k, rg[k]) / (2e-5 * (h[k] + scale)))
         .fold(0.0, f64::max);
     // gap = Σ_k max_{z ∈ [0, 1]} r_k (a_k − z) + Σ_t u_t (δ − c_t) ≥ f(a) − f*.
     let gap: f64 = (0..acts.len())
+        .filter(|&k| free[k])
         .map(|k| rg[k] * a[k] - rg[k].min(0.0))
         .sum::<f64>()
         + tight
@@ -270,4 +279,163 @@ fn kkt(inst: &Instance, a: &[f64]) -> (f64, f64) {
             .map(|(&t, &ut)| ut * (inst.delta - cov[t]))
             .sum::<f64>();
     (worst, gap.max(0.0))
+}
+
+/// Each frame of the certified stream, one at a time: the window problem
+/// of SPEC §8 at that frame (the frames seen so far, the activations the
+/// stream made final fixed at the values it emitted, the coverage of every
+/// frame, those to come included, at most δ) solved by Clarabel, and the
+/// stream's live activations there no worse than its optimum. Unlike the
+/// comparison of whole paths above, this does not depend on which of
+/// several optimal points an earlier window took (with smooth primitives
+/// and frames missing a window's optimum is far from unique).
+#[test]
+fn each_frame_of_the_certified_stream_is_at_its_window_optimum() {
+    use stprim::infer::stream::{config_for, fixed_dictionary, new_encoder};
+    use stprim_core::stream::Output;
+    let base = stprim_tests::seed_base(400);
+    let (mut frames_checked, mut unfinished, mut worst) = (0usize, 0usize, 0.0f64);
+    for seed in base..base + 3 {
+        let spec = SynthSpec {
+            channels: 2,
+            lengths: vec![12, 18],
+            frames: 90,
+            noise: 0.1,
+            seed,
+            ..Default::default()
+        };
+        let s = generate(&spec);
+        let dict = &s.dictionary;
+        let (qmax, delta, latency) = (18, 1.3, 36);
+        // No frame missing: with frames missing the free set's Hessian is
+        // so ill-conditioned (eigenvalues down to 3e-10 of the largest)
+        // that frames end "optimal" with `f32` KKT residuals up to 30 times
+        // the tolerance (docs/DESIGN.md, Fresh seeds); the test above
+        // covers that instance along the whole path.
+        let mask: Option<Vec<bool>> = None;
+        let inst = Instance {
+            channels: 2,
+            lengths: dict.lengths.clone(),
+            weights: dict.weights.clone(),
+            stride: qmax * 2,
+            frames: s.frames.clone(),
+            mask: mask.clone(),
+            delta,
+        };
+        let acts = inst.activations();
+        let options = StreamOptions {
+            window: Some(64),
+            latency: Some(latency),
+            iterations: Some(500),
+            certify: true,
+            delta: Some(delta),
+            ..Default::default()
+        };
+        let fixed = fixed_dictionary(dict).unwrap();
+        let (config, _) = config_for(&fixed, &options).unwrap();
+        let mut encoder = new_encoder(&fixed, config).unwrap();
+        let mut emitted = vec![0.0f64; acts.len()];
+        let index = |p: usize, s: i64| {
+            acts.iter()
+                .position(|&(q, o)| q == p && o as i64 == s)
+                .expect("an activation of the instance")
+        };
+        let floor = 2e-7 * inst.energy();
+        for t in 0..spec.frames {
+            if mask.as_ref().is_some_and(|m| !m[t]) {
+                continue;
+            }
+            let frame: Vec<f32> = s.frames[t * 2..t * 2 + 2]
+                .iter()
+                .map(|&v| v as f32)
+                .collect();
+            let before = encoder.counters();
+            let report = encoder
+                .push(&fixed, t as i64, &frame, |o| {
+                    if let Output::Activation(a) = o {
+                        emitted[index(a.primitive, a.onset)] = f64::from(a.strength);
+                    }
+                })
+                .expect("a valid frame");
+            // Onsets before the oldest live one are final: fixed where the
+            // stream left them; live ones free in the box.
+            let oldest = t as i64 - latency as i64;
+            let (mut lo, mut hi) = (vec![0.0; acts.len()], vec![1.0; acts.len()]);
+            let mut ours = vec![0.0; acts.len()];
+            let mut free = vec![false; acts.len()];
+            for (k, &(p, o)) in acts.iter().enumerate() {
+                let o = o as i64;
+                if o < oldest {
+                    // A hair inside, as the receding-horizon oracle does:
+                    // Clarabel needs an interior.
+                    let a = emitted[k] * (1.0 - 1e-7);
+                    (lo[k], hi[k], ours[k]) = (a, a, emitted[k]);
+                } else if o <= t as i64 {
+                    ours[k] = f64::from(encoder.live(p, o).expect("live").strength);
+                    free[k] = true;
+                } else {
+                    hi[k] = 0.0;
+                }
+            }
+            let mut window = inst.clone();
+            window.mask = Some(
+                (0..spec.frames)
+                    .map(|u| u <= t && mask.as_ref().is_none_or(|m| m[u]))
+                    .collect(),
+            );
+            let oracle = stprim_tests::oracle_within(&window, &lo, &hi);
+            assert!(
+                matches!(
+                    oracle.status,
+                    clarabel::solver::SolverStatus::Solved
+                        | clarabel::solver::SolverStatus::AlmostSolved
+                ),
+                "seed {seed}, frame {t}: Clarabel {:?}",
+                oracle.status
+            );
+            let value = window.dense_objective(&ours);
+            let optimal = encoder.counters().optimal > before.optimal;
+            let (residuals, gap) = kkt_within(&window, &ours, &free);
+            // A frame that ends optimal is certified: its KKT conditions
+            // hold to the solver's tolerance (checked here from the
+            // frames), so it is within 1e-5 of the window's optimum or, on
+            // an ill-conditioned free set, within the gap they bound. One
+            // that ran out of iterations is feasible, and within the path
+            // tolerance of the test above.
+            let allowed = if optimal {
+                assert!(
+                    residuals <= 1.0,
+                    "seed {seed}, frame {t}: ended optimal with KKT residuals {residuals:.2} of the tolerance"
+                );
+                1e-5 * oracle.objective + floor + gap
+            } else {
+                unfinished += 1;
+                2e-3 * oracle.objective + floor
+            };
+            assert!(
+                value - oracle.objective <= allowed,
+                "seed {seed}, frame {t} ({} iterations, {}): window objective {value} vs Clarabel {} (allowed {allowed:.2e} over, gap bound {gap:.2e})",
+                report.iterations,
+                if optimal { "ended optimal" } else { "not optimal" },
+                oracle.objective
+            );
+            assert!(
+                oracle.objective - value <= 1e-6 * oracle.objective + floor,
+                "seed {seed}, frame {t}: window objective {value} below Clarabel's optimum {}",
+                oracle.objective
+            );
+            if optimal {
+                worst = worst.max((value - oracle.objective) / (1e-5 * oracle.objective + floor));
+            }
+            frames_checked += 1;
+        }
+    }
+    println!(
+        "{frames_checked} windows, {unfinished} not optimal; the optimal ones over Clarabel's optimum by at most {worst:.2} × (1e-5 of it + rounding)"
+    );
+    assert!(frames_checked > 200);
+    assert!(
+        unfinished * 20 <= frames_checked,
+        "{unfinished} of {frames_checked} windows not optimal"
+    );
 }

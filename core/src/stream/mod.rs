@@ -73,7 +73,7 @@ pub use config::{
 };
 pub use occurrence::{Event, OccurrenceConfig};
 pub use report::{Counters, FinalActivation, FrameReport, Output};
-pub use solver::{SolverCounters, OPTIMALITY};
+pub use solver::{SolverCounters, CERTIFIED_OPTIMALITY, OPTIMALITY};
 
 /// The encoder: capacity `D` channels, `P` primitives of up to `Q`
 /// frames, a window of `N` frames, a free set of `F` activations.
@@ -446,6 +446,11 @@ impl<
                 delta: self.config.delta,
                 free_limit: self.config.free_limit,
                 held_limit: self.config.held_limit,
+                optimality: if self.config.certify {
+                    solver::CERTIFIED_OPTIMALITY
+                } else {
+                    OPTIMALITY
+                },
             },
             norms: &self.norms,
             energies: &self.energies,

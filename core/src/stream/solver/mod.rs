@@ -73,6 +73,12 @@ const DEPENDENT: f32 = 1e-5;
 /// strength units.
 pub const OPTIMALITY: f32 = 1e-5;
 
+/// The same when every frame is certified (`certify`): shifts of a smooth
+/// primitive are so nearly collinear that gradients within [`OPTIMALITY`]
+/// left a window 1.3e-4 above its optimum (Clarabel's, in the tests); this
+/// bounds it to 1e-5 there.
+pub const CERTIFIED_OPTIMALITY: f32 = 1e-6;
+
 /// A step moving no activation by more than this is the working set's
 /// optimum (activations are in `[0, 1]`, in `f32`).
 const ROUNDING_MOVE: f32 = 1e-6;
@@ -93,6 +99,13 @@ const COVERAGE_MARGIN: f32 = 3e-5;
 /// ulp round away), so this many keep the drift within a third of
 /// [`COVERAGE_MARGIN`] (the long end-of-stream solves run thousands).
 const REBUILD_ITERATIONS: u32 = 64;
+
+/// Unblocked steps in a row after which the working set counts as at its
+/// optimum: on an ill-conditioned free set (shifts of a smooth primitive,
+/// frames missing) the ridged Newton steps approach it only slowly, while a
+/// held frame's multiplier of the wrong sign, or a gradient that prices in,
+/// waits for it.
+const SLOW_STEPS: usize = 3;
 
 /// Activations on a bound verified per pricing pass, worst estimate first.
 const CANDIDATES: usize = 8;
@@ -174,6 +187,9 @@ pub(crate) struct Horizon {
     pub free_limit: usize,
     /// Most held frames (≤ `H`).
     pub held_limit: usize,
+    /// The gradients' optimality tolerance ([`OPTIMALITY`], or
+    /// [`CERTIFIED_OPTIMALITY`]).
+    pub optimality: f32,
 }
 
 impl Horizon {
@@ -640,6 +656,7 @@ impl<
         // degenerate (nearly dependent) constraints, which ends the solve
         // where it is (feasible; what is left carries over).
         let mut standing = 0usize;
+        let mut unblocked = 0usize;
         let stall = 2 * (F.min(self.horizon.free_limit) + H.min(self.horizon.held_limit)) + 8;
         for it in 0..iterations {
             self.set.since_rebuild += 1;
@@ -657,6 +674,7 @@ impl<
                 let (block, moved) = self.line_step();
                 standing = if moved { 0 } else { standing + 1 };
                 if let Some(block) = block {
+                    unblocked = 0;
                     if let Block::Frame(t) = block {
                         recent.push(t);
                     }
@@ -669,8 +687,10 @@ impl<
                 // the multipliers just computed, when the reduced gradient
                 // is within the tolerance there; a shorter line minimum, or
                 // a step that rounding spoilt, needs another.
-                at_optimum =
-                    !moved || ((self.last_alpha - 1.0).abs() <= FULL_STEP && self.stationary());
+                unblocked += 1;
+                at_optimum = !moved
+                    || ((self.last_alpha - 1.0).abs() <= FULL_STEP && self.stationary())
+                    || unblocked >= SLOW_STEPS;
             }
             if at_optimum {
                 if self.release_held(&recent) {

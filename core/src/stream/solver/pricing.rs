@@ -62,7 +62,7 @@ impl<
                 .map(|q| energy[q as usize] - before(q))
                 .sum()
         };
-        (OPTIMALITY * seen).max(floor)
+        (self.horizon.optimality * seen).max(floor)
     }
 
     /// The largest `‖W_p‖²`: the scale of gradients and multipliers.

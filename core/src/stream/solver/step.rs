@@ -8,8 +8,8 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::{
-    slot, Block, Moves, Solver, Target, COVERAGE_ROUNDING, DEPENDENT, OPTIMALITY,
-    RELATIVE_ROUNDING, RIDGE, ROUNDING_MOVE,
+    slot, Block, Moves, Solver, Target, COVERAGE_ROUNDING, DEPENDENT, RELATIVE_ROUNDING, RIDGE,
+    ROUNDING_MOVE,
 };
 
 // The encoder's shape (channels, primitives, length, window, free set,
@@ -261,7 +261,13 @@ impl<
             // A change that is the rounding of the moves (a frame whose
             // row depends on the held frames') does not block either: what
             // it leaves over δ, `restore_coverage` gives back.
-            if dc <= RELATIVE_ROUNDING * largest_move || !self.horizon.constrained(t) {
+            // Nor does a held frame: its row is in the step's equations, so
+            // its change is the solve's error (large only when the held rows
+            // are nearly dependent; blocking on it would hold it twice).
+            if dc <= RELATIVE_ROUNDING * largest_move
+                || !self.horizon.constrained(t)
+                || self.rings.held[k]
+            {
                 continue;
             }
             // A move that keeps the frame within δ up to rounding does not
@@ -435,7 +441,7 @@ impl<
                     r += self.set.multipliers[k];
                 }
             }
-            if r.abs() > OPTIMALITY * self.set.h(m, m).max(f32::MIN_POSITIVE) {
+            if r.abs() > self.horizon.optimality * self.set.h(m, m).max(f32::MIN_POSITIVE) {
                 return false;
             }
         }
@@ -472,7 +478,7 @@ impl<
     /// Releases the held frame whose multiplier is most negative (below
     /// the tolerance), except `keep`; `true` if one was.
     pub(super) fn release_held(&mut self, keep: &super::Recent) -> bool {
-        let tol = OPTIMALITY * self.scale();
+        let tol = self.horizon.optimality * self.scale();
         let mut worst = None;
         let mut value = -tol;
         for k in 0..self.set.held_len {

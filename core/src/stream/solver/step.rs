@@ -261,13 +261,7 @@ impl<
             // A change that is the rounding of the moves (a frame whose
             // row depends on the held frames') does not block either: what
             // it leaves over δ, `restore_coverage` gives back.
-            // Nor does a held frame: its row is in the step's equations, so
-            // its change is the solve's error (large only when the held rows
-            // are nearly dependent; blocking on it would hold it twice).
-            if dc <= RELATIVE_ROUNDING * largest_move
-                || !self.horizon.constrained(t)
-                || self.rings.held[k]
-            {
+            if dc <= RELATIVE_ROUNDING * largest_move || !self.horizon.constrained(t) {
                 continue;
             }
             // A move that keeps the frame within δ up to rounding does not

@@ -18,36 +18,48 @@ fn as_vector(acts: &[(usize, isize)], finals: &[stprim::io::csv::Activation]) ->
     a
 }
 
+/// A synthetic sequence of `frames` frames (2 channels, primitives of 12
+/// and 18 frames, 10 % noise) and the oracle's instance of it with `mask`,
+/// δ = 1.3.
+fn two_primitive_instance(
+    seed: u64,
+    frames: usize,
+    mask: Option<Vec<bool>>,
+) -> (stprim::synth::Synthetic, Instance) {
+    let spec = SynthSpec {
+        channels: 2,
+        lengths: vec![12, 18],
+        frames,
+        noise: 0.1,
+        seed,
+        ..Default::default()
+    };
+    let s = generate(&spec);
+    let inst = Instance {
+        channels: 2,
+        lengths: s.dictionary.lengths.clone(),
+        weights: s.dictionary.weights.clone(),
+        stride: 18 * 2,
+        frames: s.frames.clone(),
+        mask,
+        delta: 1.3,
+    };
+    (s, inst)
+}
+
 #[test]
 fn certified_stream_is_the_exact_receding_horizon() {
     let base = stprim_tests::seed_base(300);
     for seed in base..base + 4 {
-        let spec = SynthSpec {
-            channels: 2,
-            lengths: vec![12, 18],
-            frames: 110,
-            noise: 0.1,
-            seed,
-            ..Default::default()
-        };
-        let s = generate(&spec);
-        let dict = &s.dictionary;
-        let qmax = 18;
-        let delta = 1.3;
         let mask: Option<Vec<bool>> = (seed == base + 3).then(|| {
-            (0..spec.frames)
+            (0..110)
                 .map(|t| !(40..65).contains(&t) && t % 7 != 3)
                 .collect()
         });
-        let inst = Instance {
-            channels: 2,
-            lengths: dict.lengths.clone(),
-            weights: dict.weights.clone(),
-            stride: qmax * 2,
-            frames: s.frames.clone(),
-            mask: mask.clone(),
-            delta,
-        };
+        let (s, inst) = two_primitive_instance(seed, 110, mask.clone());
+        let dict = &s.dictionary;
+        let delta = inst.delta;
+        let qmax = 18;
         let acts = inst.activations();
         let exact = |window: usize, latency: Option<usize>| StreamOptions {
             window: Some(window),
@@ -296,32 +308,15 @@ fn each_frame_of_the_certified_stream_is_at_its_window_optimum() {
     let base = stprim_tests::seed_base(400);
     let (mut frames_checked, mut unfinished, mut worst) = (0usize, 0usize, 0.0f64);
     for seed in base..base + 3 {
-        let spec = SynthSpec {
-            channels: 2,
-            lengths: vec![12, 18],
-            frames: 90,
-            noise: 0.1,
-            seed,
-            ..Default::default()
-        };
-        let s = generate(&spec);
-        let dict = &s.dictionary;
-        let (qmax, delta, latency) = (18, 1.3, 36);
         // No frame missing: with frames missing the free set's Hessian is
         // so ill-conditioned (eigenvalues down to 3e-10 of the largest)
         // that frames end "optimal" with `f32` KKT residuals up to 30 times
         // the tolerance (docs/DESIGN.md, Fresh seeds); the test above
         // covers that instance along the whole path.
-        let mask: Option<Vec<bool>> = None;
-        let inst = Instance {
-            channels: 2,
-            lengths: dict.lengths.clone(),
-            weights: dict.weights.clone(),
-            stride: qmax * 2,
-            frames: s.frames.clone(),
-            mask: mask.clone(),
-            delta,
-        };
+        let frames = 90;
+        let (s, inst) = two_primitive_instance(seed, frames, None);
+        let dict = &s.dictionary;
+        let (delta, latency) = (inst.delta, 36);
         let acts = inst.activations();
         let options = StreamOptions {
             window: Some(64),
@@ -341,10 +336,7 @@ fn each_frame_of_the_certified_stream_is_at_its_window_optimum() {
                 .expect("an activation of the instance")
         };
         let floor = 2e-7 * inst.energy();
-        for t in 0..spec.frames {
-            if mask.as_ref().is_some_and(|m| !m[t]) {
-                continue;
-            }
+        for t in 0..frames {
             let frame: Vec<f32> = s.frames[t * 2..t * 2 + 2]
                 .iter()
                 .map(|&v| v as f32)
@@ -378,11 +370,7 @@ fn each_frame_of_the_certified_stream_is_at_its_window_optimum() {
                 }
             }
             let mut window = inst.clone();
-            window.mask = Some(
-                (0..spec.frames)
-                    .map(|u| u <= t && mask.as_ref().is_none_or(|m| m[u]))
-                    .collect(),
-            );
+            window.mask = Some((0..frames).map(|u| u <= t).collect());
             let oracle = stprim_tests::oracle_within(&window, &lo, &hi);
             assert!(
                 matches!(

@@ -274,26 +274,32 @@ impl<'a, T: Real> Primitives<'a, T> {
     /// `out = Φᵀ r`: the correlation of a residual (`L · D` scalars) with
     /// every shifted primitive, in the activation layout.
     pub fn correlate(&self, residual: &[T], out: &mut [T]) {
-        let d = self.channels;
-        let frames = residual.len() / d;
+        let frames = residual.len() / self.channels;
         let mut offset = 0;
         for p in 0..self.count() {
-            let q_len = self.lengths[p];
             let first = self.first_onset(p);
             let n = self.onsets(p, frames);
             for (k, o) in out[offset..offset + n].iter_mut().enumerate() {
-                let s = first + k as isize;
-                let q_lo = (-s).max(0) as usize;
-                let q_hi = q_len.min((frames as isize - s) as usize);
-                let mut acc = T::ZERO;
-                for q in q_lo..q_hi {
-                    let t = (s + q as isize) as usize;
-                    acc += dot(&residual[t * d..(t + 1) * d], self.column(p, q));
-                }
-                *o = acc;
+                *o = self.correlation(residual, p, first + k as isize);
             }
             offset += n;
         }
+    }
+
+    /// `(Φᵀ r)_p(s)`: the correlation of a residual (`L · D` scalars) with
+    /// primitive `p` at onset `s`, over the frames of the sequence it covers.
+    #[inline]
+    pub fn correlation(&self, residual: &[T], p: usize, s: isize) -> T {
+        let d = self.channels;
+        let frames = residual.len() / d;
+        let q_lo = (-s).max(0) as usize;
+        let q_hi = self.lengths[p].min((frames as isize - s).max(0) as usize);
+        let mut acc = T::ZERO;
+        for q in q_lo..q_hi {
+            let t = (s + q as isize) as usize;
+            acc += dot(&residual[t * d..(t + 1) * d], self.column(p, q));
+        }
+        acc
     }
 
     /// `out[t] = c_t`, the coverage of every frame (`out.len()` = `L`).

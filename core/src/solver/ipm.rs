@@ -66,7 +66,23 @@ pub(super) struct Ipm<'p, 'a, 'w, T> {
     // through `Ipm::bound` and `Ipm::tight`.
     var_state: &'w mut [usize],
     frame_tight: &'w mut [usize],
+    // Per activation (public layout): 1 if it is a candidate of the
+    // current round, and its interior-point position ([`OUTSIDE`] if it is
+    // not in the order).
+    candidate: &'w mut [usize],
+    position: &'w mut [usize],
+    /// Activations in the interior-point order: the round's candidates
+    /// whose support sees an observed frame.
+    members: usize,
+    /// Half-bandwidth of the band matrices in that order.
+    bandwidth: usize,
+    /// The gap `evaluate` computes is the round's problem's (the members'
+    /// terms only), not the whole problem's.
+    reduced: bool,
 }
+
+/// The position of an activation outside the interior-point order.
+pub(super) const OUTSIDE: usize = usize::MAX;
 
 impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
     pub(super) fn new(
@@ -116,6 +132,11 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             items: k.next(),
             var_state: k.next(),
             frame_tight: k.next(),
+            candidate: k.next(),
+            position: k.next(),
+            members: 0,
+            bandwidth: 0,
+            reduced: false,
             order,
         };
         debug_assert_eq!(
@@ -126,16 +147,23 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         ipm
     }
 
+    /// Activations of the problem (the public layout).
     fn n(&self) -> usize {
         self.order.n
     }
 
+    /// Activations in the interior-point order.
+    fn m(&self) -> usize {
+        self.members
+    }
+
     fn b(&self) -> usize {
-        self.order.bandwidth
+        self.bandwidth
     }
 
     /// Objective, gradient (into `grad`) and certified gap of `x` with duals
-    /// `u`.
+    /// `u`; with `reduced`, the gradients of the members only and the gap
+    /// of the round's problem (the other activations held at 0).
     fn evaluate(&mut self, use_duals: bool) -> (T, T) {
         let prims = &self.problem.primitives;
         // frames_buf holds ŷ, then the masked residual.
@@ -154,20 +182,40 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
                 *rv = if keep { *rv - yv } else { T::ZERO };
             }
         }
-        prims.correlate(self.frames_buf, self.grad);
+        if self.reduced {
+            for i in 0..self.m() {
+                let (p, s) = self.position(i);
+                self.grad[self.public[i]] = prims.correlation(self.frames_buf, p, s);
+            }
+        } else {
+            prims.correlate(self.frames_buf, self.grad);
+        }
         if use_duals {
             prims.coverage_adjoint(self.u, self.prefix, self.tmp);
         } else {
             self.tmp.iter_mut().for_each(|v| *v = T::ZERO);
         }
         let u: &[T] = if use_duals { self.u } else { &[] };
-        let gap = linearized_gap(self.grad, self.x, self.tmp, u, self.problem.delta);
+        let gap = if self.reduced {
+            let mut gap = T::ZERO;
+            for i in 0..self.m() {
+                let k = self.public[i];
+                gap += linearized_gap(
+                    &self.grad[k..=k],
+                    &self.x[k..=k],
+                    &self.tmp[k..=k],
+                    &[],
+                    T::ZERO,
+                );
+            }
+            gap + linearized_gap(&[], &[], &[], u, self.problem.delta)
+        } else {
+            linearized_gap(self.grad, self.x, self.tmp, u, self.problem.delta)
+        };
         (objective, gap.max(T::ZERO))
     }
 
     pub(super) fn run(mut self, activations: &mut [T]) -> Certificate<T> {
-        let n = self.n();
-        let l = self.l;
         let delta = self.problem.delta;
         let prims = self.problem.primitives;
         let d = prims.channels();
@@ -181,8 +229,10 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         }
         energy *= T::of(0.5);
 
+        // Every activation a candidate: the free flags of the whole problem.
+        self.candidate.iter_mut().for_each(|c| *c = JOINED);
         self.build_indices();
-        let free_count = self.free.iter().filter(|&&f| f == 1).count();
+        let free_count = self.m();
         if energy == T::ZERO || free_count == 0 || delta == T::ZERO {
             // a = 0 is optimal: it is feasible and ŷ = 0 is the best
             // reconstruction of zero data; with δ = 0 it is the only feasible
@@ -198,7 +248,54 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             let (objective, gap) = self.evaluate(true);
             return self.finish(activations, 0, true, energy, objective - gap);
         }
-        self.assemble_hessian();
+        let tol = self.settings.tolerance;
+        let floor = energy * self.settings.energy_tolerance;
+        let within = |objective: T, lower: T| objective - lower <= tol * objective + floor;
+        // Rounds on a growing set of candidates (the others held at 0),
+        // each solved exactly, until the whole problem's certificate holds:
+        // the optimum is sparse, and the Newton matrix of a few candidates
+        // is far narrower than the whole problem's.
+        self.select_candidates();
+        let (mut iterations, mut rounds) = (0, 0);
+        let (mut converged, mut lower);
+        loop {
+            self.build_indices();
+            let whole = self.m() == free_count;
+            self.assemble_hessian();
+            self.reduced = !whole;
+            let (taken, _, round_lower) = self.interior_point(energy, self.settings.max_iterations);
+            iterations += taken;
+            rounds += 1;
+            self.reduced = false;
+            let (objective, gap) = self.evaluate(true);
+            // A round's own bound holds for the whole problem only when it
+            // is the whole problem.
+            lower = if whole {
+                round_lower.max(objective - gap)
+            } else {
+                objective - gap
+            };
+            converged = within(objective, lower);
+            if converged || whole || rounds >= MAX_ROUNDS {
+                break;
+            }
+            if !self.next_round(T::of(0.5) * (tol * objective + floor) / T::of_usize(self.n())) {
+                break;
+            }
+        }
+        self.finish(activations, iterations, converged, energy, lower)
+    }
+
+    /// The interior-point iterations on the round's members, from the
+    /// centre; returns the iterations taken, whether the round's gap met
+    /// the tolerance, and the round's best lower bound. Leaves the best
+    /// iterate in `x`.
+    fn interior_point(&mut self, energy: T, max_iterations: usize) -> (usize, bool, T) {
+        let n = self.n();
+        let l = self.l;
+        let delta = self.problem.delta;
+        let prims = self.problem.primitives;
+        let free_count = self.m();
 
         // Strictly interior start: every coverage at most δ/2.
         let total_len: usize = prims.lengths().iter().sum();
@@ -208,8 +305,10 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         }
         let (_, _) = self.evaluate(false);
         let mut gmax = T::ZERO;
-        for &g in self.grad.iter() {
-            gmax = gmax.max(g.abs());
+        for (&g, &f) in self.grad.iter().zip(self.free.iter()) {
+            if f == 1 {
+                gmax = gmax.max(g.abs());
+            }
         }
         let scale = gmax.max(energy * T::EPSILON).max(T::MIN_POSITIVE.sqrt());
         for i in 0..n {
@@ -250,7 +349,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
                 converged = true;
                 break;
             }
-            if iterations >= self.settings.max_iterations || stalls >= 8 {
+            if iterations >= max_iterations || stalls >= 8 {
                 break;
             }
             iterations += 1;
@@ -355,7 +454,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             }
         }
         self.x.copy_from_slice(self.best);
-        self.finish(activations, iterations, converged, energy, lower)
+        (iterations, converged, lower)
     }
 
     /// Largest step in `[0, 1]` along the affine direction keeping all
@@ -500,6 +599,19 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             lower = lower.max(o - g);
         }
         if !within(objective, lower) {
+            // The descent may have moved activations outside the round's
+            // members: the polish works on the members.
+            let mut grown = false;
+            for k in 0..self.n() {
+                if self.x[k] != T::ZERO && !is_candidate(self.candidate[k]) {
+                    self.candidate[k] = RETURNED;
+                    grown = true;
+                }
+            }
+            if grown {
+                self.build_indices();
+                self.assemble_hessian();
+            }
             let (o, lb) = self.polish(objective);
             objective = o;
             lower = lower.max(lb);
@@ -552,6 +664,112 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         }
     }
 }
+
+impl<T: Real> Ipm<'_, '_, '_, T> {
+    /// The first round's candidates, from the gradient at `a = 0`: for each
+    /// primitive the onsets whose correlation with the data is largest
+    /// within half its length, and their neighbours.
+    fn select_candidates(&mut self) {
+        let prims = self.problem.primitives;
+        let l = self.l;
+        self.x.iter_mut().for_each(|v| *v = T::ZERO);
+        self.reduced = false;
+        let _ = self.evaluate(false);
+        self.candidate.iter_mut().for_each(|c| *c = OUTSIDE_ROUND);
+        let mut offset = 0;
+        for p in 0..prims.count() {
+            let onsets = prims.onsets(p, l);
+            let reach = (prims.length(p) / 2).max(1);
+            let g = &self.grad[offset..offset + onsets];
+            for k in 0..onsets {
+                if g[k] >= T::ZERO {
+                    continue;
+                }
+                let lo = k.saturating_sub(reach);
+                let hi = (k + reach + 1).min(onsets);
+                if g[lo..hi].iter().all(|&v| v >= g[k]) {
+                    let a = k.saturating_sub(NEIGHBOURS);
+                    let b = (k + NEIGHBOURS + 1).min(onsets);
+                    self.candidate[offset + a..offset + b]
+                        .iter_mut()
+                        .for_each(|c| *c = JOINED);
+                }
+            }
+            offset += onsets;
+        }
+    }
+
+    /// The next round's candidates, from the reduced gradients `g + Aᵀu`
+    /// at this round's solution (`evaluate(true)` having just run): the
+    /// activations outside it whose reduced gradient is below `−threshold`
+    /// join, the most violating (per unit of their primitive's norm) first,
+    /// at most half as many as there are members (and at least
+    /// [`MIN_ADDED`]); members at 0 whose reduced gradient is above
+    /// `threshold` leave. `false` if none joins.
+    fn next_round(&mut self, threshold: T) -> bool {
+        let prims = self.problem.primitives;
+        let l = self.l;
+        let zero = T::EPSILON.sqrt();
+        let mut count = 0;
+        let mut offset = 0;
+        for p in 0..prims.count() {
+            let w = prims.primitive(p);
+            let norm = dot(w, w).sqrt().max(T::MIN_POSITIVE);
+            for k in offset..offset + prims.onsets(p, l) {
+                let r = self.grad[k] + self.tmp[k];
+                if !is_candidate(self.candidate[k]) {
+                    if r < -threshold {
+                        self.aux[k] = r / norm;
+                        self.items[count] = k;
+                        count += 1;
+                    }
+                } else if self.candidate[k] == JOINED && self.x[k] <= zero && r > threshold {
+                    self.candidate[k] = LEFT;
+                }
+            }
+            offset += prims.onsets(p, l);
+        }
+        if count == 0 {
+            return false;
+        }
+        let most = self.m().max(MIN_ADDED);
+        if count > most {
+            let key = &*self.aux;
+            self.items[..count].select_nth_unstable_by(most, |&a, &b| {
+                key[a].partial_cmp(&key[b]).unwrap_or(core::cmp::Ordering::Equal)
+            });
+            count = most;
+        }
+        for j in 0..count {
+            let c = &mut self.candidate[self.items[j]];
+            *c = if *c == LEFT { RETURNED } else { JOINED };
+        }
+        true
+    }
+}
+
+// An activation's place in the rounds (`candidate`): a member leaves at
+// most once, so that the rounds cannot cycle (each adds at least one).
+/// Never a candidate yet.
+const OUTSIDE_ROUND: usize = 0;
+/// A candidate that may leave again.
+pub(super) const JOINED: usize = 1;
+/// Left once.
+const LEFT: usize = 2;
+/// A candidate that left once and came back: it stays.
+pub(super) const RETURNED: usize = 3;
+
+/// `c` (a `candidate` entry) is a candidate of the current round.
+pub(super) fn is_candidate(c: usize) -> bool {
+    c == JOINED || c == RETURNED
+}
+
+/// Neighbours on either side of a first-round candidate's onset.
+const NEIGHBOURS: usize = 2;
+/// Rounds before the whole problem is solved at once.
+const MAX_ROUNDS: usize = 32;
+/// The least number of activations a round adds.
+const MIN_ADDED: usize = 64;
 
 const REFINEMENT_ROUNDS: usize = 2;
 const POLISH_SWEEPS: usize = 50;

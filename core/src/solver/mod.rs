@@ -173,15 +173,6 @@ impl<'p, 'a, T: Real> Order<'p, 'a, T> {
             .sum()
     }
 
-    /// Position of `a_p(s)` in this order.
-    pub(super) fn index(&self, p: usize, s: isize) -> usize {
-        let rank = self.prims.lengths()[..p]
-            .iter()
-            .filter(|&&q| s >= 1 - q as isize)
-            .count();
-        self.before(s) + rank
-    }
-
     /// Calls `f(p, s)` for every activation, in order.
     pub(super) fn for_each(&self, mut f: impl FnMut(usize, isize)) {
         let first = 1 - self.prims.max_length() as isize;

@@ -10,7 +10,7 @@ use crate::real::Real;
 /// Scalar buffers of a solve, in carving order.
 pub(super) const REAL_BUFFERS: usize = 27;
 /// Index buffers of a solve, in carving order.
-pub(super) const INDEX_BUFFERS: usize = 6;
+pub(super) const INDEX_BUFFERS: usize = 8;
 
 /// The length of every buffer a solve carves from its [`Workspace`](super::Workspace).
 pub(super) struct Layout {
@@ -65,6 +65,8 @@ impl Layout {
                 n + l,    // items
                 n,        // var_state
                 l,        // frame_tight
+                n,        // candidate
+                n,        // position
             ],
         }
     }

@@ -4,13 +4,16 @@
 //! Cholesky factor, and the solves and products of each Newton step.
 
 use super::super::band::{band_solve, cholesky_band};
-use super::{Ipm, REFINEMENT_ROUNDS};
+use super::{is_candidate, Ipm, OUTSIDE, REFINEMENT_ROUNDS};
 use crate::model::{dot, prefix_sums};
 use crate::real::Real;
 
 impl<T: Real> Ipm<'_, '_, '_, T> {
-    /// Writes the public-order index of every activation and marks the ones
-    /// whose support contains an observed frame.
+    /// Orders the round's members (the candidates whose support contains
+    /// an observed frame) by onset, then primitive: `public` and
+    /// `position` map between the two layouts, `free` marks the members,
+    /// and `bandwidth` is the band the order needs. The other activations
+    /// are held at 0, with no step.
     pub(super) fn build_indices(&mut self) {
         let prims = self.problem.primitives;
         let l = self.l;
@@ -18,58 +21,95 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
         let problem = self.problem;
         let public = &mut *self.public;
         let free = &mut *self.free;
+        let position = &mut *self.position;
+        let candidate = &*self.candidate;
         self.order.for_each(|p, s| {
-            public[i] = prims.activation_index(p, s, l);
+            let k = prims.activation_index(p, s, l);
             let lo = s.max(0) as usize;
             let hi = ((s + prims.length(p) as isize) as usize).min(l);
-            free[i] = usize::from((lo..hi).any(|t| problem.observed(t)));
-            i += 1;
+            let member = is_candidate(candidate[k]) && (lo..hi).any(|t| problem.observed(t));
+            free[k] = usize::from(member);
+            if member {
+                public[i] = k;
+                position[k] = i;
+                i += 1;
+            } else {
+                position[k] = OUTSIDE;
+            }
         });
-        // `free` is read by public index below; permute it.
-        for k in 0..self.n() {
-            self.tmp[self.public[k]] = T::of_usize(self.free[k]);
+        self.members = i;
+        // The last member overlapping member i is the last one whose onset
+        // is at most the end of i's support; onsets rise with position.
+        let mut bandwidth = 0;
+        let mut last = 0;
+        for i in 0..self.members {
+            let (p, s) = self.position(i);
+            let end = s + prims.length(p) as isize - 1;
+            last = last.max(i);
+            while last + 1 < self.members && self.position(last + 1).1 <= end {
+                last += 1;
+            }
+            // An earlier member may reach further than this one.
+            let mut reach = last;
+            while reach > i && self.position(reach).1 > end {
+                reach -= 1;
+            }
+            bandwidth = bandwidth.max(reach - i);
         }
+        self.bandwidth = bandwidth;
         for k in 0..self.n() {
-            self.free[k] = usize::from(self.tmp[k] != T::ZERO);
+            if self.free[k] == 0 {
+                self.x[k] = T::ZERO;
+                self.dx[k] = T::ZERO;
+                self.dxa[k] = T::ZERO;
+            }
         }
     }
 
-    /// `H = Φᵀ M Φ` in band storage (interior-point order).
+    /// `H = Φᵀ M Φ` over the members, in band storage (interior-point
+    /// order).
     pub(super) fn assemble_hessian(&mut self) {
         let prims = self.problem.primitives;
+        let l = self.l;
         let b = self.b();
         let w = b + 1;
-        self.hess.iter_mut().for_each(|v| *v = T::ZERO);
-        for t in 0..self.l {
+        self.hess[..self.members * w]
+            .iter_mut()
+            .for_each(|v| *v = T::ZERO);
+        for t in 0..l {
             if !self.problem.observed(t) {
                 continue;
             }
+            // The members covering t, with the column of theirs at t.
             let mut m = 0;
             for p in 0..prims.count() {
                 for q in 0..prims.length(p) {
                     let s = t as isize - q as isize;
-                    self.covering[m] = self.order.index(p, s);
-                    m += 1;
+                    let i = self.position[prims.activation_index(p, s, l)];
+                    if i != OUTSIDE {
+                        // Pair (i, p, q) packed: position, then the column.
+                        self.covering[m] = i;
+                        self.items[m] = p * prims.max_length() + q;
+                        m += 1;
+                    }
                 }
             }
-            // Pair (p, q) ↔ covering[k]; walk the pairs.
-            let mut ka = 0;
-            for pa in 0..prims.count() {
-                for qa in 0..prims.length(pa) {
-                    let ia = self.covering[ka];
-                    let wa = prims.column(pa, qa);
-                    let mut kb = 0;
-                    for pb in 0..prims.count() {
-                        for qb in 0..prims.length(pb) {
-                            let ib = self.covering[kb];
-                            if ib <= ia {
-                                let v = dot(wa, prims.column(pb, qb));
-                                self.hess[ia * w + ib + b - ia] += v;
-                            }
-                            kb += 1;
-                        }
+            for ka in 0..m {
+                let ia = self.covering[ka];
+                let (pa, qa) = (
+                    self.items[ka] / prims.max_length(),
+                    self.items[ka] % prims.max_length(),
+                );
+                let wa = prims.column(pa, qa);
+                for kb in 0..m {
+                    let ib = self.covering[kb];
+                    if ib <= ia {
+                        let (pb, qb) = (
+                            self.items[kb] / prims.max_length(),
+                            self.items[kb] % prims.max_length(),
+                        );
+                        self.hess[ia * w + ib + b - ia] += dot(wa, prims.column(pb, qb));
                     }
-                    ka += 1;
                 }
             }
         }
@@ -110,7 +150,7 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
     /// Forms `K = H + diag(z0/x + z1/(1−x)) + Aᵀ diag(u/s_c) A + ρI` and
     /// factors it; `false` if a pivot is not positive.
     pub(super) fn factor(&mut self, rho: T) -> bool {
-        let n = self.n();
+        let n = self.m();
         let b = self.b();
         let w = b + 1;
         for t in 0..self.l {
@@ -175,7 +215,7 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
     /// barrier terms of very different sizes, and without refinement the
     /// residual of the solve would show up as dual infeasibility.
     pub(super) fn newton_solve(&mut self, affine: bool) {
-        let n = self.n();
+        let n = self.m();
         let b = self.b();
         for i in 0..n {
             let k = self.public[i];
@@ -210,7 +250,7 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
 
     /// `tmp = K sol` (interior-point order) for the matrix last factored.
     pub(super) fn apply_newton_matrix(&mut self) {
-        let n = self.n();
+        let n = self.m();
         let b = self.b();
         let w = b + 1;
         for i in 0..n {
@@ -259,7 +299,7 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
 
     /// `sol = H rhs_int` (interior-point order, free activations only).
     pub(super) fn hess_matvec(&mut self) {
-        let n = self.n();
+        let n = self.m();
         let b = self.b();
         let w = b + 1;
         self.sol[..n].iter_mut().for_each(|v| *v = T::ZERO);

@@ -73,7 +73,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         // Bound the polish to a few dozen interior-point factorisations'
         // worth of work, whatever the number of working-set changes.
         let budget = POLISH_WORK
-            .saturating_mul(n)
+            .saturating_mul(self.m())
             .saturating_mul((self.b() + 1) * (self.b() + 1))
             .max(POLISH_MIN_WORK);
         let mut work = 0usize;
@@ -277,7 +277,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         let mut m = 0;
         let mut vars = 0;
         let mut next_frame = 0usize;
-        for i in 0..n {
+        for i in 0..self.m() {
             let s = self.position(i).1;
             let upto = (s.max(0) as usize).min(l);
             while next_frame < upto {
@@ -326,7 +326,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         }
         // Right-hand side: −g − (H Δ_B) on activations, δ − c − (A Δ_B) on
         // frames.
-        for i in 0..n {
+        for i in 0..self.m() {
             self.rhs_int[i] = self.dx[self.public[i]];
         }
         self.hess_matvec();

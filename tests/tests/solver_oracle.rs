@@ -351,3 +351,80 @@ fn bad_input_is_an_outcome_not_a_panic() {
         Outcome::BadInput(InputError::NoFrames)
     );
 }
+
+/// The solver works in rounds on a growing set of candidate activations
+/// (docs/DESIGN.md, "The activation solver"); on sequences long enough for
+/// several rounds, from the cold start and from three warm hints (the
+/// optimum's own support, a random one, one with NaN), it reaches
+/// Clarabel's optimum, both ways, with a certificate.
+#[test]
+fn rounds_reach_clarabel_cold_and_from_any_hint() {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use stprim_core::solver::solve_near;
+    let base = stprim_tests::seed_base(0) + 200;
+    for seed in base..base + 6 {
+        let shape = Shape {
+            channels: 2 + seed as usize % 4,
+            lengths: match seed % 3 {
+                0 => vec![15, 25],
+                1 => vec![10, 20, 30],
+                _ => vec![30],
+            },
+            frames: 250 + (seed as usize * 37) % 150,
+            delta: if seed % 2 == 0 { 1.0 } else { 1.3 },
+            missing: if seed % 3 == 1 { 0.1 } else { 0.0 },
+            noise: 0.05,
+        };
+        let inst = random_instance(seed, &shape);
+        let orc = oracle(&inst);
+        let (cold, optimum) = ours_f64(&inst);
+        let problem = inst.problem();
+        let n = problem.activation_len();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let random: Vec<f64> = (0..n)
+            .map(|_| {
+                if rng.random_bool(0.1) {
+                    rng.random_range(0.0..1.0)
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let mut nan = vec![0.0; n];
+        for k in (0..n).step_by(7) {
+            nan[k] = f64::NAN;
+        }
+        let len = problem.workspace_len();
+        let mut runs = vec![("cold", cold, optimum.clone())];
+        for (name, hint) in [("optimum", optimum), ("random", random), ("nan", nan)] {
+            let mut a = hint;
+            let (mut reals, mut indices) = (vec![0.0; len.reals], vec![0; len.indices]);
+            let cert = solve_near(
+                &problem,
+                &Settings::default(),
+                &mut a,
+                Workspace {
+                    reals: &mut reals,
+                    indices: &mut indices,
+                },
+            );
+            runs.push((name, cert, a));
+        }
+        for (name, cert, a) in runs {
+            let ours = inst.dense_objective(&a);
+            let rel = inst.relative_excess(ours, orc.objective, 1e-14);
+            assert_eq!(cert.outcome, Outcome::Converged, "seed {seed}, {name}");
+            assert!(
+                rel.abs() < 1e-6,
+                "seed {seed}, {name}: ours {ours} oracle {}",
+                orc.objective
+            );
+            assert!(inst.dense_violation(&a) <= 1e-9, "seed {seed}, {name}");
+            assert!(
+                cert.gap <= 1e-8 * ours + 1e-14 * inst.energy(),
+                "seed {seed}, {name}"
+            );
+        }
+    }
+}

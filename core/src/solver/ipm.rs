@@ -53,11 +53,14 @@ pub(super) struct Ipm<'p, 'a, 'w, T> {
     prefix: &'w mut [T],
     // L·D.
     frames_buf: &'w mut [T],
+    // `Σ_q w_{p,q} · w_{p',q−λ}` for every pair of primitives and lag λ
+    // (see [`Ipm::gram_index`]): the Hessian entry of two activations
+    // whose overlap lies inside the sequence and is observed.
+    gram: &'w mut [T],
     // Indices: public index of each activation in interior-point order, and
     // whether it is free (its support sees an observed frame).
     public: &'w mut [usize],
     free: &'w mut [usize],
-    covering: &'w mut [usize],
     // Polish: the unknowns of the reduced KKT system in time order (an
     // activation's interior-point position, or n + t for frame t).
     items: &'w mut [usize],
@@ -71,6 +74,10 @@ pub(super) struct Ipm<'p, 'a, 'w, T> {
     // not in the order).
     candidate: &'w mut [usize],
     position: &'w mut [usize],
+    // The frames `[lo, hi)` of the sequence the support of the activation
+    // at each interior-point position covers.
+    support_lo: &'w mut [usize],
+    support_hi: &'w mut [usize],
     /// Activations in the interior-point order: the round's candidates
     /// whose support sees an observed frame.
     members: usize,
@@ -126,14 +133,16 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             tmp_l: r.next(),
             prefix: r.next(),
             frames_buf: r.next(),
+            gram: r.next(),
             public: k.next(),
             free: k.next(),
-            covering: k.next(),
             items: k.next(),
             var_state: k.next(),
             frame_tight: k.next(),
             candidate: k.next(),
             position: k.next(),
+            support_lo: k.next(),
+            support_hi: k.next(),
             members: 0,
             bandwidth: 0,
             reduced: false,
@@ -215,7 +224,10 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         (objective, gap.max(T::ZERO))
     }
 
-    pub(super) fn run(mut self, activations: &mut [T]) -> Certificate<T> {
+    /// Solves; with `warm`, the first round's candidates include the
+    /// activations nonzero in `activations` on entry (see
+    /// [`solve_near`](super::solve_near)).
+    pub(super) fn run(mut self, activations: &mut [T], warm: bool) -> Certificate<T> {
         let delta = self.problem.delta;
         let prims = self.problem.primitives;
         let d = prims.channels();
@@ -246,7 +258,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
                 self.u.iter_mut().for_each(|v| *v = gmax);
             }
             let (objective, gap) = self.evaluate(true);
-            return self.finish(activations, 0, true, energy, objective - gap);
+            return self.finish(activations, (0, false), true, energy, objective - gap);
         }
         let tol = self.settings.tolerance;
         let floor = energy * self.settings.energy_tolerance;
@@ -255,35 +267,54 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         // each solved exactly, until the whole problem's certificate holds:
         // the optimum is sparse, and the Newton matrix of a few candidates
         // is far narrower than the whole problem's.
-        self.select_candidates();
+        self.select_candidates(if warm { Some(&*activations) } else { None });
+        self.prepare_hessian();
         let (mut iterations, mut rounds) = (0, 0);
-        let (mut converged, mut lower);
+        let (mut converged, mut lower, mut capped);
+        // A round whose members price every other activation out but whose
+        // certificate for the whole problem falls short is solved again
+        // with the whole problem's bounds at every iteration (all its
+        // gradients computed), as one solve of the whole problem would be
+        // certified; if that falls short too, the whole problem is solved.
+        let mut stage = Stage::Rounds;
         loop {
+            if stage == Stage::Whole {
+                self.candidate.iter_mut().for_each(|c| *c = JOINED);
+            }
             self.build_indices();
             let whole = self.m() == free_count;
             self.assemble_hessian();
-            self.reduced = !whole;
+            self.reduced = !whole && stage == Stage::Rounds;
             let (taken, _, round_lower) = self.interior_point(energy, self.settings.max_iterations);
             iterations += taken;
+            capped = taken >= self.settings.max_iterations;
             rounds += 1;
+            let bounds_whole = !self.reduced;
             self.reduced = false;
             let (objective, gap) = self.evaluate(true);
-            // A round's own bound holds for the whole problem only when it
-            // is the whole problem.
-            lower = if whole {
+            lower = if bounds_whole {
                 round_lower.max(objective - gap)
             } else {
                 objective - gap
             };
             converged = within(objective, lower);
-            if converged || whole || rounds >= MAX_ROUNDS {
+            if converged || whole {
                 break;
             }
-            if !self.next_round(T::of(0.5) * (tol * objective + floor) / T::of_usize(self.n())) {
-                break;
-            }
+            stage = match stage {
+                Stage::Rounds if rounds >= MAX_ROUNDS => Stage::Whole,
+                Stage::Rounds => {
+                    let threshold = T::of(0.5) * (tol * objective + floor) / T::of_usize(self.n());
+                    if self.next_round(threshold) {
+                        Stage::Rounds
+                    } else {
+                        Stage::Certifying
+                    }
+                }
+                Stage::Certifying | Stage::Whole => Stage::Whole,
+            };
         }
-        self.finish(activations, iterations, converged, energy, lower)
+        self.finish(activations, (iterations, capped), converged, energy, lower)
     }
 
     /// The interior-point iterations on the round's members, from the
@@ -563,10 +594,12 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
     /// Rounds activations that are zero to tolerance to exactly zero (when
     /// the certificate stays within tolerance), writes them out and
     /// certifies the result against the best lower bound `lower` found.
+    /// `(iterations, capped)`: the interior-point iterations of every
+    /// round, and whether the last round ran out of them.
     fn finish(
         &mut self,
         activations: &mut [T],
-        iterations: usize,
+        (iterations, capped): (usize, bool),
         converged: bool,
         energy: T,
         mut lower: T,
@@ -649,7 +682,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
         );
         let outcome = if converged || within(objective, lower) {
             Outcome::Converged
-        } else if iterations >= self.settings.max_iterations {
+        } else if capped {
             Outcome::IterationLimit
         } else {
             Outcome::Stalled
@@ -668,14 +701,27 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
 impl<T: Real> Ipm<'_, '_, '_, T> {
     /// The first round's candidates, from the gradient at `a = 0`: for each
     /// primitive the onsets whose correlation with the data is largest
-    /// within half its length, and their neighbours.
-    fn select_candidates(&mut self) {
+    /// within half its length, and their neighbours; and the activations
+    /// nonzero in `warm`, if given, and theirs.
+    fn select_candidates(&mut self, warm: Option<&[T]>) {
         let prims = self.problem.primitives;
         let l = self.l;
+        self.candidate.iter_mut().for_each(|c| *c = OUTSIDE_ROUND);
+        // A support to start from: it and its neighbours alone.
+        if let Some(a) = warm.filter(|a| a.iter().any(|&v| v != T::ZERO)) {
+            for (k, &v) in a.iter().enumerate() {
+                if v != T::ZERO {
+                    let (first, end) = self.onsets_of(k);
+                    for at in k.saturating_sub(1).max(first)..(k + 2).min(end) {
+                        self.candidate[at] = JOINED;
+                    }
+                }
+            }
+            return;
+        }
         self.x.iter_mut().for_each(|v| *v = T::ZERO);
         self.reduced = false;
         let _ = self.evaluate(false);
-        self.candidate.iter_mut().for_each(|c| *c = OUTSIDE_ROUND);
         let mut offset = 0;
         for p in 0..prims.count() {
             let onsets = prims.onsets(p, l);
@@ -736,7 +782,9 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
         if count > most {
             let key = &*self.aux;
             self.items[..count].select_nth_unstable_by(most, |&a, &b| {
-                key[a].partial_cmp(&key[b]).unwrap_or(core::cmp::Ordering::Equal)
+                key[a]
+                    .partial_cmp(&key[b])
+                    .unwrap_or(core::cmp::Ordering::Equal)
             });
             count = most;
         }
@@ -746,6 +794,31 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
         }
         true
     }
+
+    /// The public indices `first..end` of the primitive activation `k` is of.
+    fn onsets_of(&self, k: usize) -> (usize, usize) {
+        let prims = &self.problem.primitives;
+        let mut first = 0;
+        for p in 0..prims.count() {
+            let end = first + prims.onsets(p, self.l);
+            if k < end {
+                return (first, end);
+            }
+            first = end;
+        }
+        (first, first)
+    }
+}
+
+/// Where the rounds are.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Stage {
+    /// Rounds on the candidates, each bounded as its own problem.
+    Rounds,
+    /// The last round again, bounded as the whole problem.
+    Certifying,
+    /// The whole problem.
+    Whole,
 }
 
 // An activation's place in the rounds (`candidate`): a member leaves at

@@ -330,22 +330,53 @@ pub fn solve<T: Real>(
     activations: &mut [T],
     work: Workspace<'_, T>,
 ) -> Certificate<T> {
+    match check(problem, activations, &work) {
+        Err(rejected) => rejected,
+        Ok(()) => Ipm::new(problem, settings, work).run(activations, false),
+    }
+}
+
+/// What [`solve`] checks before it starts: the problem, the activations'
+/// length and the workspace's.
+fn check<T: Real>(
+    problem: &Problem<'_, T>,
+    activations: &[T],
+    work: &Workspace<'_, T>,
+) -> Result<(), Certificate<T>> {
     if let Err(e) = problem.validate() {
-        return Certificate::rejected(e);
+        return Err(Certificate::rejected(e));
     }
     let n = problem.activation_len();
     if activations.len() != n {
-        return Certificate::rejected(InputError::ActivationsLength {
+        return Err(Certificate::rejected(InputError::ActivationsLength {
             expected: n,
             actual: activations.len(),
-        });
+        }));
     }
     let need = problem.workspace_len();
     if work.reals.len() < need.reals || work.indices.len() < need.indices {
-        return Certificate::rejected(InputError::WorkspaceTooSmall {
+        return Err(Certificate::rejected(InputError::WorkspaceTooSmall {
             reals: need.reals,
             indices: need.indices,
-        });
+        }));
     }
-    Ipm::new(problem, settings, work).run(activations)
+    Ok(())
+}
+
+/// [`solve`] for a problem near one already solved (the next alternation
+/// of training, a dictionary changed a little): the activations nonzero in
+/// `activations` on entry, with their neighbours, are among the first
+/// round's candidates, so that the rounds start from the old optimum's
+/// support. The answer is the same optimum to the same certified tolerance;
+/// only the work differs. Any entries are accepted (NaN counts as nonzero).
+pub fn solve_near<T: Real>(
+    problem: &Problem<'_, T>,
+    settings: &Settings<T>,
+    activations: &mut [T],
+    work: Workspace<'_, T>,
+) -> Certificate<T> {
+    match check(problem, activations, &work) {
+        Err(rejected) => rejected,
+        Ok(()) => Ipm::new(problem, settings, work).run(activations, true),
+    }
 }

@@ -4,13 +4,19 @@
 //! solver (which carves them) cannot disagree.
 
 use super::{polish_band_len, Order, WorkspaceLen};
+
+/// Lags between two onsets whose supports overlap, for primitives of at
+/// most `qmax` frames: `−(qmax − 1) ..= qmax − 1`.
+pub(super) fn lags(qmax: usize) -> usize {
+    (2 * qmax).saturating_sub(1)
+}
 use crate::problem::Problem;
 use crate::real::Real;
 
 /// Scalar buffers of a solve, in carving order.
-pub(super) const REAL_BUFFERS: usize = 27;
+pub(super) const REAL_BUFFERS: usize = 28;
 /// Index buffers of a solve, in carving order.
-pub(super) const INDEX_BUFFERS: usize = 8;
+pub(super) const INDEX_BUFFERS: usize = 9;
 
 /// The length of every buffer a solve carves from its [`Workspace`](super::Workspace).
 pub(super) struct Layout {
@@ -27,7 +33,8 @@ impl Layout {
         let d = problem.primitives.channels();
         let band = n.saturating_mul(order.bandwidth + 1);
         let chol = polish_band_len(n, l, order.bandwidth, problem.primitives.max_length());
-        let covering = problem.primitives.lengths().iter().sum();
+        let count = problem.primitives.count();
+        let gram = (count * count).saturating_mul(lags(problem.primitives.max_length()));
         Layout {
             reals: [
                 band,  // hess
@@ -57,16 +64,18 @@ impl Layout {
                 l,     // tmp_l
                 l + 1, // prefix
                 l * d, // frames_buf
+                gram,  // gram
             ],
             indices: [
-                n,        // public
-                n,        // free
-                covering, // covering
-                n + l,    // items
-                n,        // var_state
-                l,        // frame_tight
-                n,        // candidate
-                n,        // position
+                n,     // public
+                n,     // free
+                n + l, // items
+                n,     // var_state
+                l,     // frame_tight
+                n,     // candidate
+                n,     // position
+                n,     // support_lo
+                n,     // support_hi
             ],
         }
     }

@@ -4,7 +4,7 @@ use crate::error::{Error, Result};
 use crate::io::csv::{Activation, Frames};
 use crate::io::dictionary::Dictionary;
 use stprim_core::problem::Problem;
-use stprim_core::solver::{solve, Certificate, Outcome, Settings, Workspace};
+use stprim_core::solver::{solve, solve_near, Certificate, Outcome, Settings, Workspace};
 use stprim_core::Real;
 
 /// The most memory a batch solve's workspace may take by default, in bytes
@@ -65,10 +65,21 @@ pub fn solve_allocated<T: Real>(
     settings: &Settings<T>,
     activations: &mut [T],
 ) -> Certificate<T> {
+    solve_allocated_with(problem, settings, activations, solve)
+}
+
+/// [`solve_allocated`] with a solver of `stprim_core::solver`'s signature
+/// ([`solve`] or [`solve_near`]).
+fn solve_allocated_with<T: Real>(
+    problem: &Problem<'_, T>,
+    settings: &Settings<T>,
+    activations: &mut [T],
+    solver: Solver<T>,
+) -> Certificate<T> {
     let len = problem.workspace_len();
     let mut reals = vec![T::ZERO; len.reals];
     let mut indices = vec![0; len.indices];
-    solve(
+    solver(
         problem,
         settings,
         activations,
@@ -78,6 +89,9 @@ pub fn solve_allocated<T: Real>(
         },
     )
 }
+
+/// The signature of `stprim_core::solver::solve`.
+type Solver<T> = fn(&Problem<'_, T>, &Settings<T>, &mut [T], Workspace<'_, T>) -> Certificate<T>;
 
 /// Activations of a sequence and what the solver certifies about them.
 #[derive(Debug, Clone)]
@@ -133,6 +147,38 @@ pub fn encode_with(
     delta: f64,
     settings: &Settings<f64>,
 ) -> Result<Encoding> {
+    encode_from(dict, frames, mask, delta, settings, None)
+}
+
+/// As [`encode`], for a dictionary near one that encoded the same frames
+/// as `previous` (training's next alternation): the solver starts from
+/// that support when the layouts match (the same primitive lengths), and
+/// certifies the same optimum.
+pub fn encode_near(
+    dict: &Dictionary,
+    frames: &[f64],
+    mask: Option<&[bool]>,
+    delta: f64,
+    previous: &[f64],
+) -> Result<Encoding> {
+    encode_from(
+        dict,
+        frames,
+        mask,
+        delta,
+        &Settings::default(),
+        Some(previous),
+    )
+}
+
+fn encode_from(
+    dict: &Dictionary,
+    frames: &[f64],
+    mask: Option<&[bool]>,
+    delta: f64,
+    settings: &Settings<f64>,
+    previous: Option<&[f64]>,
+) -> Result<Encoding> {
     let problem = Problem {
         primitives: dict.primitives(),
         frames,
@@ -143,8 +189,12 @@ pub fn encode_with(
         .validate()
         .map_err(|e| Error::new(format!("cannot encode: {e}")))?;
     check_workspace(&problem)?;
-    let mut activations = vec![0.0; problem.activation_len()];
-    let certificate = solve_allocated(&problem, settings, &mut activations);
+    let n = problem.activation_len();
+    let (mut activations, solver): (Vec<f64>, Solver<f64>) = match previous {
+        Some(a) if a.len() == n => (a.to_vec(), solve_near),
+        _ => (vec![0.0; n], solve),
+    };
+    let certificate = solve_allocated_with(&problem, settings, &mut activations, solver);
     if let Outcome::BadInput(e) = certificate.outcome {
         return Err(Error::new(format!("cannot encode: {e}")));
     }

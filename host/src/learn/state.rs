@@ -6,7 +6,7 @@
 use super::train::{data_objective, TrainOptions, PAPER_GAP, PAPER_ROUNDS};
 use super::wstep::{self, Loss, WProblem};
 use crate::error::Result;
-use crate::infer::encode::encode;
+use crate::infer::encode::encode_near;
 use crate::io::dictionary::Dictionary;
 
 /// What alternation works on: the primitives' lengths, their weights in the
@@ -41,7 +41,7 @@ impl State {
             training: None,
         };
         for (acts, s) in self.acts.iter_mut().zip(scaled) {
-            let enc = encode(&dict, s, None, options.delta)?;
+            let enc = encode_near(&dict, s, None, options.delta, acts)?;
             if enc.certificate.objective <= data_objective(&dict, s, acts) {
                 *acts = enc.activations;
             }

@@ -4,6 +4,7 @@
 //! Cholesky factor, and the solves and products of each Newton step.
 
 use super::super::band::{band_solve, cholesky_band};
+use super::super::workspace::lags;
 use super::{is_candidate, Ipm, OUTSIDE, REFINEMENT_ROUNDS};
 use crate::model::{dot, prefix_sums};
 use crate::real::Real;
@@ -23,6 +24,8 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
         let free = &mut *self.free;
         let position = &mut *self.position;
         let candidate = &*self.candidate;
+        let support_lo = &mut *self.support_lo;
+        let support_hi = &mut *self.support_hi;
         self.order.for_each(|p, s| {
             let k = prims.activation_index(p, s, l);
             let lo = s.max(0) as usize;
@@ -32,6 +35,8 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
             if member {
                 public[i] = k;
                 position[k] = i;
+                support_lo[i] = lo;
+                support_hi[i] = hi;
                 i += 1;
             } else {
                 position[k] = OUTSIDE;
@@ -66,70 +71,92 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
         }
     }
 
+    /// Where the lag-`λ` entry of primitives `(p, p')` sits in `gram`.
+    #[inline]
+    fn gram_index(&self, p: usize, pb: usize, lag: isize) -> usize {
+        let prims = &self.problem.primitives;
+        let qmax = prims.max_length();
+        (p * prims.count() + pb) * lags(qmax) + (lag + qmax as isize - 1) as usize
+    }
+
+    /// Fills `gram` (once a solve).
+    pub(super) fn prepare_hessian(&mut self) {
+        let prims = self.problem.primitives;
+        for p in 0..prims.count() {
+            for pb in 0..prims.count() {
+                let (qa, qb) = (prims.length(p) as isize, prims.length(pb) as isize);
+                for lag in 1 - qb..qa {
+                    // a_p at onset 0, a_pb at onset λ: frames max(0, λ) ..
+                    // min(Q_p, λ + Q_pb).
+                    let mut v = T::ZERO;
+                    for q in lag.max(0)..qa.min(lag + qb) {
+                        v += dot(
+                            prims.column(p, q as usize),
+                            prims.column(pb, (q - lag) as usize),
+                        );
+                    }
+                    let at = self.gram_index(p, pb, lag);
+                    self.gram[at] = v;
+                }
+            }
+        }
+    }
+
     /// `H = Φᵀ M Φ` over the members, in band storage (interior-point
-    /// order).
+    /// order); [`Ipm::prepare_hessian`] must have run. Uses `items`.
     pub(super) fn assemble_hessian(&mut self) {
         let prims = self.problem.primitives;
-        let l = self.l;
+        let l = self.l as isize;
         let b = self.b();
         let w = b + 1;
-        self.hess[..self.members * w]
-            .iter_mut()
-            .for_each(|v| *v = T::ZERO);
-        for t in 0..l {
-            if !self.problem.observed(t) {
-                continue;
-            }
-            // The members covering t, with the column of theirs at t.
-            let mut m = 0;
-            for p in 0..prims.count() {
-                for q in 0..prims.length(p) {
-                    let s = t as isize - q as isize;
-                    let i = self.position[prims.activation_index(p, s, l)];
-                    if i != OUTSIDE {
-                        // Pair (i, p, q) packed: position, then the column.
-                        self.covering[m] = i;
-                        self.items[m] = p * prims.max_length() + q;
-                        m += 1;
+        // The number of observed frames before each frame.
+        self.items[0] = 0;
+        for t in 0..self.l {
+            self.items[t + 1] = self.items[t] + usize::from(self.problem.observed(t));
+        }
+        for i in 0..self.members {
+            let (pa, sa) = self.position(i);
+            let ea = sa + prims.length(pa) as isize;
+            for j in i.saturating_sub(b)..=i {
+                let (pb, sb) = self.position(j);
+                let eb = sb + prims.length(pb) as isize;
+                // The supports' overlap, and the part inside the sequence.
+                let (lo, hi) = (sa.max(sb), ea.min(eb));
+                let (clo, chi) = (lo.max(0), hi.min(l));
+                let v = if clo >= chi {
+                    T::ZERO
+                } else if lo == clo
+                    && hi == chi
+                    && self.items[chi as usize] - self.items[clo as usize] == (chi - clo) as usize
+                {
+                    self.gram[self.gram_index(pa, pb, sb - sa)]
+                } else {
+                    let mut v = T::ZERO;
+                    for t in clo..chi {
+                        if self.problem.observed(t as usize) {
+                            v += dot(
+                                prims.column(pa, (t - sa) as usize),
+                                prims.column(pb, (t - sb) as usize),
+                            );
+                        }
                     }
-                }
-            }
-            for ka in 0..m {
-                let ia = self.covering[ka];
-                let (pa, qa) = (
-                    self.items[ka] / prims.max_length(),
-                    self.items[ka] % prims.max_length(),
-                );
-                let wa = prims.column(pa, qa);
-                for kb in 0..m {
-                    let ib = self.covering[kb];
-                    if ib <= ia {
-                        let (pb, qb) = (
-                            self.items[kb] / prims.max_length(),
-                            self.items[kb] % prims.max_length(),
-                        );
-                        self.hess[ia * w + ib + b - ia] += dot(wa, prims.column(pb, qb));
-                    }
-                }
+                    v
+                };
+                self.hess[i * w + j + b - i] = v;
             }
         }
     }
 
     /// `(AᵀWA)_ii` for the weights last factored.
     pub(super) fn cov_diag(&self, i: usize) -> T {
-        if self.free[self.public[i]] == 0 {
-            return T::ZERO;
-        }
         let (lo, hi) = self.support(i);
         self.prefix[hi] - self.prefix[lo]
     }
 
     /// Support `[lo, hi)` of the activation at interior-point position `i`.
+    #[inline]
     pub(super) fn support(&self, i: usize) -> (usize, usize) {
-        let (p, s) = self.position(i);
-        let lo = s.max(0) as usize;
-        let hi = ((s + self.problem.primitives.length(p) as isize) as usize).min(self.l);
-        (lo, hi)
+        (self.support_lo[i], self.support_hi[i])
     }
 
     /// `(p, s)` of interior-point position `i`.
@@ -174,38 +201,18 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
                 let k = i * w + j + b - i;
                 self.chol[k] = self.hess[k] + cov;
             }
+            // Every member is free (the others are not in the order).
             let k = i * w + b;
-            if self.free[pi] == 1 {
-                let x = self.x[pi];
-                self.chol[k] += self.z0[pi] / x + self.z1[pi] / (T::ONE - x);
-            } else {
-                // A fixed activation: decouple it (its row is zeroed below).
-                for j in j0..i {
-                    self.chol[i * w + j + b - i] = T::ZERO;
-                }
-                self.chol[k] = T::ONE;
-            }
+            let x = self.x[pi];
+            self.chol[k] += self.z0[pi] / x + self.z1[pi] / (T::ONE - x);
             max_diag = max_diag.max(self.hess[k]);
-        }
-        // Fixed activations: zero their column too.
-        for i in 0..n {
-            if self.free[self.public[i]] == 0 {
-                for r in i + 1..(i + b + 1).min(n) {
-                    self.chol[r * w + i + b - r] = T::ZERO;
-                }
-            }
         }
         // Relative to H, not to the barrier terms, which grow without bound
         // near the solution and would bias the Newton step.
         let ridge = rho * max_diag;
         for i in 0..n {
             self.chol[i * w + b] += ridge;
-            let h = if self.free[self.public[i]] == 1 {
-                self.hess[i * w + b]
-            } else {
-                T::ZERO
-            };
-            self.kdiag[i] = self.chol[i * w + b] - h - self.cov_diag(i);
+            self.kdiag[i] = self.chol[i * w + b] - self.hess[i * w + b] - self.cov_diag(i);
         }
         cholesky_band(self.chol, n, b)
     }
@@ -218,12 +225,7 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
         let n = self.m();
         let b = self.b();
         for i in 0..n {
-            let k = self.public[i];
-            let v = if self.free[k] == 1 {
-                self.rhs[k]
-            } else {
-                T::ZERO
-            };
+            let v = self.rhs[self.public[i]];
             self.rhs_int[i] = v;
             self.sol[i] = v;
         }
@@ -257,16 +259,10 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
             self.tmp[i] = self.kdiag[i] * self.sol[i];
         }
         for i in 0..n {
-            if self.free[self.public[i]] == 0 {
-                continue;
-            }
             let j0 = i.saturating_sub(b);
             let row = &self.hess[i * w..i * w + w];
             let mut acc = row[b] * self.sol[i];
             for j in j0..i {
-                if self.free[self.public[j]] == 0 {
-                    continue;
-                }
                 let h = row[j + b - i];
                 acc += h * self.sol[j];
                 self.tmp[j] += h * self.sol[i];
@@ -277,11 +273,9 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
         let l = self.l;
         self.prefix.iter_mut().for_each(|v| *v = T::ZERO);
         for i in 0..n {
-            if self.free[self.public[i]] == 1 {
-                let (lo, hi) = self.support(i);
-                self.prefix[lo] += self.sol[i];
-                self.prefix[hi] -= self.sol[i];
-            }
+            let (lo, hi) = self.support(i);
+            self.prefix[lo] += self.sol[i];
+            self.prefix[hi] -= self.sol[i];
         }
         let mut run = T::ZERO;
         for t in 0..l {
@@ -290,10 +284,8 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
         }
         prefix_sums(self.adx, self.prefix);
         for i in 0..n {
-            if self.free[self.public[i]] == 1 {
-                let (lo, hi) = self.support(i);
-                self.tmp[i] += self.prefix[hi] - self.prefix[lo];
-            }
+            let (lo, hi) = self.support(i);
+            self.tmp[i] += self.prefix[hi] - self.prefix[lo];
         }
     }
 

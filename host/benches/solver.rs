@@ -1,6 +1,7 @@
 //! Criterion benchmark of the exact batch activation solver on the reference
 //! instance: D = 8 channels, P = 4 primitives of Q = 64 frames, L = 2000
-//! frames, δ = 1.3, synthetic data (seed 1, 5% noise), in f64 and f32.
+//! frames, δ = 1.3, synthetic data (seed 1, 5% noise), in f64 and f32,
+//! from the cold start and from the optimum's own support.
 //!
 //! `cargo bench -p stprim --bench solver`
 
@@ -9,7 +10,7 @@ use std::hint::black_box;
 use stprim::synth::{generate, SynthSpec};
 use stprim_core::model::Primitives;
 use stprim_core::problem::Problem;
-use stprim_core::solver::{solve, Outcome, Settings, Workspace};
+use stprim_core::solver::{solve, solve_near, Outcome, Settings, Workspace};
 use stprim_core::Real;
 
 fn reference() -> stprim::synth::Synthetic {
@@ -57,6 +58,23 @@ fn bench_type<T: Real>(c: &mut Criterion, name: &str) {
     group.bench_function(name, |b| {
         b.iter(|| {
             solve(
+                black_box(&problem),
+                &settings,
+                &mut a,
+                Workspace {
+                    reals: &mut reals,
+                    indices: &mut indices,
+                },
+            )
+        })
+    });
+    // Training's case: the same problem again, the rounds started from the
+    // optimum's support (`solve_near`).
+    let optimum = a.clone();
+    group.bench_function(format!("{name}, from the optimum's support"), |b| {
+        b.iter(|| {
+            a.copy_from_slice(&optimum);
+            solve_near(
                 black_box(&problem),
                 &settings,
                 &mut a,

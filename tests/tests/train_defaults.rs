@@ -7,6 +7,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use stprim::learn::lengths::auto_lengths;
+use stprim::synth::{f1, match_nearest};
 use stprim_tests::{run_cli, seed_base, temp_dir};
 
 /// A random smooth motif of `length` frames and `channels` channels: three
@@ -87,20 +88,50 @@ fn auto_never_picks_more_than_half_the_shortest_sequence() {
     assert!(auto.lengths.iter().all(|&q| q <= 45), "{:?}", auto.lengths);
 }
 
-/// A recording of a motif at random onsets with gaps, as CSV with a header.
-fn gapped_recording(seed: u64, length: usize) -> (String, Vec<usize>) {
+/// How a recording of a motif with gaps is made: `repeats` occurrences,
+/// each after a gap of `gaps` frames (a range), a tail of `tail`, noise
+/// of standard deviation `noise`.
+struct Gapped {
+    repeats: usize,
+    gaps: std::ops::Range<usize>,
+    tail: std::ops::Range<usize>,
+    noise: f64,
+}
+
+/// Eight repeats after gaps of 5-30 frames, noise 0.05.
+const QUIET: Gapped = Gapped {
+    repeats: 8,
+    gaps: 5..30,
+    tail: 20..21,
+    noise: 0.05,
+};
+
+/// What a newcomer brings: ten repeats after gaps of 5-40 frames, noise 0.1.
+const NEWCOMER: Gapped = Gapped {
+    repeats: 10,
+    gaps: 5..40,
+    tail: 5..30,
+    noise: 0.1,
+};
+
+/// A recording of a `length`-frame motif at random onsets with gaps, as CSV
+/// with the header `x,y,z`, and the onsets.
+fn gapped_recording(seed: u64, length: usize, how: &Gapped) -> (String, Vec<usize>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let one = motif(&mut rng, length, 3);
     let mut frames = Vec::new();
     let mut onsets = Vec::new();
-    for _ in 0..8 {
-        let gap = rng.random_range(5..30);
+    for _ in 0..how.repeats {
+        let gap = rng.random_range(how.gaps.clone());
         frames.extend(std::iter::repeat_n(0.0, gap * 3));
         onsets.push(frames.len() / 3);
         frames.extend_from_slice(&one);
     }
-    frames.extend(std::iter::repeat_n(0.0, 20 * 3));
-    noisy(&mut rng, &mut frames, 0.05);
+    frames.extend(std::iter::repeat_n(
+        0.0,
+        rng.random_range(how.tail.clone()) * 3,
+    ));
+    noisy(&mut rng, &mut frames, how.noise);
     let mut csv = String::from("x,y,z\n");
     for f in frames.chunks_exact(3) {
         csv += &format!("{:.5},{:.5},{:.5}\n", f[0], f[1], f[2]);
@@ -111,7 +142,7 @@ fn gapped_recording(seed: u64, length: usize) -> (String, Vec<usize>) {
 #[test]
 fn the_summary_says_whether_training_converged_and_max_iters_bounds_it() {
     let dir = temp_dir("train-defaults");
-    let (csv, _) = gapped_recording(seed_base(4300), 40);
+    let (csv, _) = gapped_recording(seed_base(4300), 40, &QUIET);
     let input = dir.join("motif.csv");
     std::fs::write(&input, csv).unwrap();
     let out = dir.join("d.json");
@@ -126,7 +157,7 @@ fn the_summary_says_whether_training_converged_and_max_iters_bounds_it() {
         "--json",
     ]);
     assert_eq!(code, 0, "{err}");
-    assert!(err.contains("--length auto: period T ="), "{err}");
+    assert!(err.contains("--length auto: T = "), "{err}");
     assert!(
         err.contains("warning: training stopped at --max-iters 2"),
         "{err}"
@@ -168,7 +199,7 @@ fn the_summary_says_whether_training_converged_and_max_iters_bounds_it() {
 #[test]
 fn lengths_longer_than_the_data_are_refused() {
     let dir = temp_dir("train-too-long");
-    let (csv, _) = gapped_recording(seed_base(4400), 30);
+    let (csv, _) = gapped_recording(seed_base(4400), 30, &QUIET);
     let input = dir.join("motif.csv");
     std::fs::write(&input, &csv).unwrap();
     let frames = csv.lines().count() - 1;
@@ -190,4 +221,78 @@ fn lengths_longer_than_the_data_are_refused() {
         )),
         "{err}"
     );
+}
+
+/// The README's "Your own data" steps as written, with the default
+/// options, on a recording a newcomer brings: a 50-frame motif ten times
+/// with random gaps of 5-40 frames and noise, three channels under a
+/// header row. One primitive within 15 % of the motif's length comes out,
+/// in under 30 s, and its occurrences are the motif's (F1 ≥ 0.9 within 3
+/// frames of the true onsets).
+#[test]
+fn the_readme_own_data_steps_find_a_repeated_motif() {
+    let base = seed_base(4500);
+    for k in 0..3 {
+        let seed = base + k;
+        let dir = temp_dir("own-data");
+        let (csv, onsets) = gapped_recording(seed, 50, &NEWCOMER);
+        let recording = dir.join("recording.csv");
+        std::fs::write(&recording, &csv).unwrap();
+        let primitives = dir.join("primitives.json");
+        let started = std::time::Instant::now();
+        let (code, _, err) = run_cli(&[
+            "train",
+            "--input",
+            recording.to_str().unwrap(),
+            "--out",
+            primitives.to_str().unwrap(),
+            "--report",
+            dir.join("report").to_str().unwrap(),
+        ]);
+        let seconds = started.elapsed().as_secs_f64();
+        assert_eq!(code, 0, "seed {seed}: {err}");
+        let dict: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&primitives).unwrap()).unwrap();
+        let lengths: Vec<usize> = dict["primitives"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["weights"].as_array().unwrap().len())
+            .collect();
+        assert_eq!(lengths.len(), 1, "seed {seed}: lengths {lengths:?}\n{err}");
+        assert!(
+            lengths[0].abs_diff(50) as f64 <= 0.15 * 50.0,
+            "seed {seed}: length {}\n{err}",
+            lengths[0]
+        );
+        // A wall-clock bound, not a benchmark: the "under 30 s" on
+        // this 2-core machine, with other tests beside it.
+        assert!(seconds < 30.0, "seed {seed}: {seconds:.1} s");
+        let occurrences = dir.join("occurrences.csv");
+        let (code, _, err) = run_cli(&[
+            "encode",
+            "--dict",
+            primitives.to_str().unwrap(),
+            "--input",
+            recording.to_str().unwrap(),
+            "--occurrences",
+            occurrences.to_str().unwrap(),
+        ]);
+        assert_eq!(code, 0, "seed {seed}: {err}");
+        let found: Vec<f64> = std::fs::read_to_string(&occurrences)
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
+            .collect();
+        let f1 = f1(match_nearest(&onsets, &found, |&t, &f| {
+            let d = (t as f64 - f).abs();
+            (d <= 3.0).then_some(d)
+        }));
+        println!("seed {seed}: length {} in {seconds:.1} s, occurrences {found:?} against {onsets:?}: F1 {f1:.3}", lengths[0]);
+        assert!(
+            f1 >= 0.9,
+            "seed {seed}: F1 {f1}: {found:?} against {onsets:?}"
+        );
+    }
 }

@@ -214,9 +214,9 @@ pub fn train_baseline(
     let (frames, params) = match method {
         Method::Ours => return Err(Error::new("train_baseline: ours is `train::train`")),
         Method::Mp | Method::MpRefractory => {
-            let lengths = options.lengths.clone();
+            let (lengths, mut w) =
+                crate::learn::train::initial_weights(&scaled, d, &options.lengths, options);
             let stride = lengths.iter().copied().max().unwrap_or(1) * d;
-            let mut w = crate::learn::train::initial_weights(&scaled, d, &lengths, options);
             for iteration in 0..options.max_iterations {
                 let prims = stprim_core::model::Primitives::new(d, &lengths, &w, stride)
                     .map_err(|e| Error::new(format!("MP: {e}")))?;

@@ -58,8 +58,9 @@ pub(super) struct Args {
     /// (the paper's unsquared norms, W-step to a certified duality gap).
     #[arg(long, default_value = "squared", value_enum)]
     pub loss: Loss,
-    /// Initialization: sines or random.
-    #[arg(long, default_value = "sines", value_enum)]
+    /// Initialization: segments (windows of the data that recur: a motif
+    /// to start from), sines (the paper's) or random.
+    #[arg(long, default_value = "segments", value_enum)]
     pub init: Init,
     /// Seed of the initialization.
     #[arg(long, default_value_t = 1)]
@@ -78,6 +79,12 @@ pub(super) struct Args {
     /// a decrease, negative never.
     #[arg(long, default_value_t = crate::learn::train::DEFAULT_PRUNE, allow_negative_numbers = true)]
     pub prune: f64,
+    /// Selection: remove a primitive whose second strongest occurrence
+    /// (its activations near one onset, summed) stays below this: one used
+    /// only weakly, spread over many onsets, fits noise rather than a
+    /// motion that recurs (0 keeps them, as the paper's experiments do).
+    #[arg(long, default_value_t = 0.5)]
+    pub min_strength: f64,
     /// Output dictionary (JSON).
     #[arg(long, value_name = "D.json")]
     pub out: PathBuf,
@@ -108,6 +115,7 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         max_iters,
         restarts,
         prune,
+        min_strength,
         out: path,
         report: report_dir,
         json,
@@ -143,6 +151,7 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         max_alternations: Some(max_iters),
         restarts,
         prune,
+        min_strength,
         ..Default::default()
     };
     let mut progress = Progress::new(max_iters, err);

@@ -51,13 +51,35 @@ pub struct AutoLength {
     /// The longest lag searched (and the longest length chosen): half the
     /// shortest sequence, so that every primitive fits twice.
     pub longest: usize,
-    /// The starting lengths: `T`, `1.5 T`, `2 T`, …, each at most `longest`.
+    /// The starting lengths: `T`, `1.5 T`, `2 T`, … on periodic motion, `T`
+    /// for each primitive otherwise, each at most `longest`.
     pub lengths: Vec<usize>,
+    /// Whether the data repeats at `T` back to back (periodic motion);
+    /// else `T` is the length of the segments that recur apart.
+    pub periodic: bool,
+    /// The fraction of the frames that recur at the autocorrelation's
+    /// period back to back, for three periods or more.
+    pub periodic_fraction: f64,
 }
 
 impl AutoLength {
     /// What a person reads: the choice and its reason.
     pub fn explain(&self) -> String {
+        if !self.periodic {
+            return format!(
+                "--length auto: T = {} frames, the length of the segments that recur apart \
+                 (windows of {AUTO_SHORTEST} frames at least {:.0} % alike, strongest where \
+                 the match ends before the lag; only {:.0} % of the frames repeat back to back \
+                 as periodic motion would; lags {}..{}, up to half the shortest sequence); \
+                 starting lengths {:?}, trimmed or grown by training",
+                self.period,
+                100.0 * AUTO_MATCH,
+                100.0 * self.periodic_fraction,
+                AUTO_SHORTEST,
+                self.longest,
+                self.lengths
+            );
+        }
         let why = if self.peak {
             format!(
                 "the first autocorrelation peak, over every channel, after its first zero, of at \
@@ -73,22 +95,54 @@ impl AutoLength {
             )
         };
         format!(
-            "--length auto: period T = {} frames ({why}; lags {}..{}, up to half the shortest \
-             sequence); starting lengths {:?}, trimmed or grown by training",
-            self.period, AUTO_SHORTEST, self.longest, self.lengths
+            "--length auto: T = {} frames, the period of periodic motion ({why}; {:.0} % of the \
+             frames repeat back to back at it; lags {}..{}, up to half the shortest sequence); \
+             starting lengths {:?}, trimmed or grown by training",
+            self.period,
+            100.0 * self.periodic_fraction,
+            AUTO_SHORTEST,
+            self.longest,
+            self.lengths
         )
     }
 }
 
-/// `--length auto`: the motif's period from the autocorrelation of the
-/// mean-removed frames (biased: lag `k` sums `n − k` products over `n`,
-/// which keeps long lags from looking strong on few products), summed over
-/// channels and sequences (each with itself): the first local maximum after
-/// the first zero crossing that reaches [`AUTO_PEAK`] of lag 0's. Periodic
-/// motion gives its period there, and occurrences of a motif apart by gaps
-/// the typical distance of their onsets, from where training trims the
-/// primitive to what the data supports. Then `T`, `1.5 T`, … for
-/// `primitives`, never longer than half the shortest sequence.
+/// Windows of [`AUTO_SHORTEST`] frames at two lags match when their cosine
+/// similarity reaches this.
+pub const AUTO_MATCH: f64 = 0.5;
+
+/// A window of [`AUTO_SHORTEST`] frames with less than this fraction of a
+/// window's mean energy is quiet: a run of matches stops there.
+pub const AUTO_QUIET: f64 = 0.05;
+
+/// The data is periodic when at least this fraction of its frames repeats
+/// back to back at the autocorrelation's period, for three periods or more.
+pub const AUTO_PERIODIC: f64 = 0.5;
+
+/// `--length auto` looks at no more than this many frames of a sequence.
+pub const AUTO_FRAMES: usize = 4096;
+
+/// `--length auto`: the motif's length, from how the data recurs.
+///
+/// First the period of the autocorrelation of the mean-removed frames
+/// (biased: lag `k` sums `n − k` products over `n`, which keeps long lags
+/// from looking strong on few products), summed over channels and sequences
+/// (each with itself): the first local maximum after the first zero
+/// crossing that reaches [`AUTO_PEAK`] of lag 0's. On periodic motion (when
+/// at least [`AUTO_PERIODIC`] of the frames repeat back to back at that lag
+/// for three periods or more) that is the length.
+///
+/// A motif that recurs apart, with gaps or other motion between, has no
+/// such period: its autocorrelation peaks wherever its own harmonics do,
+/// and its onsets' distances vary. Its length is that of the runs of
+/// matching windows along the lags of the recurrence plot (the stretches
+/// where the data at `t` and `t + lag` are alike), of those that end
+/// before their lag (a run longer than its lag is the motif followed by
+/// itself): the length whose runs, within a tenth, hold most of the
+/// matching energy. Training then trims or grows it to what the data
+/// supports. Then `T`, `1.5 T`, … for `primitives` on periodic motion (the
+/// paper's start), `T` for each otherwise, never longer than half the
+/// shortest sequence.
 pub fn auto_lengths(sequences: &[Vec<f64>], channels: usize, primitives: usize) -> AutoLength {
     let channels = channels.max(1);
     let shortest = sequences
@@ -135,17 +189,188 @@ pub fn auto_lengths(sequences: &[Vec<f64>], channels: usize, primitives: usize) 
             None => break,
         }
     }
-    let period = found
+    let autocorrelation_period = found
         .or_else(|| (AUTO_SHORTEST..=longest).max_by(|&a, &b| c[a].total_cmp(&c[b])))
         .unwrap_or(AUTO_SHORTEST);
+    let recurrences = Recurrences::of(sequences, channels, longest);
+    let periodic_fraction = recurrences.periodic_fraction(autocorrelation_period);
+    let periodic = periodic_fraction >= AUTO_PERIODIC;
+    let period = if periodic {
+        autocorrelation_period
+    } else {
+        recurrences
+            .segment_length()
+            .unwrap_or(autocorrelation_period)
+            .clamp(AUTO_SHORTEST, longest)
+    };
     AutoLength {
         period,
-        strength: if c[0] > 0.0 { c[period] / c[0] } else { 0.0 },
+        strength: if c[0] > 0.0 {
+            c[autocorrelation_period] / c[0]
+        } else {
+            0.0
+        },
         peak: found.is_some(),
         longest,
+        // T, 1.5 T, … is the paper's start on periodic motion (a cycle and
+        // more); a motif that recurs apart is what T frames hold, and any
+        // other motif is found by a later primitive's recurring segment.
         lengths: (0..primitives)
-            .map(|p| (period + period * p / 2).min(longest))
+            .map(|p| {
+                if periodic {
+                    period + period * p / 2
+                } else {
+                    period
+                }
+                .min(longest)
+            })
             .collect(),
+        periodic,
+        periodic_fraction,
+    }
+}
+
+/// One run of the recurrence plot: at `lag`, `length` windows in a row
+/// that match, from `first`, holding `energy` (the sum of the frames'
+/// inner products with the frames `lag` later, over the run).
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    lag: usize,
+    length: usize,
+    energy: f64,
+}
+
+/// The runs of matching windows of every sequence (its first
+/// [`AUTO_FRAMES`] frames), at every lag from [`AUTO_SHORTEST`] to
+/// `longest`: the diagonal lines of a recurrence plot, where windows of
+/// [`AUTO_SHORTEST`] frames at `t` and `t + lag` have a cosine similarity
+/// of at least [`AUTO_MATCH`] (of the frames as they are; a quiet window
+/// matches nothing).
+struct Recurrences {
+    runs: Vec<Run>,
+    /// Σ over sequences of `n − lag`, the frames a lag compares, by lag.
+    compared: Vec<usize>,
+}
+
+impl Recurrences {
+    fn of(sequences: &[Vec<f64>], channels: usize, longest: usize) -> Recurrences {
+        let w = AUTO_SHORTEST;
+        let mut runs = Vec::new();
+        let mut compared = vec![0usize; longest + 1];
+        for seq in sequences {
+            let n = (seq.len() / channels).min(AUTO_FRAMES);
+            if n < 2 * w {
+                continue;
+            }
+            // As the model sees the frames, not mean-removed: a motif that
+            // recurs apart from rest moves away from zero, and rest, where
+            // the mean of the motion would make it alike everywhere, is
+            // quiet.
+            let y = &seq[..n * channels];
+            let energy: Vec<f64> = y
+                .chunks_exact(channels)
+                .map(|f| f.iter().map(|v| v * v).sum())
+                .collect();
+            // Window sums of the frames' energy, one a start.
+            let window = |x: &[f64]| -> Vec<f64> {
+                let mut out = Vec::with_capacity(x.len() + 1 - w);
+                let mut sum: f64 = x[..w].iter().sum();
+                out.push(sum);
+                for t in w..x.len() {
+                    sum += x[t] - x[t - w];
+                    out.push(sum);
+                }
+                out
+            };
+            let energy_windows = window(&energy);
+            let quiet_window =
+                AUTO_QUIET * energy_windows.iter().sum::<f64>() / energy_windows.len() as f64;
+            for (lag, compared) in compared.iter_mut().enumerate().skip(w) {
+                if lag + w > n {
+                    break;
+                }
+                *compared += n - lag;
+                let products: Vec<f64> = (0..n - lag)
+                    .map(|t| {
+                        let a = &y[t * channels..(t + 1) * channels];
+                        let b = &y[(t + lag) * channels..(t + lag + 1) * channels];
+                        a.iter().zip(b).map(|(u, v)| u * v).sum()
+                    })
+                    .collect();
+                let sums = window(&products);
+                // A run goes on through fewer than `w` windows in a row that
+                // do not match (a motif's quiet moment, where the noise has
+                // the windows' energy, does not cut it in two), but not
+                // through a quiet window on either side: two occurrences
+                // followed, after gaps of about the same length, by two
+                // more are two runs, not one.
+                let mut run: Option<(usize, usize)> = None; // (first, last matched)
+                for t in 0..=sums.len() {
+                    let quiet = t == sums.len()
+                        || energy_windows[t].min(energy_windows[t + lag]) < quiet_window;
+                    let matched = !quiet && {
+                        let scale = (energy_windows[t] * energy_windows[t + lag]).sqrt();
+                        sums[t] >= AUTO_MATCH * scale
+                    };
+                    run = match (matched, run) {
+                        (true, None) => Some((t, t)),
+                        (true, Some((first, _))) => Some((first, t)),
+                        (false, Some((first, last))) if quiet || t >= last + w => {
+                            let energy: f64 = products[first..last + w].iter().sum();
+                            if energy > 0.0 {
+                                runs.push(Run {
+                                    lag,
+                                    length: last + 1 - first,
+                                    energy,
+                                });
+                            }
+                            None
+                        }
+                        (false, run) => run,
+                    };
+                }
+            }
+        }
+        Recurrences { runs, compared }
+    }
+
+    /// The fraction of the frames compared at `period` (or a lag next to
+    /// it, the best) that lie in runs at least three periods long.
+    fn periodic_fraction(&self, period: usize) -> f64 {
+        (period.saturating_sub(1)..=period + 1)
+            .filter(|&lag| lag < self.compared.len() && self.compared[lag] > 0)
+            .map(|lag| {
+                let covered: usize = self
+                    .runs
+                    .iter()
+                    .filter(|r| r.lag == lag && r.length >= 3 * lag)
+                    .map(|r| r.length)
+                    .sum();
+                covered as f64 / self.compared[lag] as f64
+            })
+            .fold(0.0, f64::max)
+    }
+
+    /// The length of the segments that recur apart: among the runs that
+    /// end before their lag, the length whose runs within a tenth of it
+    /// hold the most energy, as their energy-weighted mean; `None` without
+    /// such runs.
+    fn segment_length(&self) -> Option<usize> {
+        // Energy and energy × length by run length, of the runs apart.
+        let top = self.runs.iter().map(|r| r.length).max()?;
+        let mut energy = vec![0.0f64; top + 1];
+        let mut moment = vec![0.0f64; top + 1];
+        for r in self.runs.iter().filter(|r| r.length < r.lag) {
+            energy[r.length] += r.energy;
+            moment[r.length] += r.energy * r.length as f64;
+        }
+        let band = |q: usize| (9 * q).div_ceil(10)..=(11 * q / 10).min(top);
+        let held = |q: usize| energy[band(q)].iter().sum::<f64>();
+        let best = (1..=top)
+            .filter(|&q| energy[q] > 0.0)
+            .max_by(|&a, &b| held(a).total_cmp(&held(b)).then(a.cmp(&b)))?;
+        let (sum, weight) = (moment[band(best)].iter().sum::<f64>(), held(best));
+        Some((sum / weight).round() as usize)
     }
 }
 

@@ -120,6 +120,44 @@ impl State {
         }
     }
 
+    /// The strength of `p`'s second strongest occurrence (0 if it has
+    /// fewer than two): occurrences are sums of its activations over onsets
+    /// within a tenth of its length of one onset, taken strongest first,
+    /// each at least its length from those before, over every sequence. The
+    /// second, because a primitive describes a motion that recurs: one
+    /// strong occurrence (at a sequence's edge, say) with weak ones
+    /// elsewhere is a patch.
+    pub(super) fn second_occurrence(&self, p: usize, d: usize, sequences: &[Vec<f64>]) -> f64 {
+        let q = self.lengths[p];
+        let radius = q / 10;
+        // (sequence, onset index, strength) of every onset's neighbourhood.
+        let mut sums: Vec<(usize, usize, f64)> = Vec::new();
+        for (k, (a, s)) in self.acts.iter().zip(sequences).enumerate() {
+            let frames = s.len() / d;
+            let offset = activation_offsets(&self.lengths, frames)[p];
+            let own = &a[offset..offset + frames + q - 1];
+            let mut sum: f64 = own.iter().take(radius).sum();
+            for i in 0..own.len() {
+                if i + radius < own.len() {
+                    sum += own[i + radius];
+                }
+                if i > radius {
+                    sum -= own[i - radius - 1];
+                }
+                if sum > 0.0 {
+                    sums.push((k, i, sum));
+                }
+            }
+        }
+        sums.sort_by(|a, b| b.2.total_cmp(&a.2));
+        let Some(&(k, i, _)) = sums.first() else {
+            return 0.0;
+        };
+        sums.iter()
+            .find(|&&(j, u, _)| j != k || u.abs_diff(i) >= q)
+            .map_or(0.0, |s| s.2)
+    }
+
     /// The primitive `p` occurs with, if any, and where: the other primitive
     /// whose occurrences hold at least half of `p`'s activation mass, and
     /// for each onset offset (`p`'s onset minus the other's) the share of

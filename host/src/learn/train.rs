@@ -45,6 +45,11 @@ pub enum Init {
     Sines,
     /// Smoothed Gaussian noise.
     Random,
+    /// Segments of the data that recur: for each primitive, a window of
+    /// its length that explains its best matches elsewhere, averaged with
+    /// them and cut to what they have in common (see
+    /// [`super::segments::recurring`]); sines where none is left.
+    Segments,
 }
 
 /// Training settings.
@@ -81,6 +86,14 @@ pub struct TrainOptions {
     /// what the others miss, frame by frame, rather than describing a
     /// motion (0 keeps them).
     pub min_length: f64,
+    /// Selection also removes every primitive whose second strongest
+    /// occurrence (its activations within a tenth of its length of one
+    /// onset, summed) stays below this, whatever it costs: a primitive used
+    /// only at small strengths spread over many onsets fits noise in the
+    /// coverage the others leave, rather than describing a motion that
+    /// recurs (0 keeps them; the paper's experiments run without this
+    /// rule).
+    pub min_strength: f64,
     /// Training runs from this many seeds and keeps the lowest objective
     /// (alternation finds local minima).
     pub restarts: usize,
@@ -115,6 +128,7 @@ impl Default for TrainOptions {
             prune: DEFAULT_PRUNE,
             restarts: 1,
             min_length: DEFAULT_MIN_LENGTH,
+            min_strength: 0.0,
             start: None,
         }
     }
@@ -217,8 +231,9 @@ pub struct Selection {
     pub before: f64,
     /// Objective without it, after the trial's alternations.
     pub after: f64,
-    /// Removed for being short ([`TrainOptions::min_length`]), whatever
-    /// the cost; otherwise `after ≤ (1 + prune) · before`.
+    /// Removed for being short ([`TrainOptions::min_length`]) or diffuse
+    /// ([`TrainOptions::min_strength`]), whatever the cost; otherwise
+    /// `after ≤ (1 + prune) · before`.
     pub short: bool,
 }
 
@@ -390,10 +405,7 @@ fn train_once(
             );
             return Err(Error::new(message));
         }
-        None => (
-            options.lengths.clone(),
-            initial_weights(&scaled, d, &options.lengths, options),
-        ),
+        None => initial_weights(&scaled, d, &options.lengths, options),
     };
     let mut state = State {
         w,
@@ -456,7 +468,8 @@ fn train_once(
                     // Too short to be a motion primitive (a patch that
                     // fits what the others miss frame by frame), or not
                     // worth its cost.
-                    let short = (state.lengths[p] as f64) < options.min_length * longest as f64;
+                    let short = (state.lengths[p] as f64) < options.min_length * longest as f64
+                        || state.second_occurrence(p, d, &scaled) < options.min_strength;
                     let acceptable = |g: f64| short || g <= f * (1.0 + options.prune);
                     for (mut trial, merge) in trials {
                         // A merge starts without activations and can take
@@ -546,11 +559,15 @@ fn train_once(
         }
         previous = if removed { f64::INFINITY } else { f };
     }
+    // What selection would remove whatever it costs (too short, or
+    // diffuse) but had no budget left to: left out of the dictionary.
+    let diffuse: Vec<bool> = (0..state.lengths.len())
+        .map(|p| state.second_occurrence(p, d, &scaled) < options.min_strength)
+        .collect();
     let State { lengths, w, .. } = state;
     let stride = lengths.iter().copied().max().unwrap_or(1) * d;
     // Select: trim low-energy ends, drop vanished primitives.
-    let mut frames = Vec::new();
-    let mut kept_lengths = Vec::new();
+    let mut trimmed: Vec<(usize, Vec<Vec<f64>>)> = Vec::new();
     for (p, &q) in lengths.iter().enumerate() {
         let cols: Vec<Vec<f64>> = (0..q)
             .map(|k| {
@@ -571,9 +588,17 @@ fn train_once(
         let keep = |n: f64| n >= options.trim * top;
         let first = norms.iter().position(|&n| keep(n)).unwrap_or(0);
         let last = norms.iter().rposition(|&n| keep(n)).unwrap_or(q - 1);
-        kept_lengths.push(last - first + 1);
-        frames.push(cols[first..=last].to_vec());
+        trimmed.push((p, cols[first..=last].to_vec()));
     }
+    let longest = trimmed.iter().map(|(_, c)| c.len()).max().unwrap_or(0);
+    let junk = |(p, c): &(usize, Vec<Vec<f64>>)| {
+        (c.len() as f64) < options.min_length * longest as f64 || diffuse[*p]
+    };
+    if trimmed.iter().any(|t| !junk(t)) {
+        trimmed.retain(|t| !junk(t));
+    }
+    let kept_lengths: Vec<usize> = trimmed.iter().map(|(_, c)| c.len()).collect();
+    let frames: Vec<Vec<Vec<f64>>> = trimmed.into_iter().map(|(_, c)| c).collect();
     let mut dict = Dictionary::from_frames(d, &frames);
     dict.delta = Some(crate::io::dictionary::DEFAULT_DELTA);
     dict.scale = Some(scale);
@@ -612,14 +637,25 @@ pub fn data_objective(dict: &Dictionary, frames: &[f64], acts: &[f64]) -> f64 {
     stprim_core::model::masked_half_sq_error(frames, &yhat, None, dict.channels)
 }
 
-/// The initial primitives: sines away from the principal frequency, or
-/// smoothed noise (`options.init`), seeded.
+/// The initial primitives and their lengths: sines away from the principal
+/// frequency, smoothed noise, or recurring segments of the data
+/// (`options.init`; a segment may be shorter than its length in `lengths`,
+/// where the motif is), seeded.
 pub(crate) fn initial_weights(
     scaled: &[Vec<f64>],
     d: usize,
     lengths: &[usize],
     options: &TrainOptions,
-) -> Vec<f64> {
+) -> (Vec<usize>, Vec<f64>) {
+    let segments = match options.init {
+        Init::Segments => super::segments::recurring(scaled, d, lengths),
+        _ => vec![None; lengths.len()],
+    };
+    let lengths: Vec<usize> = lengths
+        .iter()
+        .zip(&segments)
+        .map(|(&q, s)| s.as_ref().map_or(q, |s| s.len() / d))
+        .collect();
     let stride = lengths.iter().copied().max().unwrap_or(1) * d;
     let mut w = vec![0.0; stride * lengths.len()];
     let mut rng = SplitMix::new(options.seed);
@@ -628,10 +664,14 @@ pub(crate) fn initial_weights(
     let first: Vec<f64> = scaled[0].chunks_exact(d).map(|f| f[0]).collect();
     let period = principal_period(&first, 8, first.len() / 2) as f64;
     for (p, &q) in lengths.iter().enumerate() {
+        if let Some(segment) = &segments[p] {
+            w[p * stride..p * stride + q * d].copy_from_slice(segment);
+            continue;
+        }
         let principal = q as f64 / period; // cycles of the data per primitive
         for c in 0..d {
             match options.init {
-                Init::Sines => {
+                Init::Sines | Init::Segments => {
                     for _ in 0..3 {
                         // A frequency (cycles per primitive) at least 30% away
                         // from the data's principal one.
@@ -661,5 +701,5 @@ pub(crate) fn initial_weights(
             }
         }
     }
-    w
+    (lengths, w)
 }

@@ -215,11 +215,19 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
             format!("{} atoms (sparse coding)", report.kept)
         } else {
             format!(
-                "{} primitive(s) kept of {}, lengths {:?} frames ({} removed by selection{})",
+                "{} primitive(s) kept of {}, lengths {:?} frames ({} removed by selection{}{})",
                 report.kept,
                 options.lengths.len(),
                 report.lengths,
                 report.selections.len(),
+                match options
+                    .lengths
+                    .len()
+                    .saturating_sub(report.kept + report.selections.len())
+                {
+                    0 => String::new(),
+                    n => format!(", {n} zeroed by the group norm or left unused"),
+                },
                 if report.restarts.is_empty() {
                     String::new()
                 } else {

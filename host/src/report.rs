@@ -24,6 +24,9 @@ pub struct Series {
     /// Draw dashed (told apart from a solid line in print, not by colour
     /// alone).
     pub dashed: bool,
+    /// Draw each point as a dotted vertical line across the panel at its x
+    /// (an event on the x axis; its y is ignored).
+    pub rules: bool,
 }
 
 impl Series {
@@ -34,6 +37,7 @@ impl Series {
             points,
             stems: false,
             dashed: false,
+            rules: false,
         }
     }
 }
@@ -106,7 +110,11 @@ fn panel(
     let (px, py, w, h) = at;
     let (l, r, t, b) = (px + 64.0, px + w - 150.0, py + 26.0, py + h - 42.0);
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for &(x, y) in series.iter().flat_map(|s| s.points.iter()) {
+    for &(x, y) in series
+        .iter()
+        .filter(|s| !s.rules)
+        .flat_map(|s| s.points.iter())
+    {
         if x.is_finite() && y.is_finite() {
             x0 = x0.min(x);
             x1 = x1.max(x);
@@ -191,7 +199,15 @@ fn panel(
         } else {
             ""
         };
-        if ser.stems {
+        if ser.rules {
+            for &(x, _) in ser.points.iter().filter(|p| p.0 >= x0 && p.0 <= x1) {
+                let _ = write!(
+                    s,
+                    r#"<line x1="{0}" x2="{0}" y1="{t}" y2="{b}" stroke="{color}" stroke-width="1.5" stroke-dasharray="2 3"/>"#,
+                    sx(x)
+                );
+            }
+        } else if ser.stems {
             for &(x, y) in ser
                 .points
                 .iter()
@@ -222,6 +238,11 @@ fn panel(
         if ly > b {
             continue;
         }
+        let dash = if ser.rules {
+            r#" stroke-dasharray="2 3""#
+        } else {
+            dash
+        };
         let _ = write!(
             s,
             r#"<line x1="{0}" x2="{1}" y1="{ly}" y2="{ly}" stroke="{color}" stroke-width="2.5"{dash}/><text x="{2}" y="{3}">{4}</text>"#,
@@ -411,7 +432,9 @@ pub fn write_report(
         )
         .as_bytes(),
     )?;
-    let series = [Series::line(
+    // A removal changes the problem, so the objective may jump there: the
+    // removals are drawn where they happened.
+    let mut series = vec![Series::line(
         "objective",
         report
             .objective
@@ -420,6 +443,19 @@ pub fn write_report(
             .map(|(i, &f)| ((i + 1) as f64, f))
             .collect(),
     )];
+    if !report.selections.is_empty() {
+        series.push(Series {
+            rules: true,
+            ..Series::line(
+                "primitive removed",
+                report
+                    .selections
+                    .iter()
+                    .map(|sel| ((sel.iteration + 1) as f64, 0.0))
+                    .collect(),
+            )
+        });
+    }
     write_file(
         &dir.join("objective.svg"),
         plot(
@@ -442,13 +478,17 @@ pub fn write_report(
     let html = format!(
         "<!doctype html><html><head><meta charset=\"utf-8\"><title>stprim training report</title></head>\
          <body style=\"font-family:sans-serif;max-width:760px;margin:auto\"><h1>stprim training report</h1>\
-         <p>{} primitive(s) kept: {}. {} iterations ({}), training objective {:.6e} → {:.6e}, {:.2} s. Data RMS {:.4}.</p>\
+         <p>{} primitive(s) kept: {}{}. {} iterations ({}), training objective {:.6e} → {:.6e}, {:.2} s. Data RMS {:.4}.</p>\
          <p>Shown below: {}, {l} frames, encoded at δ = {}: {nonzero} nonzero activations, objective ½ Σ ‖y − ŷ‖² = {:.4e}.</p>\
          <h2>Primitives</h2><img src=\"primitives.svg\"><h2>Activations</h2><img src=\"activations.svg\">\
          <h2>Data (solid) and reconstruction (dashed)</h2><img src=\"reconstruction.svg\"><h2>Objective</h2><img src=\"objective.svg\">\
          </body></html>\n",
         report.kept,
         lengths.join(", "),
+        match report.selections.len() {
+            0 => String::new(),
+            n => format!("; {n} removed by selection (dotted in the objective plot)"),
+        },
         report.objective.len(),
         report.stop.name(),
         report.objective.first().copied().unwrap_or(0.0),
@@ -541,7 +581,12 @@ mod tests {
             objective: vec![3.0, 2.0, 1.5],
             kept: 2,
             lengths: vec![2, 1],
-            selections: Vec::new(),
+            selections: vec![crate::learn::train::Selection {
+                iteration: 1,
+                before: 2.5,
+                after: 2.0,
+                short: false,
+            }],
             restarts: Vec::new(),
             scale: 1.0,
             seconds: 0.1,
@@ -576,6 +621,10 @@ mod tests {
         let objective = std::fs::read_to_string(dir.join("objective.svg")).unwrap();
         // Iterations 1..3: whole-number ticks only.
         assert!(!objective.contains(">1.5<") && objective.contains(">iteration<"));
+        // The removal drawn where it happened (iteration 2), dotted, in the
+        // legend.
+        assert!(objective.contains(">primitive removed<"));
+        assert_eq!(objective.matches("stroke-dasharray=\"2 3\"").count(), 2);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

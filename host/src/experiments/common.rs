@@ -349,6 +349,7 @@ pub(super) fn series_by_method(
     METHODS
         .iter()
         .map(|m| crate::report::Series {
+            rules: false,
             label: m.name().to_string(),
             points: table
                 .iter()

@@ -109,6 +109,7 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
         .iter()
         .enumerate()
         .map(|(g, gap)| Series {
+            rules: false,
             dashed: false,
             label: format!("gap {gap}"),
             points: variants

@@ -123,6 +123,7 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
             crate::io::csv::format_activations(&acts).as_bytes(),
         )?;
         curves.push(Series {
+            rules: false,
             label: name.to_string(),
             points: report
                 .objective

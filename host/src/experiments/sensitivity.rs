@@ -188,6 +188,7 @@ pub(super) fn run(o: &Settings, out: &mut dyn Write) -> Result<()> {
         ("alpha", "α (0: the hard diagonal)", false),
     ] {
         let series = |field: &str, label: &str| Series {
+            rules: false,
             label: label.into(),
             points: table
                 .iter()

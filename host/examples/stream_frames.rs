@@ -27,6 +27,12 @@ fn run<const N: usize>(frames: &[f32], blob: &[u8], repeat: usize) -> (usize, us
     {
         config.iterations = k;
     }
+    if let Some(k) = std::env::var("STPRIM_PRICING")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        config.pricing = k;
+    }
     let mut enc = Box::new(StreamEncoder::<8, 4, 64, N>::new(&*dict, config).expect("config"));
     let mut finals = 0;
     for (t, y) in frames

@@ -43,6 +43,9 @@ fn run<const N: usize>(frames: &[f32], blob: &[u8], repeat: usize) -> (usize, us
     {
         let _ = enc.push(&*dict, t as i64, y, |_| finals += 1);
     }
+    if std::env::var_os("STPRIM_COUNTERS").is_some() {
+        eprintln!("{:?}", enc.counters());
+    }
     enc.flush(&*dict, |_| finals += 1);
     (repeat * frames.len() / 8, finals)
 }

@@ -27,8 +27,8 @@ STPRIM_REQUIRE_QEMU=0 cargo test --workspace
 
 # The randomized tests again on instances nobody has seen, besides the fixed
 # seeds above: STPRIM_FRESH_SEED=today takes a seed base from the date
-# (printed), =N replays one. Not in CI yet: bases 1000-5000 and 20261221
-# still fail a test each (docs/DESIGN.md, "Fresh seeds"), open work.
+# (printed), =N replays one. Not in CI yet: at base 20261221 the W-step's
+# certificate still falls short on one draw (docs/DESIGN.md, "Fresh seeds").
 if [ -n "${STPRIM_FRESH_SEED:-}" ]; then
     fresh=$STPRIM_FRESH_SEED
     [ "$fresh" != today ] || fresh=$(date -u +%Y%m%d)

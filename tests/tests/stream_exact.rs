@@ -308,13 +308,16 @@ fn each_frame_of_the_certified_stream_is_at_its_window_optimum() {
     let base = stprim_tests::seed_base(400);
     let (mut frames_checked, mut unfinished, mut worst) = (0usize, 0usize, 0.0f64);
     for seed in base..base + 3 {
-        // No frame missing: with frames missing the free set's Hessian is
-        // so ill-conditioned (eigenvalues down to 3e-10 of the largest)
-        // that frames end "optimal" with `f32` KKT residuals up to 30 times
-        // the tolerance (docs/DESIGN.md, Fresh seeds); the test above
-        // covers that instance along the whole path.
+        // The last instance with frames missing (a gap longer than a
+        // primitive, and every seventh frame): its free sets' Hessians
+        // have eigenvalues down to 3e-10 of the largest.
         let frames = 90;
-        let (s, inst) = two_primitive_instance(seed, frames, None);
+        let mask: Option<Vec<bool>> = (seed == base + 2).then(|| {
+            (0..frames)
+                .map(|t| !(30..50).contains(&t) && t % 7 != 3)
+                .collect()
+        });
+        let (s, inst) = two_primitive_instance(seed, frames, mask.clone());
         let dict = &s.dictionary;
         let (delta, latency) = (inst.delta, 36);
         let acts = inst.activations();
@@ -337,6 +340,9 @@ fn each_frame_of_the_certified_stream_is_at_its_window_optimum() {
         };
         let floor = 2e-7 * inst.energy();
         for t in 0..frames {
+            if mask.as_ref().is_some_and(|m| !m[t]) {
+                continue;
+            }
             let frame: Vec<f32> = s.frames[t * 2..t * 2 + 2]
                 .iter()
                 .map(|&v| v as f32)
@@ -370,7 +376,11 @@ fn each_frame_of_the_certified_stream_is_at_its_window_optimum() {
                 }
             }
             let mut window = inst.clone();
-            window.mask = Some((0..frames).map(|u| u <= t).collect());
+            window.mask = Some(
+                (0..frames)
+                    .map(|u| u <= t && mask.as_ref().is_none_or(|m| m[u]))
+                    .collect(),
+            );
             let oracle = stprim_tests::oracle_within(&window, &lo, &hi);
             assert!(
                 matches!(

@@ -231,6 +231,37 @@ pub(super) struct Recent {
 /// Held frames protected from release.
 const RECENT: usize = 4;
 
+/// Activations that a step which moved nothing took to a bound, kept out
+/// of pricing until a step moves: near a working set's optimum in `f32`
+/// (frames missing: curvatures down to 1e-8 of the largest) an entering
+/// activation's violation can be the rounding of its gradient, and the
+/// step then takes it straight back to its bound, for ever.
+#[derive(Default)]
+pub(super) struct Refused {
+    items: [Option<Item>; REFUSED],
+    len: usize,
+}
+
+/// Most activations refused at once.
+const REFUSED: usize = 8;
+
+impl Refused {
+    fn push(&mut self, item: Item) {
+        if self.len < REFUSED {
+            self.items[self.len] = Some(item);
+            self.len += 1;
+        }
+    }
+
+    pub(super) fn contains(&self, p: usize, s: i64) -> bool {
+        self.items[..self.len].contains(&Some(Item { p, s }))
+    }
+
+    fn clear(&mut self) {
+        self.len = 0;
+    }
+}
+
 impl Recent {
     fn push(&mut self, t: i64) {
         self.frames[self.next % RECENT] = Some(t);
@@ -656,6 +687,11 @@ impl<
         // degenerate (nearly dependent) constraints, which ends the solve
         // where it is (feasible; what is left carries over).
         let mut standing = 0usize;
+        // What entered since the last step that moved, and which of it a
+        // step that moved nothing took straight back to its bound.
+        let mut entered = Refused::default();
+        let mut refused = Refused::default();
+        let mut single = false;
         let mut unblocked = 0usize;
         let stall = 2 * (F.min(self.horizon.free_limit) + H.min(self.horizon.held_limit)) + 8;
         for it in 0..iterations {
@@ -673,8 +709,19 @@ impl<
                 }
                 let (block, moved) = self.line_step();
                 standing = if moved { 0 } else { standing + 1 };
+                if moved {
+                    refused.clear();
+                    entered.clear();
+                    single = false;
+                }
                 if let Some(block) = block {
                     unblocked = 0;
+                    if let (Block::Bound(m, _), false) = (block, moved) {
+                        let it = self.set.items[m];
+                        if entered.contains(it.p, it.s) {
+                            refused.push(it);
+                        }
+                    }
                     if let Block::Frame(t) = block {
                         recent.push(t);
                     }
@@ -696,12 +743,13 @@ impl<
                 if self.release_held(&recent) {
                     continue;
                 }
-                match self.price(&mut exact_budget, certify) {
+                match self.price(&mut exact_budget, certify, &refused, single) {
                     Ok(entering) if entering.len > 0 => {
                         for &(p, s) in &entering.items[..entering.len] {
                             if !self.add(p, s) {
                                 return (Outcome::Full, it + 1);
                             }
+                            entered.push(Item { p, s });
                         }
                         recent = Recent::default();
                     }
@@ -709,6 +757,15 @@ impl<
                     // sign, the protected frames' too.
                     Ok(_) if recent.any() && self.release_held(&Recent::default()) => {
                         recent = Recent::default();
+                    }
+                    // What was refused may be right after all (several
+                    // entering at once can take one of them back to its
+                    // bound in exact arithmetic too): one at a time, where
+                    // a step that moves nothing is the rounding.
+                    Ok(_) if refused.len > 0 && !single => {
+                        refused.clear();
+                        entered.clear();
+                        single = true;
                     }
                     Ok(_) => return (Outcome::Optimal, it + 1),
                     Err(()) => return (Outcome::Budget, it + 1),

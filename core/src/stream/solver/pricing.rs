@@ -3,7 +3,12 @@
 //! pick the candidates, each verified exactly before it enters; a rotation
 //! renews a share of them every frame.
 
-use super::{slot, Solver, CANDIDATES, OPTIMALITY};
+use super::{slot, Refused, Solver, CANDIDATES, OPTIMALITY};
+
+/// How far past its tolerance a refused activation's violation may be and
+/// still be taken for rounding: the cycles seen were within 10 % of it; a
+/// violation beyond this is real, and the activation enters again.
+const REFUSED_ROUNDING: f32 = 2.0;
 
 // The encoder's shape (channels, primitives, length, window, free set,
 // held frames): Rust repeats const parameters on every impl block.
@@ -102,17 +107,21 @@ impl<
         sign * (self.rings.gradients[p][k] + multiplier)
     }
 
-    /// The activation on a bound whose exact gradient most violates
-    /// optimality, if any: `Ok(Some)` to free, `Ok(None)` when no stored
-    /// gradient violates (every one exact first, with `certify`), `Err(())`
-    /// when the exact-gradient budget ran out before every candidate was
-    /// verified.
+    /// The activations on a bound whose exact gradients most violate
+    /// optimality, at most [`ENTER`] (one if `single`): empty when no
+    /// stored gradient violates (every one exact first, with `certify`),
+    /// `Err(())` when the exact-gradient budget ran out before every
+    /// candidate was verified. A `refused` activation whose violation is
+    /// within [`REFUSED_ROUNDING`] of its tolerance does not count.
     #[inline(never)]
     pub(super) fn price(
         &mut self,
         exact_budget: &mut usize,
         certify: bool,
+        refused: &Refused,
+        single: bool,
     ) -> Result<Entering, ()> {
+        let most = if single { 1 } else { ENTER };
         // The held frames' multipliers summed over each support, by prefix
         // sums over the frames the live activations cover.
         let lo = self.horizon.oldest();
@@ -162,6 +171,11 @@ impl<
                     if violation <= floor[p] || violation <= self.tolerance(p, s) {
                         continue;
                     }
+                    if refused.contains(p, s)
+                        && violation <= REFUSED_ROUNDING * self.tolerance(p, s)
+                    {
+                        continue;
+                    }
                     if found < CANDIDATES {
                         found += 1;
                     } else if violation <= candidates[CANDIDATES - 1].0 {
@@ -184,13 +198,13 @@ impl<
             }
             if certify {
                 // Every gradient is exact: the worst enter.
-                for &(_, p, s) in candidates[..found].iter().take(ENTER) {
+                for &(_, p, s) in candidates[..found].iter().take(most) {
                     entering.push(p, s);
                 }
                 return Ok(entering);
             }
             for &(_, p, s) in &candidates[..found] {
-                if entering.len == ENTER {
+                if entering.len == most {
                     break;
                 }
                 if *exact_budget == 0 {
@@ -204,7 +218,10 @@ impl<
                 self.counters.exact_gradients += 1;
                 self.flush_residuals();
                 self.rings.gradients[p][slot::<N>(s)] = self.exact_gradient(p, s);
-                if self.violation(p, s, held) > self.tolerance(p, s) {
+                let violation = self.violation(p, s, held);
+                let tolerance = self.tolerance(p, s);
+                let rounding = refused.contains(p, s) && violation <= REFUSED_ROUNDING * tolerance;
+                if violation > tolerance && !rounding {
                     entering.push(p, s);
                 }
             }

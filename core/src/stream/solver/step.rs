@@ -12,6 +12,12 @@ use super::{
     ROUNDING_MOVE,
 };
 
+/// The least squared distance of a held frame's row of `A` (0 or 1 for
+/// each free activation) from the span of the other held rows that counts
+/// as independent: rows of integers that differ are at least about
+/// `1 / H` apart, and their Gram matrix's rounding is far below this.
+const STRUCTURAL: f32 = 1e-2;
+
 // The encoder's shape (channels, primitives, length, window, free set,
 // held frames): Rust repeats const parameters on every impl block.
 impl<
@@ -72,7 +78,16 @@ impl<
             for j in 0..k {
                 v -= s[k][j] * s[k][j];
             }
-            if covered && v > DEPENDENT * diagonal && v.is_finite() {
+            // A small pivot relative to the diagonal is dependence only if
+            // the rows are: over activations of nearly no curvature (frames
+            // missing) `K⁻¹` inflates the diagonal, and a row released as
+            // dependent that is not blocks the next step at once, for ever.
+            let kept = covered
+                && v > 0.0
+                && v.is_finite()
+                && (v > DEPENDENT * diagonal || self.independent_held_row(k));
+            if kept {
+                let s = &mut self.set.schur;
                 s[k][k] = libm::sqrtf(v);
                 k += 1;
                 continue;
@@ -85,6 +100,50 @@ impl<
             let last = self.set.held_len;
             self.set.held[k] = self.set.held[last];
         }
+    }
+
+    /// Held frame `k`'s row of `A` (which free activations cover it) is
+    /// not in the span of rows `0..k`: see [`Solver::gram_factor`].
+    fn independent_held_row(&mut self, k: usize) -> bool {
+        self.gram_factor(k + 1)
+    }
+
+    /// Factors the Gram matrix `A Aᵀ` of the first `rows` held frames' rows
+    /// of `A` (its entries count the free activations covering both frames,
+    /// exact in `f32`); `false` if a row is within [`STRUCTURAL`] of the
+    /// others' span. The factor lives in the strictly upper triangle of the
+    /// Schur complement's array (its lower one holds that factor) and its
+    /// pivots in `multiplier_correction` (written afresh by the step's
+    /// refinement).
+    #[inline(never)]
+    fn gram_factor(&mut self, rows: usize) -> bool {
+        let n = self.set.len;
+        for i in 0..rows {
+            let ti = self.set.held[i];
+            for j in 0..=i {
+                let tj = self.set.held[j];
+                let mut v = 0.0f32;
+                for m in 0..n {
+                    let it = self.set.items[m];
+                    if self.covers(it, ti) && self.covers(it, tj) {
+                        v += 1.0;
+                    }
+                }
+                let s = &self.set.schur;
+                for l in 0..j {
+                    v -= s[l][i] * s[l][j];
+                }
+                if i == j {
+                    if v < STRUCTURAL {
+                        return false;
+                    }
+                    self.set.multiplier_correction[i] = libm::sqrtf(v);
+                } else {
+                    self.set.schur[j][i] = v / self.set.multiplier_correction[j];
+                }
+            }
+        }
+        true
     }
 
     /// Solves the working set's KKT system `[K Aᵀ; A 0] [x; λ] = [b; c]`
@@ -206,7 +265,61 @@ impl<
         for k in 0..h {
             self.set.multipliers[k] += self.set.multiplier_correction[k];
         }
+        self.keep_held_coverage();
         true
+    }
+
+    /// The step keeps the held frames' coverage only up to the solve's
+    /// error, which `K⁻¹` inflates where the free set is ill-conditioned
+    /// (frames missing: curvatures down to 1e-8 of the largest), to more
+    /// than the moves' rounding: that error is projected out of the step
+    /// with the well-conditioned `A Aᵀ`, `d ← d − Aᵀ (A Aᵀ)⁻¹ A d`.
+    #[inline(never)]
+    fn keep_held_coverage(&mut self) {
+        let n = self.set.len;
+        let h = self.set.held_len;
+        let mut largest_move = 0.0f32;
+        for m in 0..n {
+            largest_move = largest_move.max(self.set.direction[m].abs());
+        }
+        let mut error = [0.0f32; H];
+        let mut worst = 0.0f32;
+        for (k, e) in error.iter_mut().enumerate().take(h) {
+            let t = self.set.held[k];
+            for m in 0..n {
+                if self.covers(self.set.items[m], t) {
+                    *e += self.set.direction[m];
+                }
+            }
+            worst = worst.max(e.abs());
+        }
+        if worst <= RELATIVE_ROUNDING * largest_move || !self.gram_factor(h) {
+            return;
+        }
+        // (A Aᵀ) y = A d by the factor L (L[i][j] at schur[j][i], i > j;
+        // its diagonal in `multiplier_correction`).
+        let s = &self.set.schur;
+        let pivots = &self.set.multiplier_correction;
+        for i in 0..h {
+            for j in 0..i {
+                error[i] -= s[j][i] * error[j];
+            }
+            error[i] /= pivots[i];
+        }
+        for i in (0..h).rev() {
+            for j in i + 1..h {
+                error[i] -= s[i][j] * error[j];
+            }
+            error[i] /= pivots[i];
+        }
+        for m in 0..n {
+            let it = self.set.items[m];
+            for (k, y) in error.iter().enumerate().take(h) {
+                if self.covers(it, self.set.held[k]) {
+                    self.set.direction[m] -= y;
+                }
+            }
+        }
     }
 
     /// Steps along `direction` by the exact line minimum or as far as
@@ -255,13 +368,23 @@ impl<
         self.coverage_changes(lo, hi, Moves::Step);
         let delta = self.horizon.bound();
         let slack = COVERAGE_ROUNDING * delta.max(1.0);
+        // The solve's own error: the change of the frames it holds, which
+        // is zero in exact arithmetic.
+        let mut held_error = 0.0f32;
+        for h in 0..self.set.held_len {
+            held_error = held_error.max(self.scratch[slot::<N>(self.set.held[h])].abs());
+        }
+        let resolved = held_error.max(RELATIVE_ROUNDING * largest_move);
         for t in lo..=hi {
             let k = slot::<N>(t);
             let dc = self.scratch[k];
-            // A change that is the rounding of the moves (a frame whose
-            // row depends on the held frames') does not block either: what
-            // it leaves over δ, `restore_coverage` gives back.
-            if dc <= RELATIVE_ROUNDING * largest_move || !self.horizon.constrained(t) {
+            // A change within the rounding of the moves or the solve's
+            // error does not block either (what it leaves over δ,
+            // `restore_coverage` gives back): a held frame's, or one whose
+            // row depends on theirs, is that error (large where `K⁻¹` is,
+            // over frames missing), and holding it (again) would be
+            // released as dependent and block again, for ever.
+            if dc <= resolved || !self.horizon.constrained(t) || self.rings.held[k] {
                 continue;
             }
             // A move that keeps the frame within δ up to rounding does not
@@ -347,8 +470,8 @@ impl<
 
     /// Held frames keep their coverage only up to rounding: where a step
     /// left a frame over δ, the free activations covering it give back the
-    /// excess (in equal shares, each at most what it has), so that what is
-    /// emitted is feasible.
+    /// excess (each in proportion to its value), so that what is emitted
+    /// is feasible.
     #[inline(never)]
     pub(super) fn restore_coverage(&mut self, lo: i64, hi: i64) -> f32 {
         let delta = self.horizon.bound();
@@ -365,17 +488,25 @@ impl<
             if excess <= slack || !self.horizon.constrained(t) {
                 continue;
             }
-            let covering = (0..n)
-                .filter(|&m| self.covers(self.set.items[m], t))
-                .count();
-            if covering == 0 {
+            // The free activations covering the frame give back shares in
+            // proportion to their values (none more than it has), a
+            // little more than the excess: the shares are rounded too.
+            let mut covering = 0.0f32;
+            for m in 0..n {
+                let it = self.set.items[m];
+                if self.covers(it, t) {
+                    covering += self.rings.activation(it.p, it.s);
+                }
+            }
+            if covering <= 0.0 {
                 continue;
             }
-            // A little more than the excess: the shares are rounded too.
-            let share = excess * (1.0 + 1e-3) / covering as f32 + f32::EPSILON * delta;
+            let fraction = (excess * (1.0 + 1e-3) / covering + f32::EPSILON).min(1.0);
             for m in 0..n {
-                if self.covers(self.set.items[m], t) {
-                    self.set.correction[m] = self.set.correction[m].min(-share);
+                let it = self.set.items[m];
+                if self.covers(it, t) {
+                    let give = fraction * self.rings.activation(it.p, it.s);
+                    self.set.correction[m] = self.set.correction[m].min(-give);
                 }
             }
             any = true;

@@ -351,6 +351,14 @@ impl<
             let it = self.set.items[m];
             let x = self.rings.activation(it.p, it.s);
             let dm = self.set.direction[m];
+            // An activation on its bound whose move out of the box is the
+            // rounding of zero does not block (it stays there): an entrant
+            // stationary at its bound once the frames it covers are held
+            // would otherwise leave, and enter again, for ever.
+            let outward = (x <= 0.0 && dm < 0.0) || (x >= 1.0 && dm > 0.0);
+            if outward && dm.abs() <= RELATIVE_ROUNDING * largest_move {
+                continue;
+            }
             let (limit, bound) = if dm < 0.0 {
                 (-x / dm, 0.0)
             } else if dm > 0.0 {

@@ -115,6 +115,12 @@ pub const AUTO_MATCH: f64 = 0.5;
 /// window's mean energy is quiet: a run of matches stops there.
 pub const AUTO_QUIET: f64 = 0.05;
 
+/// A quiet window (see [`AUTO_QUIET`]) cuts a run of the recurrence plot
+/// only where the window it is compared with has more than this many times
+/// the quiet level: moving against rest, not a quiet moment against the
+/// same moment, its noise a little louder, one period on.
+pub const AUTO_QUIET_CONTRAST: f64 = 4.0;
+
 /// The data is periodic when at least this fraction of its frames repeats
 /// back to back at the autocorrelation's period, for three periods or more.
 pub const AUTO_PERIODIC: f64 = 0.5;
@@ -300,14 +306,19 @@ impl Recurrences {
                 let sums = window(&products);
                 // A run goes on through fewer than `w` windows in a row that
                 // do not match (a motif's quiet moment, where the noise has
-                // the windows' energy, does not cut it in two), but not
-                // through a quiet window on either side: two occurrences
-                // followed, after gaps of about the same length, by two
-                // more are two runs, not one.
+                // the windows' energy, does not cut it in two, on one side
+                // or on both: periodic motion's quiet moments recur at its
+                // period, a little over or under the quiet level), but not
+                // through a window quiet on one side only, moving on the
+                // other: two occurrences followed, after gaps of about the
+                // same length, by two more are two runs, not one.
                 let mut run: Option<(usize, usize)> = None; // (first, last matched)
                 for t in 0..=sums.len() {
                     let quiet = t == sums.len()
                         || energy_windows[t].min(energy_windows[t + lag]) < quiet_window;
+                    let quiet_on_both = t < sums.len()
+                        && energy_windows[t].max(energy_windows[t + lag])
+                            < AUTO_QUIET_CONTRAST * quiet_window;
                     let matched = !quiet && {
                         let scale = (energy_windows[t] * energy_windows[t + lag]).sqrt();
                         sums[t] >= AUTO_MATCH * scale
@@ -315,7 +326,9 @@ impl Recurrences {
                     run = match (matched, run) {
                         (true, None) => Some((t, t)),
                         (true, Some((first, _))) => Some((first, t)),
-                        (false, Some((first, last))) if quiet || t >= last + w => {
+                        (false, Some((first, last)))
+                            if (quiet && !quiet_on_both) || t >= last + w =>
+                        {
                             let energy: f64 = products[first..last + w].iter().sum();
                             if energy > 0.0 {
                                 runs.push(Run {

@@ -27,8 +27,9 @@ STPRIM_REQUIRE_QEMU=0 cargo test --workspace
 
 # The randomized tests again on instances nobody has seen, besides the fixed
 # seeds above: STPRIM_FRESH_SEED=today takes a seed base from the date
-# (printed), =N replays one. Not in CI yet: at base 20261221 the W-step's
-# certificate still falls short on one draw (docs/DESIGN.md, "Fresh seeds").
+# (printed), =N replays one. Not in CI yet: the paper-loss W-step's
+# certificate still falls short on some draws, and Clarabel stalls on one
+# (bases 20261221, 20261225, 20261226, 123456; docs/DESIGN.md, "Fresh seeds").
 if [ -n "${STPRIM_FRESH_SEED:-}" ]; then
     fresh=$STPRIM_FRESH_SEED
     [ "$fresh" != today ] || fresh=$(date -u +%Y%m%d)

@@ -55,20 +55,19 @@ fn objective_never_increases() {
     }
 }
 
-/// Issue 3's acceptance: synthetic ground truth (two smooth primitives of
+/// Synthetic ground truth (two smooth primitives of
 /// 30 and 45 frames, non-overlapping occurrences at random gaps and
 /// strengths, 5 % noise). Training starts with three primitives of 60 frames
 /// and must keep exactly two, each within 10 % of a true length (the span
 /// of its columns above `trim` of its largest, as training measures its
 /// own), shaped like it (normalized cross-correlation ≥ 0.95 at the best
 /// lag), and find the held-out onsets (F1 ≥ 0.95 at ±3 frames, after the
-/// lag). Every one of 10 seeds; `STPRIM_TEST_SEED` moves them. About 10
-/// minutes on 2 cores, so not in CI. Run it with
-/// `cargo test --release -p stprim-tests --test train -- --ignored recovers --nocapture`
+/// lag). Every one of 10 seeds; `STPRIM_TEST_SEED` moves them. About two
+/// minutes in `cargo test` (CI runs it); to look at one,
+/// `cargo test --release -p stprim-tests --test train recovers -- --nocapture`
 /// (`STPRIM_RECOVERY_SEEDS=1,2` runs only those, `STPRIM_RECOVERY_RESTARTS`
 /// changes the restarts).
 #[test]
-#[ignore = "issue 3 acceptance, about 10 minutes"]
 fn recovers_synthetic_primitives() {
     use stprim::synth::{align, f1, match_onsets};
     let truth_lengths = [30usize, 45];

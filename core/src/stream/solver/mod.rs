@@ -231,36 +231,50 @@ pub(super) struct Recent {
 /// Held frames protected from release.
 const RECENT: usize = 4;
 
-/// Activations that a step which moved nothing took to a bound, kept out
-/// of pricing until a step moves: near a working set's optimum in `f32`
-/// (frames missing: curvatures down to 1e-8 of the largest) an entering
-/// activation's violation can be the rounding of its gradient, and the
-/// step then takes it straight back to its bound, for ever.
+/// A few activations, by identity: those that entered since the last step
+/// that moved, and those of them that a step which moved nothing took
+/// straight back to a bound. The second are kept out of pricing until a
+/// step moves: near a working set's optimum in `f32` (frames missing:
+/// curvatures down to 1e-8 of the largest) an entering activation's
+/// violation can be the rounding of its gradient, and the step then takes
+/// it back to its bound, for ever.
 #[derive(Default)]
-pub(super) struct Refused {
-    items: [Option<Item>; REFUSED],
+pub(super) struct FewItems {
+    items: [(usize, i64); FEW_ITEMS],
     len: usize,
 }
 
-/// Most activations refused at once.
-const REFUSED: usize = 8;
+/// Most activations a [`FewItems`] holds; more are not recorded.
+const FEW_ITEMS: usize = 8;
 
-impl Refused {
+impl FewItems {
     fn push(&mut self, item: Item) {
-        if self.len < REFUSED {
-            self.items[self.len] = Some(item);
+        if self.len < FEW_ITEMS {
+            self.items[self.len] = (item.p, item.s);
             self.len += 1;
         }
     }
 
-    pub(super) fn contains(&self, p: usize, s: i64) -> bool {
-        self.items[..self.len].contains(&Some(Item { p, s }))
+    fn contains(&self, p: usize, s: i64) -> bool {
+        self.items[..self.len].contains(&(p, s))
+    }
+
+    /// `(p, s)` was refused, and its violation is within
+    /// [`REFUSED_ROUNDING`] of its tolerance: the rounding, not a reason to
+    /// enter again.
+    pub(super) fn excuses(&self, p: usize, s: i64, violation: f32, tolerance: f32) -> bool {
+        violation <= REFUSED_ROUNDING * tolerance && self.contains(p, s)
     }
 
     fn clear(&mut self) {
         self.len = 0;
     }
 }
+
+/// How far past its tolerance a refused activation's violation may be and
+/// still be taken for rounding: the cycles seen were within 10 % of it; a
+/// violation beyond this is real, and the activation enters again.
+const REFUSED_ROUNDING: f32 = 2.0;
 
 impl Recent {
     fn push(&mut self, t: i64) {
@@ -689,8 +703,8 @@ impl<
         let mut standing = 0usize;
         // What entered since the last step that moved, and which of it a
         // step that moved nothing took straight back to its bound.
-        let mut entered = Refused::default();
-        let mut refused = Refused::default();
+        let mut entered = FewItems::default();
+        let mut refused = FewItems::default();
         let mut single = false;
         let mut unblocked = 0usize;
         let stall = 2 * (F.min(self.horizon.free_limit) + H.min(self.horizon.held_limit)) + 8;

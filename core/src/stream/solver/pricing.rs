@@ -3,12 +3,7 @@
 //! pick the candidates, each verified exactly before it enters; a rotation
 //! renews a share of them every frame.
 
-use super::{slot, Refused, Solver, CANDIDATES, OPTIMALITY};
-
-/// How far past its tolerance a refused activation's violation may be and
-/// still be taken for rounding: the cycles seen were within 10 % of it; a
-/// violation beyond this is real, and the activation enters again.
-const REFUSED_ROUNDING: f32 = 2.0;
+use super::{slot, FewItems, Solver, CANDIDATES, OPTIMALITY};
 
 // The encoder's shape (channels, primitives, length, window, free set,
 // held frames): Rust repeats const parameters on every impl block.
@@ -111,14 +106,14 @@ impl<
     /// optimality, at most [`ENTER`] (one if `single`): empty when no
     /// stored gradient violates (every one exact first, with `certify`),
     /// `Err(())` when the exact-gradient budget ran out before every
-    /// candidate was verified. A `refused` activation whose violation is
-    /// within [`REFUSED_ROUNDING`] of its tolerance does not count.
+    /// candidate was verified. A `refused` activation that
+    /// [`FewItems::excuses`] does not count.
     #[inline(never)]
     pub(super) fn price(
         &mut self,
         exact_budget: &mut usize,
         certify: bool,
-        refused: &Refused,
+        refused: &FewItems,
         single: bool,
     ) -> Result<Entering, ()> {
         let most = if single { 1 } else { ENTER };
@@ -168,12 +163,11 @@ impl<
                     }
                     let violation = self.violation(p, s, held);
                     // The cheap test first: no tolerance is below the floor.
-                    if violation <= floor[p] || violation <= self.tolerance(p, s) {
+                    if violation <= floor[p] {
                         continue;
                     }
-                    if refused.contains(p, s)
-                        && violation <= REFUSED_ROUNDING * self.tolerance(p, s)
-                    {
+                    let tolerance = self.tolerance(p, s);
+                    if violation <= tolerance || refused.excuses(p, s, violation, tolerance) {
                         continue;
                     }
                     if found < CANDIDATES {
@@ -220,8 +214,7 @@ impl<
                 self.rings.gradients[p][slot::<N>(s)] = self.exact_gradient(p, s);
                 let violation = self.violation(p, s, held);
                 let tolerance = self.tolerance(p, s);
-                let rounding = refused.contains(p, s) && violation <= REFUSED_ROUNDING * tolerance;
-                if violation > tolerance && !rounding {
+                if violation > tolerance && !refused.excuses(p, s, violation, tolerance) {
                     entering.push(p, s);
                 }
             }

@@ -85,7 +85,7 @@ impl<
             let kept = covered
                 && v > 0.0
                 && v.is_finite()
-                && (v > DEPENDENT * diagonal || self.independent_held_row(k));
+                && (v > DEPENDENT * diagonal || self.gram_factor(k + 1));
             if kept {
                 let s = &mut self.set.schur;
                 s[k][k] = libm::sqrtf(v);
@@ -100,12 +100,6 @@ impl<
             let last = self.set.held_len;
             self.set.held[k] = self.set.held[last];
         }
-    }
-
-    /// Held frame `k`'s row of `A` (which free activations cover it) is
-    /// not in the span of rows `0..k`: see [`Solver::gram_factor`].
-    fn independent_held_row(&mut self, k: usize) -> bool {
-        self.gram_factor(k + 1)
     }
 
     /// Factors the Gram matrix `A Aᵀ` of the first `rows` held frames' rows
@@ -388,11 +382,12 @@ impl<
             let dc = self.scratch[k];
             // A change within the rounding of the moves or the solve's
             // error does not block either (what it leaves over δ,
-            // `restore_coverage` gives back): a held frame's, or one whose
-            // row depends on theirs, is that error (large where `K⁻¹` is,
-            // over frames missing), and holding it (again) would be
-            // released as dependent and block again, for ever.
-            if dc <= resolved || !self.horizon.constrained(t) || self.rings.held[k] {
+            // `restore_coverage` gives back): a held frame's (within
+            // `held_error` by its definition), or one whose row depends on
+            // theirs, is that error (large where `K⁻¹` is, over frames
+            // missing), and holding it (again) would be released as
+            // dependent and block again, for ever.
+            if dc <= resolved || !self.horizon.constrained(t) {
                 continue;
             }
             // A move that keeps the frame within δ up to rounding does not

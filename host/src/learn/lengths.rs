@@ -316,7 +316,7 @@ impl Recurrences {
                 for t in 0..=sums.len() {
                     let quiet = t == sums.len()
                         || energy_windows[t].min(energy_windows[t + lag]) < quiet_window;
-                    let quiet_on_both = t < sums.len()
+                    let near_quiet_on_both = t < sums.len()
                         && energy_windows[t].max(energy_windows[t + lag])
                             < AUTO_QUIET_CONTRAST * quiet_window;
                     let matched = !quiet && {
@@ -327,7 +327,7 @@ impl Recurrences {
                         (true, None) => Some((t, t)),
                         (true, Some((first, _))) => Some((first, t)),
                         (false, Some((first, last)))
-                            if (quiet && !quiet_on_both) || t >= last + w =>
+                            if (quiet && !near_quiet_on_both) || t >= last + w =>
                         {
                             let energy: f64 = products[first..last + w].iter().sum();
                             if energy > 0.0 {

@@ -27,9 +27,8 @@ STPRIM_REQUIRE_QEMU=0 cargo test --workspace
 
 # The randomized tests again on instances nobody has seen, besides the fixed
 # seeds above: STPRIM_FRESH_SEED=today takes a seed base from the date
-# (printed), =N replays one. Not in CI yet: the paper-loss W-step's
-# certificate still falls short on some draws, and Clarabel stalls on one
-# (bases 20261221, 20261225, 20261226, 123456; docs/DESIGN.md, "Fresh seeds").
+# (printed, so that a failure can be replayed with STPRIM_TEST_SEED), =N
+# replays one. CI (.ci/run) sets today.
 if [ -n "${STPRIM_FRESH_SEED:-}" ]; then
     fresh=$STPRIM_FRESH_SEED
     [ "$fresh" != today ] || fresh=$(date -u +%Y%m%d)

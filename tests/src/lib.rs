@@ -221,6 +221,11 @@ pub fn random_instance(seed: u64, shape: &Shape) -> Instance {
 /// certificate) would make every comparison against it meaningless.
 pub fn clarabel_solved(solver: &mut DefaultSolver<f64>) -> SolverStatus {
     solver.solve();
+    clarabel_checked(solver)
+}
+
+/// [`clarabel_solved`] of a solver that has run.
+pub fn clarabel_checked(solver: &DefaultSolver<f64>) -> SolverStatus {
     let status = solver.solution.status;
     assert!(
         matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved),

@@ -193,6 +193,7 @@ fn the_least_squares_w_step_is_optimal() {
             sequences: &seqs,
             lambda: 0.0,
             lambda_per_primitive: None,
+            majorized: None,
             eta: 0.0,
             norm: GroupNorm::L211,
         };

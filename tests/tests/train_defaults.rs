@@ -31,6 +31,16 @@ fn motif(rng: &mut ChaCha8Rng, length: usize, channels: usize) -> Vec<f64> {
                 m[t * channels + c] += amplitude * (x + phase).sin();
             }
         }
+        // Unit RMS: sines of one frequency can all but cancel (seed 32: a
+        // motif 0.09 in amplitude, under its noise).
+        let rms = ((0..length)
+            .map(|t| m[t * channels + c].powi(2))
+            .sum::<f64>()
+            / length as f64)
+            .sqrt();
+        for t in 0..length {
+            m[t * channels + c] /= rms;
+        }
     }
     m
 }

@@ -3,7 +3,8 @@
 //! map, explicit second differences, one cone per group.
 
 use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, SecondOrderConeT, SupportedConeT, ZeroConeT,
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, SecondOrderConeT, SolverStatus,
+    SupportedConeT, ZeroConeT,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -105,21 +106,32 @@ fn evaluated_against(
     stride: usize,
     parameters: (f64, f64, GroupNorm),
     paper: bool,
-    (reported, oracle): (f64, f64),
-) -> (f64, f64) {
+    (reported, oracle): (f64, Optimum),
+) -> (f64, f64, f64) {
     let evaluated = independent_objective(data, w, stride, parameters, paper);
-    let scale = oracle.abs().max(1e-12);
+    let scale = oracle.primal.abs().max(1e-12);
     assert!(
         (evaluated - reported).abs() <= 1e-12 * scale,
         "reports {reported} for a W worth {evaluated}"
     );
-    (evaluated, (evaluated - oracle) / scale)
+    (
+        evaluated,
+        (evaluated - oracle.primal) / scale,
+        (evaluated - oracle.dual) / scale,
+    )
+}
+
+/// What the oracle proves of the optimum: it lies in `[dual, primal]`.
+#[derive(Debug, Clone, Copy)]
+struct Optimum {
+    primal: f64,
+    dual: f64,
 }
 
 /// Clarabel's optimum of the W-step (variables: W packed, residuals, second
 /// differences, group epigraphs; for the paper's loss also the epigraphs of
 /// the residual norm and of each primitive's curvature norm).
-fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm, paper: bool) -> f64 {
+fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm, paper: bool) -> Optimum {
     let d = data.d;
     let offs: Vec<usize> = data
         .lengths
@@ -133,7 +145,13 @@ fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm, paper: bool) -> f
     let nw: usize = data.lengths.iter().map(|q| q * d).sum();
     let widx = |p: usize, q: usize, c: usize| offs[p] + q * d + c;
     let nr: usize = data.seqs.iter().map(|(f, _)| f.len()).sum();
-    let ns: usize = data.lengths.iter().map(|&q| q.saturating_sub(2) * d).sum();
+    // Without smoothness (λ = 0) its variables are left out: free at no
+    // cost they leave a face of optima that Clarabel can stall on.
+    let ns: usize = if lambda > 0.0 {
+        data.lengths.iter().map(|&q| q.saturating_sub(2) * d).sum()
+    } else {
+        0
+    };
     let groups: Vec<Vec<usize>> = match norm {
         GroupNorm::L211 => (0..data.lengths.len())
             .flat_map(|p| (0..data.lengths[p]).map(move |q| (p, q)))
@@ -145,8 +163,10 @@ fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm, paper: bool) -> f
     };
     let ng = groups.len();
     let np = data.lengths.len();
-    // Paper loss: t₀ ≥ ||r||, t_p ≥ ||s_p|| after the group epigraphs.
-    let nvar = nw + nr + ns + ng + if paper { 1 + np } else { 0 };
+    // Paper loss: t₀ ≥ ||r||, t_p ≥ ||s_p|| after the group epigraphs (no
+    // t_p without smoothness).
+    let curvature_cones = if ns > 0 { np } else { 0 };
+    let nvar = nw + nr + ns + ng + if paper { 1 + curvature_cones } else { 0 };
     // Rows: residual equalities (nr), smoothness equalities (ns), cones.
     let mut trip: Vec<(usize, usize, f64)> = Vec::new();
     let mut b = Vec::new();
@@ -176,7 +196,7 @@ fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm, paper: bool) -> f
         rbase += frames.len();
     }
     let mut sk = 0;
-    for (p, &q_len) in data.lengths.iter().enumerate() {
+    for (p, &q_len) in data.lengths.iter().enumerate().filter(|_| ns > 0) {
         for q in 1..q_len.saturating_sub(1) {
             for c in 0..d {
                 trip.push((row, nw + nr + sk, 1.0));
@@ -228,14 +248,16 @@ fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm, paper: bool) -> f
         for (p, &q_len) in data.lengths.iter().enumerate() {
             let n = q_len.saturating_sub(2) * d;
             let start = nw + nr + sk;
-            cones.push(cone(
-                &mut trip,
-                &mut b,
-                &mut row,
-                t0 + 1 + p,
-                start..start + n,
-            ));
-            q[t0 + 1 + p] = lambda;
+            if curvature_cones > 0 {
+                cones.push(cone(
+                    &mut trip,
+                    &mut b,
+                    &mut row,
+                    t0 + 1 + p,
+                    start..start + n,
+                ));
+                q[t0 + 1 + p] = lambda;
+            }
             sk += n;
         }
     } else {
@@ -251,17 +273,32 @@ fn oracle(data: &Data, lambda: f64, eta: f64, norm: GroupNorm, paper: bool) -> f
     for gi in 0..ng {
         q[nw + nr + ns + gi] = eta;
     }
-    let settings = DefaultSettingsBuilder::default()
-        .verbose(false)
-        .tol_gap_abs(1e-12)
-        .tol_gap_rel(1e-12)
-        .tol_feas(1e-12)
-        .max_iter(300)
-        .build()
-        .unwrap();
-    let mut solver = DefaultSolver::new(&pm, &q, &a, &b, &cones, settings).unwrap();
-    stprim_tests::clarabel_solved(&mut solver);
-    solver.solution.obj_val
+    // Clarabel's primal objective, and its dual one (a lower bound on the
+    // optimum): where it ends `AlmostSolved` they are 1e-10 apart. Where it
+    // runs into numerical trouble at 1e-12 (seen with every group at its
+    // cone's apex, W = 0) it is asked again at 1e-10.
+    let solve_to = |tolerance: f64| {
+        let settings = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .tol_gap_abs(tolerance)
+            .tol_gap_rel(tolerance)
+            .tol_feas(tolerance)
+            .max_iter(300)
+            .build()
+            .unwrap();
+        let mut solver = DefaultSolver::new(&pm, &q, &a, &b, &cones, settings).unwrap();
+        solver.solve();
+        solver
+    };
+    let mut solver = solve_to(1e-12);
+    if solver.solution.status == SolverStatus::NumericalError {
+        solver = solve_to(1e-10);
+    }
+    stprim_tests::clarabel_checked(&solver);
+    Optimum {
+        primal: solver.info.cost_primal,
+        dual: solver.info.cost_dual.min(solver.info.cost_primal),
+    }
 }
 
 #[test]
@@ -290,6 +327,7 @@ fn w_step_matches_clarabel() {
             sequences: &seqs,
             lambda,
             lambda_per_primitive: None,
+            majorized: None,
             eta,
             norm,
         };
@@ -307,7 +345,7 @@ fn w_step_matches_clarabel() {
         let report = solve(&problem, &mut w, 1e-7, 20_000);
         let orc = oracle(&data, lambda, eta, norm, false);
         // The returned W, evaluated here: what it reports is what it is.
-        let (evaluated, rel) = evaluated_against(
+        let (evaluated, over, above_dual) = evaluated_against(
             &data,
             &w,
             stride,
@@ -316,12 +354,17 @@ fn w_step_matches_clarabel() {
             (report.objective, orc),
         );
         println!(
-            "k {k}: ours {:.10e} oracle {orc:.10e} rel {rel:.2e} iters {} step {:.1e}",
-            report.objective, report.iterations, report.step
+            "k {k}: ours {:.10e} oracle {:.10e} (dual {:.10e}) rel {over:.2e} iters {} step {:.1e}",
+            report.objective, orc.primal, orc.dual, report.iterations, report.step
         );
         assert!(report.objective <= report.initial);
         assert!(report.converged, "k {k}: step {}", report.step);
-        assert!(rel.abs() < 1e-10, "k {k}: {evaluated} vs {orc}");
+        // Within 1e-10 of the optimum both ways: not above Clarabel's
+        // point, not below its dual bound.
+        assert!(
+            over < 1e-10 && above_dual > -1e-10,
+            "k {k}: {evaluated} vs Clarabel's {orc:?}"
+        );
     }
 }
 
@@ -351,6 +394,7 @@ fn paper_loss_w_step_matches_clarabel() {
             sequences: &seqs,
             lambda,
             lambda_per_primitive: None,
+            majorized: None,
             eta,
             norm,
         };
@@ -366,7 +410,7 @@ fn paper_loss_w_step_matches_clarabel() {
         }
         let report = stprim::learn::wstep::solve_paper(&problem, &mut w, 1e-4, 300);
         let orc = oracle(&data, lambda, eta, norm, true);
-        let (_, rel) = evaluated_against(
+        let (_, rel, above_dual) = evaluated_against(
             &data,
             &w,
             stride,
@@ -375,15 +419,18 @@ fn paper_loss_w_step_matches_clarabel() {
             (report.objective, orc),
         );
         println!(
-            "k {k}: ours {:.10e} oracle {orc:.10e} rel {rel:.2e} rounds {} step {:.1e}",
-            report.objective, report.iterations, report.step
+            "k {k}: ours {:.10e} oracle {:.10e} rel {rel:.2e} rounds {} step {:.1e}",
+            report.objective, orc.primal, report.iterations, report.step
         );
-        assert!((problem.paper_objective(&w) - report.objective).abs() <= 1e-12 * orc);
+        assert!((problem.paper_objective(&w) - report.objective).abs() <= 1e-12 * orc.primal);
         assert!(report.objective <= report.initial);
         // Certified: the relative duality gap (`step`) is within the
         // tolerance, and it bounds the distance to Clarabel's optimum.
         assert!(report.converged, "k {k}: gap {}", report.step);
-        assert!(rel >= -1e-9, "k {k}: below the optimum? {rel}");
+        assert!(
+            above_dual >= -1e-9,
+            "k {k}: below Clarabel's dual bound? {above_dual}"
+        );
         assert!(
             rel <= report.step + 1e-7,
             "k {k}: {rel} beyond the certified gap {}",

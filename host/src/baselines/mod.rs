@@ -248,6 +248,7 @@ pub fn train_baseline(
                     sequences: &seqs,
                     lambda: 0.0,
                     lambda_per_primitive: None,
+                    majorized: None,
                     eta: 0.0,
                     norm: GroupNorm::L211,
                 };

@@ -53,6 +53,7 @@ impl State {
             sequences: &seqs,
             lambda: options.lambda,
             lambda_per_primitive: None,
+            majorized: None,
             eta: options.eta,
             norm: options.norm,
         };

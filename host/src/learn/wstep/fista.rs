@@ -3,7 +3,7 @@
 //! gradient one product with a small matrix, and the paper's unsquared loss
 //! as a sequence of squared W-steps ([`solve_paper`]).
 
-use super::{norm, WProblem, WReport};
+use super::{norm, straighten, WProblem, WReport};
 
 /// The data term as a quadratic in `W`, for the many evaluations of one
 /// W-step: about a reference point `W₀` where value `f₀` and gradient
@@ -334,6 +334,47 @@ pub fn solve_paper(
         if f < best {
             best = f;
             w.copy_from_slice(&candidate);
+        }
+        // A primitive whose curvature is under the floor gets a weight so
+        // large that the round's proximal-gradient steps hardly move
+        // anything else (their step tests pass at once): the
+        // majorization stalls short of a straight optimum. The round is
+        // then also tried with those primitives straight by constraint
+        // (under `L211` their frame groups majorized like the other
+        // norms, which leaves their prox a projection).
+        let stiff: Vec<bool> = problem
+            .curvature_sq(w)
+            .iter()
+            .map(|c| c.sqrt() <= floor)
+            .collect();
+        if problem.lambda > 0.0 && stiff.contains(&true) {
+            let (tau0, mut lambdas) = weighted_at(w, floor);
+            let (d, stride) = (problem.channels, problem.stride());
+            let qmax = stride / d.max(1);
+            let mut majorized = vec![0.0; problem.lengths.len() * qmax];
+            candidate.copy_from_slice(w);
+            for (p, &q_len) in problem.lengths.iter().enumerate() {
+                if stiff[p] {
+                    lambdas[p] = f64::INFINITY;
+                    let prim = &mut candidate[p * stride..p * stride + q_len * d];
+                    straighten(prim, d);
+                    for (q, group) in prim.chunks_exact(d).enumerate() {
+                        majorized[p * qmax + q] = problem.eta * tau0 / norm(group).max(floor);
+                    }
+                }
+            }
+            let straight = WProblem {
+                lambda_per_primitive: Some(&lambdas),
+                majorized: Some(&majorized),
+                eta: problem.eta * tau0,
+                ..*problem
+            };
+            solve(&straight, &mut candidate, 1e-10, 20_000);
+            let f = problem.paper_objective(&candidate);
+            if f < best {
+                best = f;
+                w.copy_from_slice(&candidate);
+            }
         }
     }
     WReport {

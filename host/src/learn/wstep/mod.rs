@@ -71,8 +71,17 @@ pub struct WProblem<'a> {
     /// Smoothness weight λ.
     pub lambda: f64,
     /// Per-primitive smoothness weights, replacing λ if given (the paper's
-    /// loss is solved as a sequence of such problems).
+    /// loss is solved as a sequence of such problems). An infinite weight
+    /// keeps the primitive straight (zero curvature: `W_p(q) = α + β q`)
+    /// as a constraint: under `L221` the prox is then the projection onto
+    /// straight primitives, then the shrink; under `L211` (no such prox)
+    /// the groups of a straight primitive need [`majorized`](Self::majorized).
     pub lambda_per_primitive: Option<&'a [f64]>,
+    /// Under `L211`, the group terms `η ||w_{p,q}||` of straight
+    /// primitives replaced by quadratics `(c_{p,q}/2) ||w_{p,q}||²`
+    /// (`c` at `p · max Q + q`; the majorizer of the paper's loss, its
+    /// constant left out), so that their prox is the projection alone.
+    pub majorized: Option<&'a [f64]>,
     /// Group-norm weight η.
     pub eta: f64,
     /// Which group norm.
@@ -127,12 +136,48 @@ impl WProblem<'_> {
         f + self.smoothness(w)
     }
 
-    /// `(λ/2) Σ_p ||∇²W_p||²_F`.
+    /// `(λ/2) Σ_p ||∇²W_p||²_F` over the primitives that are not straight,
+    /// and the [`majorized`](Self::majorized) groups' quadratics.
     fn smoothness(&self, w: &[f64]) -> f64 {
         let curvature = self.curvature_sq(w);
-        0.5 * (0..self.lengths.len())
-            .map(|p| self.lambda_of(p) * curvature[p])
-            .sum::<f64>()
+        let curved = 0.5
+            * (0..self.lengths.len())
+                .filter(|&p| !self.straight(p))
+                .map(|p| self.lambda_of(p) * curvature[p])
+                .sum::<f64>();
+        let mut quadratic = 0.0;
+        self.each_majorized(|at, c| {
+            quadratic += 0.5 * c * w[at..at + self.channels].iter().map(|v| v * v).sum::<f64>();
+        });
+        curved + quadratic
+    }
+
+    /// Calls `f(offset, c)` for every group of a straight primitive
+    /// whose term is [`majorized`](Self::majorized).
+    fn each_majorized(&self, mut f: impl FnMut(usize, f64)) {
+        let (Some(weights), GroupNorm::L211) = (self.majorized, self.norm) else {
+            return;
+        };
+        let d = self.channels;
+        let qmax = self.stride() / d.max(1);
+        for (p, &q_len) in self.lengths.iter().enumerate() {
+            if self.straight(p) {
+                for q in 0..q_len {
+                    f(p * qmax * d + q * d, weights[p * qmax + q]);
+                }
+            }
+        }
+    }
+
+    /// Whether primitive `p`'s groups are in [`majorized`](Self::majorized)
+    /// rather than in the group norm.
+    fn groups_majorized(&self, p: usize) -> bool {
+        self.majorized.is_some() && self.norm == GroupNorm::L211 && self.straight(p)
+    }
+
+    /// Whether primitive `p` is constrained to zero curvature.
+    fn straight(&self, p: usize) -> bool {
+        self.lambda_of(p) == f64::INFINITY
     }
 
     /// λ of primitive `p`.
@@ -308,8 +353,11 @@ impl WProblem<'_> {
                 if groups(&v) > self.eta {
                     // Still outside (a primitive at zero, or the ball is
                     // tight): accelerated projected gradient on
-                    // Σ_g max(0, ||v_g||² − η²) over the ball.
-                    let eta2 = self.eta * self.eta;
+                    // Σ_g max(0, ||v_g|| − η')² over the ball, η' a hair
+                    // inside η (the squared distance is smooth, with a
+                    // Lipschitz gradient: `Σ max(0, ||v_g||² − η²)` is not,
+                    // and made the iterates wander off).
+                    let inside = self.eta * (1.0 - 1e-9);
                     let hinge_grad = |v: &[f64]| {
                         let mut dv = vec![0.0; v.len()];
                         let chunk = match self.norm {
@@ -317,8 +365,10 @@ impl WProblem<'_> {
                             GroupNorm::L221 => v.len(),
                         };
                         for (gq, vq) in dv.chunks_exact_mut(chunk).zip(v.chunks_exact(chunk)) {
-                            if vq.iter().map(|x| x * x).sum::<f64>() > eta2 {
-                                gq.iter_mut().zip(vq).for_each(|(a, b)| *a = 2.0 * b);
+                            let n = norm(vq);
+                            if n > inside {
+                                let f = 2.0 * (n - inside) / n;
+                                gq.iter_mut().zip(vq).for_each(|(a, b)| *a = f * b);
                             }
                         }
                         dv
@@ -400,6 +450,7 @@ impl WProblem<'_> {
         for (p, &q_len) in self.lengths.iter().enumerate() {
             let prim = &w[p * stride..p * stride + q_len * d];
             match self.norm {
+                GroupNorm::L211 if self.groups_majorized(p) => {}
                 GroupNorm::L211 => {
                     s += prim.chunks_exact(d).map(norm).sum::<f64>();
                 }
@@ -474,7 +525,7 @@ impl WProblem<'_> {
         let stride = self.stride();
         for (p, &q_len) in self.lengths.iter().enumerate() {
             let lambda = self.lambda_of(p);
-            if lambda > 0.0 {
+            if lambda > 0.0 && lambda.is_finite() {
                 for q in 1..q_len.saturating_sub(1) {
                     for c in 0..d {
                         let at = |k: usize| p * stride + k * d + c;
@@ -486,6 +537,11 @@ impl WProblem<'_> {
                 }
             }
         }
+        self.each_majorized(|at, c| {
+            for k in at..at + d {
+                g[k] += c * w[k];
+            }
+        });
     }
 
     /// The exact prox of `t·η·Ω`: block soft-thresholding, in place.
@@ -495,7 +551,15 @@ impl WProblem<'_> {
         let kappa = t * self.eta;
         for (p, &q_len) in self.lengths.iter().enumerate() {
             let prim = &mut w[p * stride..p * stride + q_len * d];
+            if self.straight(p) {
+                assert!(
+                    self.norm == GroupNorm::L221 || self.groups_majorized(p),
+                    "a straight primitive's frame groups must be majorized"
+                );
+                straighten(prim, d);
+            }
             match self.norm {
+                GroupNorm::L211 if self.groups_majorized(p) => {}
                 GroupNorm::L211 => {
                     for c in prim.chunks_exact_mut(d) {
                         shrink(c, kappa);
@@ -509,6 +573,28 @@ impl WProblem<'_> {
 
 fn norm(v: &[f64]) -> f64 {
     v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+/// Projects a primitive (`Q·D` values, frame-major) onto the straight ones,
+/// `w_q = α + β q`, channel by channel.
+pub(crate) fn straighten(prim: &mut [f64], d: usize) {
+    let q_len = prim.len() / d.max(1);
+    let mean = (q_len as f64 - 1.0) / 2.0;
+    let spread: f64 = (0..q_len).map(|q| (q as f64 - mean).powi(2)).sum();
+    for c in 0..d {
+        let level = (0..q_len).map(|q| prim[q * d + c]).sum::<f64>() / q_len as f64;
+        let slope = if spread > 0.0 {
+            (0..q_len)
+                .map(|q| (q as f64 - mean) * prim[q * d + c])
+                .sum::<f64>()
+                / spread
+        } else {
+            0.0
+        };
+        for q in 0..q_len {
+            prim[q * d + c] = level + slope * (q as f64 - mean);
+        }
+    }
 }
 
 /// `v ← max(0, 1 − κ/||v||) v`.

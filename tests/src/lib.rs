@@ -94,6 +94,20 @@ impl Instance {
         v
     }
 
+    /// A stream's final activations in the layout of [`activations`](Self::activations).
+    pub fn dense_finals(&self, finals: &[stprim::io::csv::Activation]) -> Vec<f64> {
+        let acts = self.activations();
+        let mut a = vec![0.0; acts.len()];
+        for f in finals {
+            let k = acts
+                .iter()
+                .position(|&(p, s)| p == f.primitive && s == f.onset)
+                .expect("an activation of the instance");
+            a[k] = f.strength;
+        }
+        a
+    }
+
     fn observed(&self, t: usize) -> bool {
         self.mask.as_ref().is_none_or(|m| m[t])
     }
@@ -625,8 +639,8 @@ pub fn design_row(start: &str) -> Vec<String> {
         .collect()
 }
 
-/// The numbers in a table cell, in order: decimals (`1.0034`) and integers
-/// with spaces between digit groups (`437 697`).
+/// The numbers in a table cell, in order: decimals (`1.0034`), integers
+/// with spaces between digit groups (`437 697`) and exponents (`7.2e-5`).
 pub fn cell_numbers(cell: &str) -> Vec<f64> {
     let mut out = Vec::new();
     let mut number = String::new();
@@ -639,7 +653,17 @@ pub fn cell_numbers(cell: &str) -> Vec<f64> {
                 .get(k + 1..k + 4)
                 .is_some_and(|g| g.iter().all(char::is_ascii_digit))
             && chars.get(k + 4).is_none_or(|c| !c.is_ascii_digit());
-        if c.is_ascii_digit() || (c == '.' && !number.is_empty()) {
+        let exponent = c == 'e'
+            && !number.is_empty()
+            && !number.contains('e')
+            && chars
+                .get(k + 1)
+                .is_some_and(|n| n.is_ascii_digit() || *n == '-');
+        if c.is_ascii_digit()
+            || (c == '.' && !number.is_empty())
+            || exponent
+            || (c == '-' && number.ends_with('e'))
+        {
             number.push(c);
         } else if !grouped && !number.is_empty() {
             out.extend(number.trim_end_matches('.').parse::<f64>().ok());
@@ -661,6 +685,10 @@ mod design_tests {
         assert_eq!(
             super::cell_numbers("mean 438 200, max 707 219"),
             [438_200.0, 707_219.0]
+        );
+        assert_eq!(
+            super::cell_numbers("7.2e-5 above it (within 1e-4); 2.21 times, the edge"),
+            [7.2e-5, 1e-4, 2.21]
         );
         assert_eq!(
             super::cell_numbers("25 / 26 / 26 / 26 / 25 events, every true occurrence found"),

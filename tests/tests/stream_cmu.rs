@@ -133,9 +133,11 @@ fn held_out_walking_streams_within_one_percent_with_one_cycle() {
 
 /// With the trained dictionary the batch optimum smears each cycle over
 /// hundreds of small activations, and where it puts them depends on frames
-/// far ahead: at a latency of 378 frames (a 512-frame window) an exact solve
-/// of every frame's window is up to 4 % above the batch optimum on these
-/// 360-455-frame walks (`receding_horizon_bound` below). The default window
+/// far ahead: at a latency of one cycle (134 frames) the exact receding
+/// horizon is 2.2 times the batch optimum on 35_02's first 240 frames
+/// (`certified_stream_on_walking_is_the_exact_receding_horizon` below), and
+/// at 378 (a 512-frame window) it was measured up to 4 % above it on
+/// 35_02-04. The default window
 /// for this dictionary is 1024 frames (latency 890, 7.4 s at 120 Hz): each
 /// walk stays live to its end, where the window solver runs to the optimum;
 /// streamed one after another (4998 frames) the activations do become final
@@ -203,38 +205,73 @@ fn held_out_walks_stream_within_one_percent_with_the_demo_dictionary() {
     );
 }
 
-/// What any streaming encoder with this latency can reach: each frame's
-/// window problem (the frames seen so far, the final activations fixed)
-/// solved exactly by Clarabel, the activations leaving the latency fixed at
-/// that solution, the rest solved at the end; its objective over the batch
-/// optimum. About 5 minutes:
-/// `cargo test --release -p stprim-tests --test stream_cmu -- --ignored --nocapture`.
+/// On real walking the certified stream is the exact receding horizon:
+/// the first `FRAMES` frames of 35_02 through the demo dictionary at a
+/// window of twice its primitive's length (latency 134), against every
+/// frame's window solved by Clarabel with the frames after it unseen and
+/// the final activations fixed (`stprim_tests::receding_horizon`), both
+/// objectives evaluated here from the definition. The receding horizon is
+/// above the batch optimum, and Clarabel's batch optimum is the product's.
 #[test]
-#[ignore = "diagnostic, about 5 minutes (one Clarabel solve per frame)"]
-fn receding_horizon_bound() {
+fn certified_stream_on_walking_is_the_exact_receding_horizon() {
+    const FRAMES: usize = 240;
     let dict = demo_dictionary();
     let q = dict.lengths[0];
-    let latency = 512 - q;
-    for name in ["35_02", "35_03", "35_04"] {
-        let (_, v) = trial(dict, name);
-        let inst = Instance {
-            channels: 2,
-            lengths: dict.lengths.clone(),
-            weights: dict.weights.clone(),
-            stride: q * 2,
-            frames: v.clone(),
-            mask: None,
-            delta: dict.delta.unwrap(),
-        };
-        let batch = stprim_tests::oracle(&inst).objective;
-        let ideal = stprim_tests::receding_horizon(&inst, latency);
-        let ratio = ideal.objective / batch;
-        println!(
-            "{name}: exact receding horizon at latency {latency}: ratio {ratio:.4} ({:?})",
-            ideal.status
-        );
-        assert!(ratio >= 1.0 - 1e-6);
-    }
+    let (raw, v) = trial(dict, "35_02");
+    let (raw, v) = (&raw[..FRAMES * 59], &v[..FRAMES * 2]);
+    let delta = dict.delta.unwrap();
+    let inst = Instance {
+        channels: 2,
+        lengths: dict.lengths.clone(),
+        weights: dict.weights.clone(),
+        stride: q * 2,
+        frames: v.to_vec(),
+        mask: None,
+        delta,
+    };
+    let options = StreamOptions {
+        window: Some(2 * q),
+        iterations: Some(500),
+        certify: true,
+        ..Default::default()
+    };
+    let run = stream_frames(dict, raw, 59, None, &options, |_| {}).unwrap();
+    let streamed = inst.dense_objective(&inst.dense_finals(&run.finals));
+    let receding = stprim_tests::receding_horizon(&inst, q);
+    let batch = stprim_tests::oracle(&inst);
+    let ours_batch = stprim::infer::encode::encode(dict, v, None, delta)
+        .unwrap()
+        .certificate
+        .objective;
+    println!(
+        "35_02, {FRAMES} frames, latency {q}: streamed {streamed:.8e}, receding horizon \
+         {:.8e} ({:?}), batch {:.8e} ({:?}), ours {ours_batch:.8e}; {:?}",
+        receding.objective, receding.status, batch.objective, batch.status, run.counters
+    );
+    // Within the row's figure both ways, plus f32 rounding (about 1e-7 of
+    // the data's energy). The shifts of one smooth primitive make each
+    // window's optimum ill-conditioned, so the two paths of finals part by
+    // more than the synthetic sequences' 1e-5 (Clarabel's windows end
+    // `AlmostSolved` here).
+    let row = stprim_tests::design_row("CMU 35_02's first 240 frames");
+    let stated = stprim_tests::cell_numbers(&row[1]);
+    let (within, horizon_over_batch) = (stated[1], stated[2]);
+    let floor = 2e-7 * inst.energy();
+    assert!(
+        (streamed - receding.objective).abs() <= within * receding.objective + floor,
+        "streamed {streamed} vs the exact receding horizon {}: docs/DESIGN.md states within {within}",
+        receding.objective
+    );
+    let ratio = receding.objective / batch.objective;
+    assert!(
+        (ratio - horizon_over_batch).abs() <= 5e-3,
+        "the receding horizon is {ratio:.4} times the batch optimum, docs/DESIGN.md states {horizon_over_batch}"
+    );
+    assert!(
+        (ours_batch - batch.objective).abs() <= 1e-6 * batch.objective,
+        "batch: ours {ours_batch}, Clarabel's {}",
+        batch.objective
+    );
 }
 
 #[test]

@@ -6,18 +6,6 @@ use stprim::infer::stream::{stream_frames, StreamOptions};
 use stprim::synth::{generate, SynthSpec};
 use stprim_tests::Instance;
 
-fn as_vector(acts: &[(usize, isize)], finals: &[stprim::io::csv::Activation]) -> Vec<f64> {
-    let mut a = vec![0.0; acts.len()];
-    for f in finals {
-        let k = acts
-            .iter()
-            .position(|&(p, s)| p == f.primitive && s == f.onset)
-            .expect("an activation of the instance");
-        a[k] = f.strength;
-    }
-    a
-}
-
 /// A synthetic sequence of `frames` frames (2 channels, primitives of 12
 /// and 18 frames, 10 % noise) and the oracle's instance of it with `mask`,
 /// δ = 1.3.
@@ -80,8 +68,8 @@ fn certified_stream_is_the_exact_receding_horizon() {
             |_| {},
         )
         .unwrap();
-        let whole = inst.dense_objective(&as_vector(&acts, &run.finals));
-        let ours = as_vector(&acts, &run.finals);
+        let whole = inst.dense_objective(&inst.dense_finals(&run.finals));
+        let ours = inst.dense_finals(&run.finals);
         let (worst, gap) = kkt(&inst, &ours);
         for (k, &(p, s)) in acts.iter().enumerate() {
             if (ours[k] - oracle.activations[k]).abs() > 2e-3 {
@@ -120,7 +108,7 @@ fn certified_stream_is_the_exact_receding_horizon() {
             |_| {},
         )
         .unwrap();
-        let streamed = inst.dense_objective(&as_vector(&acts, &run.finals));
+        let streamed = inst.dense_objective(&inst.dense_finals(&run.finals));
         let receding = stprim_tests::receding_horizon(&inst, latency).objective;
         println!(
             "seed {seed}: streamed {streamed:.6e}, receding horizon {receding:.6e}, batch {batch:.6e} {:?}",

@@ -83,9 +83,16 @@ impl<'a> SparseCoder<'a> {
             .map(|v| v.signum() * f64::from(u8::from(*v != 0.0)))
             .collect();
         let tol = 1e-12 * (1.0 + by.iter().fold(0.0f64, |m, v| m.max(v.abs())));
-        let optimal_nonzero = |x: &[f64], grad: &[f64]| {
-            (0..k).all(|j| x[j] == 0.0 || (grad[j] + beta * x[j].signum()).abs() <= tol)
+        // Over the nonzero coefficients' indices (the search keeps them
+        // listed: scanning all K atoms each step was most of its time).
+        let optimal_nonzero = |nonzero: &[usize], x: &[f64], grad: &[f64]| {
+            nonzero
+                .iter()
+                .all(|&j| x[j] == 0.0 || (grad[j] + beta * x[j].signum()).abs() <= tol)
         };
+        // The atoms with a sign (theta ≠ 0), in increasing order: the
+        // nonzero coefficients and the one just picked.
+        let mut active: Vec<usize> = Vec::with_capacity(k);
         for _ in 0..10 * k + 10 {
             // Afresh from the nonzeros, so that rounding in the updates
             // cannot accumulate across the search.
@@ -111,15 +118,18 @@ impl<'a> SparseCoder<'a> {
                     pick = Some((j, grad[j]));
                 }
             }
+            active.clear();
+            active.extend(nonzero.iter().map(|&(i, _)| i));
             if let Some((j, g)) = pick {
                 theta[j] = -g.signum();
-            } else if optimal_nonzero(&x, &grad) {
+                let at = active.partition_point(|&i| i < j);
+                active.insert(at, j);
+            } else if optimal_nonzero(&active, &x, &grad) {
                 // Step 4 (b): every condition holds.
                 break;
             }
             // Step 3: feature-sign steps until the nonzero conditions hold.
             for _ in 0..10 * k + 10 {
-                let active: Vec<usize> = (0..k).filter(|&j| theta[j] != 0.0).collect();
                 if active.is_empty() {
                     break;
                 }
@@ -198,8 +208,9 @@ impl<'a> SparseCoder<'a> {
                     x[j] = v;
                     theta[j] = x[j].signum() * f64::from(u8::from(x[j] != 0.0));
                 }
+                active.retain(|&j| theta[j] != 0.0);
                 // Step 4 (a): optimality of the nonzero coefficients.
-                if optimal_nonzero(&x, &grad) {
+                if optimal_nonzero(&active, &x, &grad) {
                     break;
                 }
             }
@@ -223,6 +234,112 @@ pub fn dictionary_dual(
     dictionary_dual_from(frames, d, codes, k, c, &mut vec![0.0; k])
 }
 
+/// A dot product in eight independent sums: the compiler vectorizes it (a
+/// single running sum it must keep in order).
+#[inline]
+fn dot8(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let rest: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for i in 0..8 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])) + rest
+}
+
+/// The Cholesky factor `L` (row-major, `n × n`, lower) of a symmetric
+/// positive definite matrix of the dual's size (hundreds of atoms): each
+/// entry one contiguous dot product of two rows, where nalgebra's column
+/// updates took most of the baseline's training time.
+struct Factor {
+    l: Vec<f64>,
+    n: usize,
+}
+
+impl Factor {
+    /// Factors the row-major `a`; `None` on a nonpositive pivot.
+    fn new(a: &[f64], n: usize) -> Option<Factor> {
+        let mut l = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..=i {
+                let s = a[i * n + j] - dot8(&l[i * n..i * n + j], &l[j * n..j * n + j]);
+                if i == j {
+                    if !s.is_finite() || s <= 0.0 {
+                        return None;
+                    }
+                    l[i * n + i] = s.sqrt();
+                } else {
+                    l[i * n + j] = s / l[j * n + j];
+                }
+            }
+        }
+        Some(Factor { l, n })
+    }
+
+    /// The inverse of `L Lᵀ` (row-major, `n × n`) from `X = L⁻¹` and
+    /// `M⁻¹ = Xᵀ X`, both by contiguous row updates (a third of the work
+    /// of `n` solves).
+    fn inverse(&self, out: &mut [f64]) {
+        let (l, n) = (&self.l, self.n);
+        let mut x = vec![0.0; n * n];
+        for i in 0..n {
+            let (done, row) = x.split_at_mut(i * n);
+            let row = &mut row[..n];
+            row[i] = 1.0;
+            for m in 0..i {
+                let lim = l[i * n + m];
+                if lim != 0.0 {
+                    for (r, &xm) in row[..=m].iter_mut().zip(&done[m * n..m * n + m + 1]) {
+                        *r -= lim * xm;
+                    }
+                }
+            }
+            let pivot = l[i * n + i];
+            row[..=i].iter_mut().for_each(|v| *v /= pivot);
+        }
+        out[..n * n].iter_mut().for_each(|v| *v = 0.0);
+        for m in 0..n {
+            let xm = &x[m * n..m * n + m + 1];
+            for i in 0..=m {
+                let xmi = xm[i];
+                if xmi != 0.0 {
+                    for (o, &v) in out[i * n..i * n + i + 1].iter_mut().zip(&xm[..=i]) {
+                        *o += xmi * v;
+                    }
+                }
+            }
+        }
+        for i in 0..n {
+            for j in 0..i {
+                out[j * n + i] = out[i * n + j];
+            }
+        }
+    }
+
+    /// Solves `L Lᵀ x = r` in place.
+    fn solve(&self, r: &mut [f64]) {
+        let (l, n) = (&self.l, self.n);
+        for i in 0..n {
+            let s = r[i] - dot8(&l[i * n..i * n + i], &r[..i]);
+            r[i] = s / l[i * n + i];
+        }
+        for i in (0..n).rev() {
+            let xi = r[i] / l[i * n + i];
+            r[i] = xi;
+            for (rk, &lik) in r[..i].iter_mut().zip(&l[i * n..i * n + i]) {
+                *rk -= lik * xi;
+            }
+        }
+    }
+}
+
 /// [`dictionary_dual`] started from the multipliers `lambda` (those of the
 /// previous training iteration, say: the dual changes little from one to
 /// the next), which it leaves at the optimum.
@@ -241,37 +358,62 @@ pub fn dictionary_dual_from(
     }
     let y = DMatrix::from_row_slice(l, d, frames).transpose(); // D × L
     let x = DMatrix::from_row_slice(l, k, codes).transpose(); // K × L
-    let xxt = &x * x.transpose();
-    let yxt = &y * x.transpose(); // D × K
+                                                              // Row-major copies: XXᵀ (K × K, symmetric) and YXᵀ (D × K).
+    let xxt_m = &x * x.transpose();
+    let yxt_m = &y * x.transpose();
+    let xxt: Vec<f64> = (0..k * k).map(|ij| xxt_m[(ij / k, ij % k)]).collect();
+    let yxt: Vec<f64> = (0..d * k).map(|ij| yxt_m[(ij / k, ij % k)]).collect();
+    let xxt_largest = (0..k).map(|j| xxt[j * k + j]).fold(0.0f64, f64::max);
     let c2 = c * c;
-    let atoms_for = |lambda: &DVector<f64>| -> Option<DMatrix<f64>> {
+    // XXᵀ + Λ, with a tiny ridge: a code never used leaves a zero row (its
+    // atom is then 0, within the bound).
+    let system = |lambda: &[f64], ridge: f64| -> Vec<f64> {
         let mut m = xxt.clone();
         for j in 0..k {
-            m[(j, j)] += lambda[j];
+            m[j * k + j] += lambda[j] + ridge;
         }
-        // A code never used leaves a zero row: a tiny ridge keeps the
-        // system solvable (its atom is then 0, within the bound).
-        let ridge = 1e-12 * (1.0 + m.diagonal().max());
-        for j in 0..k {
-            m[(j, j)] += ridge;
-        }
-        // B = YXᵀ M⁻¹, i.e. M Bᵀ = (YXᵀ)ᵀ (M symmetric).
-        Some(m.cholesky()?.solve(&yxt.transpose()).transpose())
+        m
     };
-    let dual = |lambda: &DVector<f64>| -> Option<f64> {
-        let b = atoms_for(lambda)?;
+    // B = YXᵀ M⁻¹ as atoms (atom j at j·D): M bᵀ = (YXᵀ)ᵀ row by row.
+    let atoms_for = |lambda: &[f64]| -> Option<Vec<f64>> {
+        let largest = (0..k)
+            .map(|j| xxt[j * k + j] + lambda[j])
+            .fold(0.0f64, f64::max);
+        let factor = Factor::new(&system(lambda, 1e-12 * (1.0 + largest)), k)?;
+        let mut atoms = vec![0.0; k * d];
+        let mut row = vec![0.0; k];
+        for ch in 0..d {
+            row.copy_from_slice(&yxt[ch * k..(ch + 1) * k]);
+            factor.solve(&mut row);
+            for j in 0..k {
+                atoms[j * d + ch] = row[j];
+            }
+        }
+        Some(atoms)
+    };
+    let value_of = |atoms: &[f64], lambda: &[f64]| -> f64 {
         // −½ tr(B XYᵀ) − ½ c² Σλ (+ ½||Y||², a constant, left out)
-        Some(-0.5 * (b.component_mul(&yxt)).sum() - 0.5 * c2 * lambda.sum())
+        let mut fit = 0.0;
+        for j in 0..k {
+            for ch in 0..d {
+                fit += atoms[j * d + ch] * yxt[ch * k + j];
+            }
+        }
+        -0.5 * fit - 0.5 * c2 * lambda.iter().sum::<f64>()
+    };
+    let dual = |lambda: &[f64]| -> Option<f64> { Some(value_of(&atoms_for(lambda)?, lambda)) };
+    let norm = |atoms: &[f64], j: usize| {
+        dot8(&atoms[j * d..(j + 1) * d], &atoms[j * d..(j + 1) * d]).sqrt()
     };
     // Without constraints the least-squares atoms may already fit.
-    let zero = DVector::<f64>::zeros(k);
+    let zero = vec![0.0; k];
     if let Some(b) = atoms_for(&zero) {
-        if (0..k).all(|j| b.column(j).norm() <= c * (1.0 + 1e-12)) {
+        if (0..k).all(|j| norm(&b, j) <= c * (1.0 + 1e-12)) {
             lambda_io.iter_mut().for_each(|v| *v = 0.0);
-            return Ok(b.as_slice().to_vec());
+            return Ok(b);
         }
     }
-    let mut lambda = DVector::from_iterator(k, lambda_io.iter().map(|v| v.max(0.0)));
+    let mut lambda: Vec<f64> = lambda_io.iter().map(|v| v.max(0.0)).collect();
     let mut value = dual(&lambda).ok_or_else(|| Error::new("dictionary_dual: singular"))?;
     if let Some(v0) = dual(&zero) {
         // A stale start worse than zero is dropped.
@@ -280,27 +422,46 @@ pub fn dictionary_dual_from(
             value = v0;
         }
     }
+    let mut inverse = vec![0.0; k * k];
     for _ in 0..200 {
-        let mut m = xxt.clone();
-        for j in 0..k {
-            m[(j, j)] += lambda[j] + 1e-12 * (1.0 + xxt.diagonal().max());
+        let Some(factor) = Factor::new(&system(&lambda, 1e-12 * (1.0 + xxt_largest)), k) else {
+            break;
+        };
+        factor.inverse(&mut inverse);
+        // B = YXᵀ M⁻¹, as rows of channels (D × K).
+        let mut b = vec![0.0; d * k];
+        for ch in 0..d {
+            let yrow = &yxt[ch * k..(ch + 1) * k];
+            for j in 0..k {
+                b[ch * k + j] = dot8(yrow, &inverse[j * k..(j + 1) * k]);
+            }
         }
-        let Some(ch) = m.cholesky() else { break };
-        let inv = ch.inverse();
-        let b = &yxt * &inv;
         // ∂D/∂λ_j = ½||b_j||² − ½c²; ∂²D/∂λ_i∂λ_j = −(BᵀB)_{ij} (M⁻¹)_{ij}
-        let g = DVector::from_fn(k, |j, _| 0.5 * (b.column(j).norm_squared() - c2));
-        let h = -(b.transpose() * &b).component_mul(&inv);
+        let g: Vec<f64> = (0..k)
+            .map(|j| 0.5 * ((0..d).map(|ch| b[ch * k + j] * b[ch * k + j]).sum::<f64>() - c2))
+            .collect();
         // Projected Newton: fixed at 0 where the bound is slack.
         let free: Vec<usize> = (0..k).filter(|&j| lambda[j] > 0.0 || g[j] > 0.0).collect();
         if free.iter().all(|&j| g[j].abs() <= 1e-12 * c2.max(1e-300)) {
             break;
         }
         let n = free.len();
-        let hf = DMatrix::from_fn(n, n, |r, s| -h[(free[r], free[s])]);
-        let gf = DVector::from_fn(n, |r, _| g[free[r]]);
-        let step = match hf.clone().cholesky() {
-            Some(ch) => ch.solve(&gf),
+        // −H over the free multipliers: (BᵀB)_{ij} (M⁻¹)_{ij}.
+        let mut hf = vec![0.0; n * n];
+        for r in 0..n {
+            for s in 0..n {
+                let (i, j) = (free[r], free[s]);
+                let btb: f64 = (0..d).map(|ch| b[ch * k + i] * b[ch * k + j]).sum();
+                hf[r * n + s] = btb * inverse[i * k + j];
+            }
+        }
+        let gf: Vec<f64> = free.iter().map(|&j| g[j]).collect();
+        let step = match Factor::new(&hf, n) {
+            Some(f) => {
+                let mut v = gf.clone();
+                f.solve(&mut v);
+                v
+            }
             None => gf.clone(),
         };
         let mut t = 1.0;
@@ -324,15 +485,15 @@ pub fn dictionary_dual_from(
             break;
         }
     }
-    lambda_io.copy_from_slice(lambda.as_slice());
+    lambda_io.copy_from_slice(&lambda);
     let mut b = atoms_for(&lambda).ok_or_else(|| Error::new("dictionary_dual: singular"))?;
     // The dual's atoms meet the bound up to its accuracy: scale the few that
     // exceed it back onto it, so the result is feasible.
     for j in 0..k {
-        let n = b.column(j).norm();
+        let n = norm(&b, j);
         if n > c {
-            b.column_mut(j).scale_mut(c / n);
+            b[j * d..(j + 1) * d].iter_mut().for_each(|v| *v *= c / n);
         }
     }
-    Ok(b.as_slice().to_vec())
+    Ok(b)
 }

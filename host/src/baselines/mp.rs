@@ -101,9 +101,6 @@ pub fn pursuit(
         }
         let i = atom(p, s);
         let alpha = c / norms[i];
-        if std::env::var_os("MPDBG").is_some() {
-            eprintln!("PICK {p} {s} {c}");
-        }
         acts[i] += alpha;
         for q in 0..prims.length(p) {
             let t = s + q as isize;

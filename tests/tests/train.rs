@@ -192,3 +192,60 @@ fn recovers_synthetic_primitives() {
         failures.join("\n")
     );
 }
+
+/// A training that the alternation budget ends is never said to have
+/// converged: with any budget below what the unbounded run took, the run is
+/// the same until the budget runs out (training is deterministic), so it
+/// ends by the budget, also when the budget cuts a selection trial short
+/// in the iteration that converged (that used to be reported as
+/// converged: the trial counted as merely unacceptable).
+#[test]
+fn a_training_the_budget_cut_short_never_says_converged() {
+    use stprim::learn::train::Stop;
+    let base = stprim_tests::seed_base(650);
+    for k in 0..3u64 {
+        let s = generate(&SynthSpec {
+            channels: 2,
+            lengths: vec![20, 28],
+            frames: 400,
+            noise: 0.05,
+            seed: base + k,
+            ..Default::default()
+        });
+        let options = TrainOptions {
+            lengths: vec![36, 36, 36],
+            max_iterations: 200,
+            seed: base + k,
+            ..Default::default()
+        };
+        let run = |budget: Option<usize>| {
+            let options = TrainOptions {
+                max_alternations: budget,
+                ..options.clone()
+            };
+            train(std::slice::from_ref(&s.frames), 2, &options, |_, _, _| {})
+                .unwrap()
+                .1
+        };
+        let unbounded = run(None);
+        assert_eq!(unbounded.stop, Stop::Converged, "seed {}", base + k);
+        let total = unbounded.alternations;
+        // Selection ran trials after the objective settled: the budgets
+        // below cut into them.
+        assert!(
+            !unbounded.selections.is_empty() || total > unbounded.objective.len(),
+            "seed {}: no selection trials ({total} alternations)",
+            base + k
+        );
+        for budget in [total - 1, total - 3, unbounded.objective.len()] {
+            let bounded = run(Some(budget));
+            assert_eq!(
+                bounded.stop,
+                Stop::AlternationBudget,
+                "seed {}: budget {budget} of {total}",
+                base + k
+            );
+            assert!(bounded.alternations <= budget);
+        }
+    }
+}

@@ -138,12 +138,14 @@ impl Default for TrainOptions {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stop {
     /// The objective's relative decrease fell below
-    /// [`TrainOptions::tolerance`] and selection changed nothing more.
+    /// [`TrainOptions::tolerance`] and selection, run to the end of every
+    /// trial, changed nothing more.
     Converged,
     /// [`TrainOptions::max_iterations`] iterations ran first.
     IterationCap,
     /// [`TrainOptions::max_alternations`] alternations (selection's trials
-    /// included) ran first.
+    /// included) ran first, also when they cut short a selection trial of
+    /// the iteration in which the objective settled.
     AlternationBudget,
     /// A baseline's fixed number of iterations ran.
     Completed,
@@ -444,6 +446,9 @@ fn train_once(
         // duplicate, a short piece that fits noise in the coverage left
         // free, or one half of a split primitive.
         let mut removed = false;
+        // A trial the alternation budget cut short: the selection did not
+        // finish, so training did not converge (it ran out of budget).
+        let mut starved = false;
         if options.prune >= 0.0 && (converged || iteration + 1 == options.max_iterations) {
             while state.lengths.len() > 1 {
                 let mut best: Option<(f64, State, bool)> = None;
@@ -486,6 +491,7 @@ fn train_once(
                             if !turn(&mut alternations) {
                                 // Unfinished: not acceptable.
                                 g = f64::INFINITY;
+                                starved = true;
                                 break;
                             }
                             let before = g;
@@ -532,6 +538,7 @@ fn train_once(
                 for _ in 0..PRUNE_ALTERNATIONS {
                     if !turn(&mut alternations) {
                         g = f64::INFINITY;
+                        starved = true;
                         break;
                     }
                     g = trial.alternate(&scaled, d, options, &mut worst_gap)?;
@@ -554,7 +561,11 @@ fn train_once(
             )));
         }
         if converged && !removed {
-            stop = Stop::Converged;
+            stop = if starved {
+                Stop::AlternationBudget
+            } else {
+                Stop::Converged
+            };
             break;
         }
         previous = if removed { f64::INFINITY } else { f };

@@ -587,6 +587,7 @@ mod tests {
                 after: 2.0,
                 short: false,
             }],
+            left_out: 0,
             restarts: Vec::new(),
             scale: 1.0,
             seconds: 0.1,

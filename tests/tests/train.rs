@@ -249,3 +249,34 @@ fn a_training_the_budget_cut_short_never_says_converged() {
         }
     }
 }
+
+/// A primitive alive at the end that selection had no budget to remove
+/// (here too short against the longest) is left out of the dictionary and
+/// counted as left out, apart from the zeroed ones and those selection
+/// removed, in the report and its JSON.
+#[test]
+fn what_training_leaves_out_at_the_end_is_counted() {
+    let base = stprim_tests::seed_base(660);
+    let s = generate(&SynthSpec {
+        channels: 2,
+        lengths: vec![30],
+        frames: 300,
+        noise: 0.05,
+        seed: base,
+        ..Default::default()
+    });
+    let options = TrainOptions {
+        lengths: vec![40, 4],
+        max_iterations: 3,
+        max_alternations: Some(3),
+        seed: base,
+        ..Default::default()
+    };
+    let (dict, report) =
+        train(std::slice::from_ref(&s.frames), 2, &options, |_, _, _| {}).unwrap();
+    assert_eq!(report.left_out, 1, "{report:?}");
+    assert_eq!(report.kept, 1);
+    assert_eq!(dict.lengths.len(), 1);
+    assert!(report.kept + report.selections.len() + report.left_out <= options.lengths.len());
+    assert_eq!(report.to_json()["left_out"], 1);
+}

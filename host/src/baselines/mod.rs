@@ -336,6 +336,7 @@ pub fn train_baseline(
         objective: history,
         kept: lengths.len(),
         selections: Vec::new(),
+        left_out: 0,
         restarts: Vec::new(),
         lengths,
         scale,

@@ -215,7 +215,7 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
             format!("{} atoms (sparse coding)", report.kept)
         } else {
             format!(
-                "{} primitive(s) kept of {}, lengths {:?} frames ({} removed by selection{}{})",
+                "{} primitive(s) kept of {}, lengths {:?} frames ({} removed by selection{}{}{})",
                 report.kept,
                 options.lengths.len(),
                 report.lengths,
@@ -223,10 +223,17 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
                 match options
                     .lengths
                     .len()
-                    .saturating_sub(report.kept + report.selections.len())
+                    .saturating_sub(report.kept + report.selections.len() + report.left_out)
                 {
                     0 => String::new(),
                     n => format!(", {n} zeroed by the group norm or left unused"),
+                },
+                match report.left_out {
+                    0 => String::new(),
+                    n => format!(
+                        ", {n} left out at the end as too short or diffuse (under \
+                         --min-strength), which selection had no budget left to try removing"
+                    ),
                 },
                 if report.restarts.is_empty() {
                     String::new()

@@ -180,8 +180,14 @@ pub struct TrainReport {
     /// Final objective of every restart (empty without restarts).
     pub restarts: Vec<f64>,
     /// Primitives removed by selection ([`TrainOptions::prune`]), in order;
-    /// the others that vanished were zeroed by the group norm.
+    /// the others that vanished were zeroed by the group norm or
+    /// [`TrainReport::left_out`].
     pub selections: Vec<Selection>,
+    /// Primitives alive at the end but left out of the dictionary: too
+    /// short ([`TrainOptions::min_length`]) or diffuse
+    /// ([`TrainOptions::min_strength`]), which selection would have removed
+    /// had the budget let it try.
+    pub left_out: usize,
     /// RMS the data was scaled by.
     pub scale: f64,
     /// Seconds.
@@ -215,6 +221,7 @@ impl TrainReport {
                 })
                 .collect::<Vec<_>>(),
             "lengths": self.lengths,
+            "left_out": self.left_out,
             "scale": self.scale,
             "seconds": self.seconds,
             "wstep_gap": self.wstep_gap,
@@ -605,9 +612,11 @@ fn train_once(
     let junk = |(p, c): &(usize, Vec<Vec<f64>>)| {
         (c.len() as f64) < options.min_length * longest as f64 || diffuse[*p]
     };
+    let alive = trimmed.len();
     if trimmed.iter().any(|t| !junk(t)) {
         trimmed.retain(|t| !junk(t));
     }
+    let left_out = alive - trimmed.len();
     let kept_lengths: Vec<usize> = trimmed.iter().map(|(_, c)| c.len()).collect();
     let frames: Vec<Vec<Vec<f64>>> = trimmed.into_iter().map(|(_, c)| c).collect();
     let mut dict = Dictionary::from_frames(d, &frames);
@@ -620,6 +629,7 @@ fn train_once(
         kept: kept_lengths.len(),
         lengths: kept_lengths,
         selections,
+        left_out,
         restarts: Vec::new(),
         scale,
         seconds: start.elapsed().as_secs_f64(),

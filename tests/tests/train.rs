@@ -272,8 +272,7 @@ fn what_training_leaves_out_at_the_end_is_counted() {
         seed: base,
         ..Default::default()
     };
-    let (dict, report) =
-        train(std::slice::from_ref(&s.frames), 2, &options, |_, _, _| {}).unwrap();
+    let (dict, report) = train(std::slice::from_ref(&s.frames), 2, &options, |_, _, _| {}).unwrap();
     assert_eq!(report.left_out, 1, "{report:?}");
     assert_eq!(report.kept, 1);
     assert_eq!(dict.lengths.len(), 1);

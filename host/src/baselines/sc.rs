@@ -391,17 +391,17 @@ pub fn dictionary_dual_from(
         }
         Some(atoms)
     };
-    let value_of = |atoms: &[f64], lambda: &[f64]| -> f64 {
-        // −½ tr(B XYᵀ) − ½ c² Σλ (+ ½||Y||², a constant, left out)
+    // −½ tr(B XYᵀ) − ½ c² Σλ (+ ½||Y||², a constant, left out)
+    let dual = |lambda: &[f64]| -> Option<f64> {
+        let atoms = atoms_for(lambda)?;
         let mut fit = 0.0;
         for j in 0..k {
             for ch in 0..d {
                 fit += atoms[j * d + ch] * yxt[ch * k + j];
             }
         }
-        -0.5 * fit - 0.5 * c2 * lambda.iter().sum::<f64>()
+        Some(-0.5 * fit - 0.5 * c2 * lambda.iter().sum::<f64>())
     };
-    let dual = |lambda: &[f64]| -> Option<f64> { Some(value_of(&atoms_for(lambda)?, lambda)) };
     let norm = |atoms: &[f64], j: usize| {
         dot8(&atoms[j * d..(j + 1) * d], &atoms[j * d..(j + 1) * d]).sqrt()
     };

@@ -416,9 +416,12 @@ impl<
             };
             self.set.correction[m] = *x - old;
         }
-        self.apply_moves();
+        let over = self.apply_moves();
         self.last_alpha = alpha;
-        if self.restore_coverage(lo, hi) > ROUNDING_MOVE {
+        if !over {
+            // Nothing to give back (what `restore_coverage` leaves then).
+            self.set.correction = [0.0; F];
+        } else if self.restore_coverage(lo, hi) > ROUNDING_MOVE {
             // Off the working set's optimum: another step is needed.
             self.last_alpha = 0.0;
         }
@@ -429,14 +432,22 @@ impl<
     /// span) that the free set's moves make (see [`Moves`]), into `scratch`: a difference array over the
     /// supports' ends, summed once, rather than a move a frame of every
     /// support. A frame no moving support covers gets exactly 0 (not the
-    /// rounding left over from a sum that cancels).
+    /// rounding left over from a sum that cancels). The moves in
+    /// `correction` are also added to the coverage ring in the same pass;
+    /// then `true` if a constrained frame of the span is left over δ
+    /// (what [`Solver::restore_coverage`] gives back).
     #[inline(never)]
-    pub(super) fn coverage_changes(&mut self, lo: i64, hi: i64, moves: Moves) {
+    pub(super) fn coverage_changes(&mut self, lo: i64, hi: i64, moves: Moves) -> bool {
         if lo > hi {
-            return;
+            return false;
         }
-        for t in lo..=hi {
-            self.scratch[slot::<N>(t)] = 0.0;
+        // The frames' slots run from `lo`'s, wrapping at `N` (the span is
+        // at most `N` frames).
+        let (start, len) = (slot::<N>(lo), (hi - lo + 1) as usize);
+        let mut k = start;
+        for _ in 0..len {
+            self.scratch[k] = 0.0;
+            k = (k + 1) & (N - 1);
         }
         // Supports that start at each frame minus those that ended before
         // it: a frame with none left is untouched.
@@ -459,8 +470,19 @@ impl<
             }
         }
         let (mut sum, mut count) = (0.0f32, 0i16);
-        for t in lo..=hi {
-            let k = slot::<N>(t);
+        let apply = matches!(moves, Moves::Correction);
+        let delta = self.horizon.bound();
+        let slack = COVERAGE_ROUNDING * delta.max(1.0);
+        let mut over = false;
+        // The constrained frames of the span, as offsets from `lo`.
+        let first = (self.horizon.first - lo).max(0);
+        let last = if self.horizon.ended {
+            self.horizon.now - lo
+        } else {
+            i64::MAX
+        };
+        let mut k = start;
+        for i in 0..len as i64 {
             sum += self.scratch[k];
             count += covering[k];
             if count == 0 {
@@ -468,7 +490,14 @@ impl<
                 sum = 0.0;
             }
             self.scratch[k] = sum;
+            if apply {
+                let c = self.rings.coverage[k] + sum;
+                self.rings.coverage[k] = c;
+                over |= c - delta > slack && i >= first && i <= last;
+            }
+            k = (k + 1) & (N - 1);
         }
+        over
     }
 
     /// Held frames keep their coverage only up to rounding: where a step
@@ -534,17 +563,14 @@ impl<
     /// moves in `correction`; the residuals' share waits in `pending` until
     /// an exact gradient needs them ([`Solver::flush_residuals`]): most
     /// steps are followed by another step, not by a look at the residuals.
-    pub(super) fn apply_moves(&mut self) {
+    /// `true` if a constrained frame the free set covers is left over δ.
+    pub(super) fn apply_moves(&mut self) -> bool {
         let n = self.set.len;
         if n == 0 {
-            return;
+            return false;
         }
         let (lo, hi) = self.span();
-        self.coverage_changes(lo, hi, Moves::Correction);
-        for t in lo..=hi {
-            let k = slot::<N>(t);
-            self.rings.coverage[k] += self.scratch[k];
-        }
+        let over = self.coverage_changes(lo, hi, Moves::Correction);
         for m in 0..n {
             self.set.pending[m] += self.set.correction[m];
         }
@@ -556,6 +582,7 @@ impl<
             let it = self.set.items[m];
             self.rings.gradients[it.p][slot::<N>(it.s)] = self.set.gradient[m];
         }
+        over
     }
 
     /// The free set's reduced gradient `g + Aᵀλ` is within each

@@ -31,6 +31,12 @@ pub(crate) struct WorkingSet<const F: usize, const H: usize> {
     pub(super) schur: [[f32; H]; H],
     // Iterations since the coverage ring was last summed afresh.
     pub(super) since_rebuild: u32,
+    // Leading rows of the factor that are the Cholesky of the current `H`
+    // with `factored_ridge`: a row depends only on the rows of `H` up to
+    // it, so a member appended, or a change of `H` from row `k` on, leaves
+    // the rows before it as they are.
+    pub(super) factored: usize,
+    pub(super) factored_ridge: f32,
 }
 
 impl<const F: usize, const H: usize> WorkingSet<F, H> {
@@ -52,6 +58,8 @@ impl<const F: usize, const H: usize> WorkingSet<F, H> {
             multiplier_correction: [0.0; H],
             schur: [[0.0; H]; H],
             since_rebuild: 0,
+            factored: 0,
+            factored_ridge: 0.0,
         }
     }
 
@@ -60,6 +68,14 @@ impl<const F: usize, const H: usize> WorkingSet<F, H> {
         self.len = 0;
         self.held_len = 0;
         self.since_rebuild = 0;
+        self.factored = 0;
+    }
+
+    /// Rows of `H` from `row` on changed: the factor's rows from there on
+    /// are to be computed again.
+    #[inline]
+    pub(super) fn changed_from(&mut self, row: usize) {
+        self.factored = self.factored.min(row);
     }
 
     /// `H_ij`.
@@ -75,6 +91,7 @@ impl<const F: usize, const H: usize> WorkingSet<F, H> {
     /// `H_ij = H_ji = v`.
     #[inline]
     pub(super) fn set_h(&mut self, i: usize, j: usize, v: f32) {
+        self.changed_from(i.max(j));
         if i <= j {
             self.matrix[i][j] = v;
         } else {
@@ -126,11 +143,19 @@ impl<const F: usize, const H: usize> WorkingSet<F, H> {
     }
 
     /// Cholesky of `H + ridge·I` into the lower triangle; `false` if it
-    /// fails.
+    /// fails. The rows still valid for this ridge are kept (the same bits
+    /// as computed again).
     #[inline(never)]
     pub(super) fn factorize(&mut self, ridge: f32) -> bool {
         let n = self.len;
-        for i in 0..n {
+        let start = if ridge.to_bits() == self.factored_ridge.to_bits() {
+            self.factored.min(n)
+        } else {
+            0
+        };
+        self.factored = start;
+        self.factored_ridge = ridge;
+        for i in start..n {
             for j in 0..=i {
                 let mut v = self.matrix[j][i];
                 if i == j {
@@ -141,6 +166,7 @@ impl<const F: usize, const H: usize> WorkingSet<F, H> {
                 }
                 if i == j {
                     if !(v > 0.0 && v.is_finite()) {
+                        self.factored = i;
                         return false;
                     }
                     self.pivots[i] = libm::sqrtf(v);
@@ -148,6 +174,7 @@ impl<const F: usize, const H: usize> WorkingSet<F, H> {
                     self.matrix[i][j] = v / self.pivots[j];
                 }
             }
+            self.factored = i + 1;
         }
         true
     }

@@ -118,7 +118,6 @@ pub struct StreamEncoder<
     value_limit: f32,
     norms: [f32; P],
     energies: [[f32; Q]; P],
-    lags: [[[f32; Q]; P]; P],
     rings: Rings<D, P, N>,
     set: WorkingSet<F, H>,
     scratch: [f32; N],
@@ -175,7 +174,6 @@ impl<
             value_limit: 0.0,
             norms: [0.0; P],
             energies: [[0.0; Q]; P],
-            lags: [[[0.0; Q]; P]; P],
             rings: Rings::new(),
             set: WorkingSet::new(),
             scratch: [0.0; N],
@@ -248,19 +246,6 @@ impl<
             self.norms[p] = libm::sqrtf(sum);
             for &w in prims.primitive(p) {
                 largest_weight = largest_weight.max(w.abs());
-            }
-        }
-        self.lags = [[[0.0; Q]; P]; P];
-        let channels = prims.channels();
-        for a in 0..prims.count() {
-            let wa = prims.primitive(a);
-            for b in 0..prims.count() {
-                let wb = prims.primitive(b);
-                for lag in 0..prims.length(a) {
-                    let len = (prims.length(a) - lag).min(prims.length(b)) * channels;
-                    let at = lag * channels;
-                    self.lags[a][b][lag] = dot(&wa[at..at + len], &wb[..len]);
-                }
             }
         }
         self.value_limit = value_limit(
@@ -469,7 +454,6 @@ impl<
             },
             norms: &self.norms,
             energies: &self.energies,
-            lags: &self.lags,
             scratch: &mut self.scratch,
             last_alpha: 0.0,
             counters: &mut self.counters.solver,

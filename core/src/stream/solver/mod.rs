@@ -312,9 +312,6 @@ pub(crate) struct Solver<
     /// `Σ_{q' ≤ q} ‖w_{p,q'}‖²`: the curvature of an activation whose
     /// support is seen over a range of lags is a difference of two.
     pub energies: &'a [[f32; Q]; P],
-    /// The whole overlap's inner product of two shifted primitives:
-    /// `lags[a][b][d]` for `a`'s onset `d` frames before `b`'s.
-    pub lags: &'a [[[f32; Q]; P]; P],
     /// Frame-indexed scratch (coverage changes, multiplier sums).
     pub scratch: &'a mut [f32; N],
     /// The step length of the last move.
@@ -392,32 +389,12 @@ impl<
             return 0.0;
         }
         if self.all_observed(lo, hi) {
-            // Columns are contiguous, frame-major: dot products of runs.
+            // Columns are contiguous, frame-major: one long dot product.
             let d = self.prims.channels();
             let (wa, wb) = (self.prims.primitive(a.p), self.prims.primitive(b.p));
-            let run = |from: i64, to: i64| {
-                let (qa, qb) = ((from - a.s) as usize * d, (from - b.s) as usize * d);
-                let len = (to - from + 1) as usize * d;
-                dot(&wa[qa..qa + len], &wb[qb..qb + len])
-            };
-            let overlap_end = self.end(a).min(self.end(b));
-            if lo == a.s.max(b.s) && hi - lo + 1 > overlap_end - hi {
-                // Less of the overlap is still to come than seen: the
-                // whole overlap's product (a table entry) less what is to
-                // come. The difference loses at most the rounding of the
-                // whole product, far below the ridge of the Hessian.
-                let whole = if a.s <= b.s {
-                    self.lags[a.p][b.p][(b.s - a.s) as usize]
-                } else {
-                    self.lags[b.p][a.p][(a.s - b.s) as usize]
-                };
-                return if hi == overlap_end {
-                    whole
-                } else {
-                    whole - run(hi + 1, overlap_end)
-                };
-            }
-            return run(lo, hi);
+            let (qa, qb) = ((lo - a.s) as usize * d, (lo - b.s) as usize * d);
+            let len = (hi - lo + 1) as usize * d;
+            return dot(&wa[qa..qa + len], &wb[qb..qb + len]);
         }
         let mut h = 0.0;
         for t in lo..=hi {

@@ -291,6 +291,14 @@ impl Recent {
     }
 }
 
+/// `y += a·x` (one copy of the loop, for a device's flash).
+#[inline(never)]
+fn add_scaled(a: f32, x: &[f32], y: &mut [f32]) {
+    for (yi, &xi) in y.iter_mut().zip(x) {
+        *yi += a * xi;
+    }
+}
+
 /// One frame's work on the rings and the working set.
 // The encoder's shape (channels, primitives, length, window, free set,
 // held frames): Rust repeats const parameters on every impl block.
@@ -654,9 +662,7 @@ impl<
             let residuals = self.rings.residuals.as_flattened_mut();
             let mut w = columns;
             for (at, len) in runs {
-                for (r, &wc) in residuals[at..at + len].iter_mut().zip(&w[..len]) {
-                    *r += dx * wc;
-                }
+                add_scaled(dx, &w[..len], &mut residuals[at..at + len]);
                 w = &w[len..];
             }
             return;
@@ -664,9 +670,7 @@ impl<
         for (t, w) in (lo..=hi).zip(columns.chunks_exact(d)) {
             let k = slot::<N>(t);
             if self.rings.observed[k] {
-                for (r, &wc) in self.rings.residuals[k][..d].iter_mut().zip(w) {
-                    *r += dx * wc;
-                }
+                add_scaled(dx, w, &mut self.rings.residuals[k][..d]);
             }
         }
     }

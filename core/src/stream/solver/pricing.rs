@@ -166,6 +166,11 @@ impl<
                     if violation <= floor[p] {
                         continue;
                     }
+                    // Below the worst candidate once one was left out: its
+                    // tolerance would change nothing.
+                    if overflow && violation <= candidates[CANDIDATES - 1].0 {
+                        continue;
+                    }
                     let tolerance = self.tolerance(p, s);
                     if violation <= tolerance || refused.excuses(p, s, violation, tolerance) {
                         continue;

@@ -372,6 +372,20 @@ impl<
         it.s <= t && t <= self.end(it)
     }
 
+    /// The constrained frames of `lo ..= lo + len − 1` as offsets from
+    /// `lo`, `c0 .. c1`: hot loops over a span count in `usize` (frame
+    /// indices are `i64`, two instructions a step on a 32-bit core).
+    fn constrained_offsets(&self, lo: i64, len: usize) -> (usize, usize) {
+        let offset = |t: i64| (t - lo).clamp(0, len as i64) as usize;
+        let c0 = offset(self.horizon.first);
+        let c1 = if self.horizon.ended {
+            offset(self.horizon.now + 1)
+        } else {
+            len
+        };
+        (c0, c1)
+    }
+
     /// Every frame in `a ..= b` was observed (`a > b`: none to check).
     fn all_observed(&self, a: i64, b: i64) -> bool {
         if a > b {

@@ -150,17 +150,21 @@ impl<
             let mut overflow = false;
             for p in 0..self.prims.count() {
                 let q = self.prims.length(p);
-                for s in self.horizon.oldest()..=self.horizon.now {
-                    if !self.horizon.live(q, s) {
-                        continue;
-                    }
-                    let k = slot::<N>(s);
-                    let x = self.rings.activations[p][k];
-                    if self.rings.member[p][k] != 0 || (x != 0.0 && x != 1.0) {
+                // The live onsets, counted in `usize` (see
+                // `constrained_offsets`).
+                let oldest = self.horizon.oldest().max(self.horizon.first - q as i64 + 1);
+                let count = (self.horizon.now - oldest + 1).max(0) as usize;
+                let mut k = slot::<N>(oldest);
+                for i in 0..count {
+                    let at = k;
+                    k = (k + 1) & (N - 1);
+                    let x = self.rings.activations[p][at];
+                    if self.rings.member[p][at] != 0 || (x != 0.0 && x != 1.0) {
                         // Free, or strictly inside the box but not free
                         // (the free set was full): it stays where it is.
                         continue;
                     }
+                    let s = oldest + i as i64;
                     let violation = self.violation(p, s, held);
                     // The cheap test first: no tolerance is below the floor.
                     if violation <= floor[p] {

@@ -377,9 +377,13 @@ impl<
             held_error = held_error.max(self.scratch[slot::<N>(self.set.held[h])].abs());
         }
         let resolved = held_error.max(RELATIVE_ROUNDING * largest_move);
-        for t in lo..=hi {
-            let k = slot::<N>(t);
-            let dc = self.scratch[k];
+        let len = (hi - lo + 1).max(0) as usize;
+        let (c0, c1) = self.constrained_offsets(lo, len);
+        let mut k = slot::<N>(lo);
+        for i in 0..len {
+            let at = k;
+            k = (k + 1) & (N - 1);
+            let dc = self.scratch[at];
             // A change within the rounding of the moves or the solve's
             // error does not block either (what it leaves over δ,
             // `restore_coverage` gives back): a held frame's (within
@@ -387,18 +391,18 @@ impl<
             // theirs, is that error (large where `K⁻¹` is, over frames
             // missing), and holding it (again) would be released as
             // dependent and block again, for ever.
-            if dc <= resolved || !self.horizon.constrained(t) {
+            if dc <= resolved || i < c0 || i >= c1 {
                 continue;
             }
             // A move that keeps the frame within δ up to rounding does not
             // block (a held frame's own change is rounding: its row is in
             // the step's equations; so is a dependent one's).
-            let room = delta - self.rings.coverage[k];
+            let room = delta - self.rings.coverage[at];
             if alpha * dc <= room + slack {
                 continue;
             }
             alpha = (room / dc).max(0.0);
-            block = Some(Block::Frame(t));
+            block = Some(Block::Frame(lo + i as i64));
         }
         if alpha == f32::MAX {
             // No curvature and nothing blocks: cannot happen with a bounded
@@ -474,15 +478,9 @@ impl<
         let delta = self.horizon.bound();
         let slack = COVERAGE_ROUNDING * delta.max(1.0);
         let mut over = false;
-        // The constrained frames of the span, as offsets from `lo`.
-        let first = (self.horizon.first - lo).max(0);
-        let last = if self.horizon.ended {
-            self.horizon.now - lo
-        } else {
-            i64::MAX
-        };
+        let (c0, c1) = self.constrained_offsets(lo, len);
         let mut k = start;
-        for i in 0..len as i64 {
+        for i in 0..len {
             sum += self.scratch[k];
             count += covering[k];
             if count == 0 {
@@ -493,7 +491,7 @@ impl<
             if apply {
                 let c = self.rings.coverage[k] + sum;
                 self.rings.coverage[k] = c;
-                over |= c - delta > slack && i >= first && i <= last;
+                over |= c - delta > slack && i >= c0 && i < c1;
             }
             k = (k + 1) & (N - 1);
         }

@@ -438,8 +438,8 @@ impl<
     /// support. A frame no moving support covers gets exactly 0 (not the
     /// rounding left over from a sum that cancels). The moves in
     /// `correction` are also added to the coverage ring in the same pass;
-    /// then `true` if a constrained frame of the span is left over δ
-    /// (what [`Solver::restore_coverage`] gives back).
+    /// then `true` if a frame of the span is left over δ (what
+    /// [`Solver::restore_coverage`] gives back where it is constrained).
     #[inline(never)]
     pub(super) fn coverage_changes(&mut self, lo: i64, hi: i64, moves: Moves) -> bool {
         if lo > hi {
@@ -475,12 +475,11 @@ impl<
         }
         let (mut sum, mut count) = (0.0f32, 0i16);
         let apply = matches!(moves, Moves::Correction);
-        let delta = self.horizon.bound();
-        let slack = COVERAGE_ROUNDING * delta.max(1.0);
-        let mut over = false;
-        let (c0, c1) = self.constrained_offsets(lo, len);
+        // The largest coverage of the span's frames, constrained or not:
+        // above δ, `restore_coverage` looks at the constrained ones.
+        let mut largest = f32::MIN;
         let mut k = start;
-        for i in 0..len {
+        for _ in 0..len {
             sum += self.scratch[k];
             count += covering[k];
             if count == 0 {
@@ -491,11 +490,14 @@ impl<
             if apply {
                 let c = self.rings.coverage[k] + sum;
                 self.rings.coverage[k] = c;
-                over |= c - delta > slack && i >= c0 && i < c1;
+                if c > largest {
+                    largest = c;
+                }
             }
             k = (k + 1) & (N - 1);
         }
-        over
+        let delta = self.horizon.bound();
+        apply && largest - delta > COVERAGE_ROUNDING * delta.max(1.0)
     }
 
     /// Held frames keep their coverage only up to rounding: where a step
@@ -561,7 +563,7 @@ impl<
     /// moves in `correction`; the residuals' share waits in `pending` until
     /// an exact gradient needs them ([`Solver::flush_residuals`]): most
     /// steps are followed by another step, not by a look at the residuals.
-    /// `true` if a constrained frame the free set covers is left over δ.
+    /// `true` if a frame the free set covers is left over δ.
     pub(super) fn apply_moves(&mut self) -> bool {
         let n = self.set.len;
         if n == 0 {

@@ -447,12 +447,11 @@ impl<
         }
         // The frames' slots run from `lo`'s, wrapping at `N` (the span is
         // at most `N` frames).
-        let (start, len) = (slot::<N>(lo), (hi - lo + 1) as usize);
-        let mut k = start;
-        for _ in 0..len {
-            self.scratch[k] = 0.0;
-            k = (k + 1) & (N - 1);
-        }
+        // (A span is at most `N` frames: `Λ + max Q ≤ N`.)
+        let (start, len) = (slot::<N>(lo), ((hi - lo + 1) as usize).min(N));
+        let first_run = len.min(N - start);
+        self.scratch[start..start + first_run].fill(0.0);
+        self.scratch[..len - first_run].fill(0.0);
         // Supports that start at each frame minus those that ended before
         // it: a frame with none left is untouched.
         let mut covering = [0i16; N];

@@ -544,9 +544,12 @@ impl<
         for (rc, &yc) in r[..d].iter_mut().zip(y) {
             *rc = -yc;
         }
+        // Onset `t − q`'s slot, counted down in `usize` (see
+        // `constrained_offsets`).
+        let onset = |q: usize| k.wrapping_sub(q) & (N - 1);
         for p in 0..self.prims.count() {
             for q in 0..self.prims.length(p) {
-                let a = self.rings.activation(p, t - q as i64);
+                let a = self.rings.activations[p][onset(q)];
                 if a != 0.0 {
                     for (rc, &w) in r[..d].iter_mut().zip(self.prims.column(p, q)) {
                         *rc += a * w;
@@ -557,11 +560,18 @@ impl<
         self.rings.residuals[k] = r;
         for p in 0..self.prims.count() {
             let len = self.prims.length(p);
-            for q in 0..len {
-                let s = t - q as i64;
-                if self.horizon.live(len, s) {
-                    self.rings.gradients[p][slot::<N>(s)] += dot(self.prims.column(p, q), &r[..d]);
-                }
+            // The lags whose onsets `t − q` are live.
+            let oldest = self
+                .horizon
+                .oldest()
+                .max(self.horizon.first - len as i64 + 1);
+            let q0 = (t - self.horizon.now).max(0);
+            let q1 = (t - oldest).min(len as i64 - 1);
+            if q1 < q0 {
+                continue;
+            }
+            for q in q0 as usize..=q1 as usize {
+                self.rings.gradients[p][onset(q)] += dot(self.prims.column(p, q), &r[..d]);
             }
         }
         for m in 0..self.set.len {

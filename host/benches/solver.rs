@@ -1,7 +1,9 @@
 //! Criterion benchmark of the exact batch activation solver on the reference
 //! instance: D = 8 channels, P = 4 primitives of Q = 64 frames, L = 2000
 //! frames, δ = 1.3, synthetic data (seed 1, 5% noise), in f64 and f32,
-//! from the cold start and from the optimum's own support.
+//! from the cold start and from the optimum's own support; and
+//! `stprim encode`'s solve (`stprim::infer::encode::encode`: the streaming
+//! encoder's answer as the start, then the same exact solve from it).
 //!
 //! `cargo bench -p stprim --bench solver`
 
@@ -88,7 +90,29 @@ fn bench_type<T: Real>(c: &mut Criterion, name: &str) {
     group.finish();
 }
 
+/// What `stprim encode` runs: the stream's final activations as the start
+/// of the exact `f64` solve.
+fn bench_encode(c: &mut Criterion) {
+    let s = reference();
+    let first =
+        stprim::infer::encode::encode(&s.dictionary, &s.frames, None, 1.3).expect("encodes");
+    eprintln!(
+        "encode: outcome {:?}, {} iterations, gap {:.2e}, objective {:.6e}",
+        first.certificate.outcome,
+        first.certificate.iterations,
+        first.certificate.gap,
+        first.certificate.objective
+    );
+    let mut group = c.benchmark_group("batch_solver_D8_P4_Q64_L2000");
+    group.sample_size(10);
+    group.bench_function("encode (f64, from the stream's answer)", |b| {
+        b.iter(|| stprim::infer::encode::encode(&s.dictionary, black_box(&s.frames), None, 1.3))
+    });
+    group.finish();
+}
+
 fn benches(c: &mut Criterion) {
+    bench_encode(c);
     bench_type::<f64>(c, "f64");
     bench_type::<f32>(c, "f32");
 }

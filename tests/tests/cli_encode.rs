@@ -702,3 +702,89 @@ fn gaps_and_npy_arrays_mean_what_the_mask_means() {
         }
     }
 }
+
+/// `--tolerance` is the relative gap `stprim encode` certifies, and the
+/// solve, which starts from the streaming encoder's answer, reaches
+/// Clarabel's optimum within it: sequences long enough for the solver's
+/// rounds, some masked, at both coverage bounds. Values that are not a
+/// relative gap are refused, naming the flag.
+#[test]
+fn encode_certifies_the_tolerance_asked_for() {
+    let base = seed_base(3300);
+    for k in 0..6u64 {
+        let seed = base + k;
+        let shape = Shape {
+            channels: 2 + (seed % 3) as usize,
+            lengths: vec![8 + (seed % 9) as usize, 14 + (seed % 11) as usize],
+            frames: 250 + (seed % 150) as usize,
+            delta: if k % 2 == 0 { 1.3 } else { 1.0 },
+            missing: if k % 3 == 2 { 0.1 } else { 0.0 },
+            noise: 0.1,
+        };
+        let inst = random_instance(seed, &shape);
+        let dir = temp_dir("encode-tolerance");
+        let (dict, frames, mask) = inst.write_files(&dir);
+        let orc = oracle(&inst);
+        let delta_s = shape.delta.to_string();
+        for tolerance in [1e-5, 1e-9] {
+            let tol_s = tolerance.to_string();
+            let mut args = vec![
+                "encode",
+                "--dict",
+                &dict,
+                "--input",
+                &frames,
+                "--delta",
+                &delta_s,
+                "--tolerance",
+                &tol_s,
+                "--json",
+            ];
+            if let Some(m) = &mask {
+                args.push("--mask");
+                args.push(m);
+            }
+            let (code, stdout, stderr) = run_cli(&args);
+            assert_eq!(code, 0, "seed {seed}: {stderr}");
+            let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+            let (ours, gap) = (v["objective"].as_f64().unwrap(), v["gap"].as_f64().unwrap());
+            let floor = 1e-14 * inst.energy();
+            assert!(
+                gap <= tolerance * ours + floor,
+                "seed {seed}, --tolerance {tolerance}: certified gap {gap} of {ours}"
+            );
+            // Clarabel's optimum is good to about 1e-8 relative.
+            let excess = inst.relative_excess(ours, orc.objective, 1e-14);
+            assert!(
+                (-1e-8..=tolerance + 1e-8).contains(&excess),
+                "seed {seed}, --tolerance {tolerance}: {ours} vs Clarabel's {} ({excess:.2e})",
+                orc.objective
+            );
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    let shape = Shape {
+        channels: 2,
+        lengths: vec![4, 6],
+        frames: 40,
+        delta: 1.3,
+        missing: 0.0,
+        noise: 0.1,
+    };
+    let inst = random_instance(5, &shape);
+    let dir = temp_dir("encode-tolerance-bad");
+    let (dict, frames, _) = inst.write_files(&dir);
+    for bad in ["0", "-1e-6", "1", "NaN", "inf"] {
+        let (code, _, stderr) = run_cli(&[
+            "encode",
+            "--dict",
+            &dict,
+            "--input",
+            &frames,
+            &format!("--tolerance={bad}"),
+        ]);
+        assert_ne!(code, 0, "--tolerance {bad} was accepted");
+        assert!(stderr.contains("--tolerance"), "{stderr}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -755,7 +755,9 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
     fn next_round(&mut self, threshold: T) -> bool {
         let prims = self.problem.primitives;
         let l = self.l;
-        let zero = T::EPSILON.sqrt();
+        // At a looser tolerance the interior-point method stops with the
+        // activations that belong at 0 still about that far above it.
+        let zero = T::EPSILON.sqrt().max(self.settings.tolerance);
         let mut count = 0;
         let mut offset = 0;
         for p in 0..prims.count() {

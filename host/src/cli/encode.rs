@@ -3,7 +3,7 @@
 
 use super::{say, Sources};
 use crate::error::{write_file, Error, Result};
-use crate::infer::encode::encode;
+use crate::infer::encode::encode_with;
 use crate::infer::encode::reconstruction_in;
 use crate::io::csv::{format_activations, read_mask, write_frames, Activation, Frames};
 use crate::io::dictionary::{Dictionary, DEFAULT_DELTA};
@@ -12,6 +12,7 @@ use serde_json::json;
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
+use stprim_core::solver::Settings;
 
 #[derive(Debug, clap::Args)]
 pub(super) struct Args {
@@ -25,6 +26,11 @@ pub(super) struct Args {
     /// Coverage bound δ [default: the dictionary's, else 1.3].
     #[arg(long)]
     pub delta: Option<f64>,
+    /// Relative gap the solve certifies: the objective is at most this
+    /// share above the optimum (plus 1e-14 of the data's energy, the
+    /// rounding level of an exact fit). Looser is faster.
+    #[arg(long, default_value_t = 1e-8, value_name = "REL")]
+    pub tolerance: f64,
     /// Write the nonzero activations as CSV `primitive,onset,strength`.
     #[arg(long, value_name = "A.csv")]
     pub out: Option<PathBuf>,
@@ -117,8 +123,19 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
             )
         };
     }
+    if !(a.tolerance.is_finite() && a.tolerance > 0.0 && a.tolerance < 1.0) {
+        return Err(Error::new(format!(
+            "--tolerance {}: expected a relative gap between 0 and 1 (exclusive)",
+            a.tolerance
+        )));
+    }
+    let settings = Settings {
+        tolerance: a.tolerance,
+        ..Settings::default()
+    };
     let start = Instant::now();
-    let enc = encode(&dict, &values, mask.as_deref(), delta).map_err(|e| Error::file(input, e))?;
+    let enc = encode_with(&dict, &values, mask.as_deref(), delta, &settings)
+        .map_err(|e| Error::file(input, e))?;
     let seconds = start.elapsed().as_secs_f64();
     let cert = enc.certificate;
     let acts = enc.nonzero(&dict);

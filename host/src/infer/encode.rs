@@ -192,7 +192,10 @@ fn encode_from(
     let n = problem.activation_len();
     let (mut activations, solver): (Vec<f64>, Solver<f64>) = match previous {
         Some(a) if a.len() == n => (a.to_vec(), solve_near),
-        _ => (vec![0.0; n], solve),
+        _ => match streamed_start(dict, frames, mask, delta) {
+            Some(a) => (a, solve_near),
+            None => (vec![0.0; n], solve),
+        },
     };
     let certificate = solve_allocated_with(&problem, settings, &mut activations, solver);
     if let Outcome::BadInput(e) = certificate.outcome {
@@ -203,6 +206,34 @@ fn encode_from(
         certificate,
         frames: problem.frame_count(),
     })
+}
+
+/// A start for a cold solve: the final activations of the streaming
+/// encoder run over the frames at a window of twice the longest primitive,
+/// near the optimum on the recordings measured (within a few per cent of
+/// its objective) and found at a fraction of the batch solve's cost, so the
+/// batch solve's first round starts from about the optimum's support rather
+/// than from the data's correlations. `None` when the dictionary does not
+/// fit the host's streaming encoder, or the stream fails: the solve then
+/// starts cold; either way it certifies the same optimum.
+fn streamed_start(
+    dict: &Dictionary,
+    frames: &[f64],
+    mask: Option<&[bool]>,
+    delta: f64,
+) -> Option<Vec<f64>> {
+    use crate::infer::stream::{dense_activations, stream_frames, StreamOptions, MAX_WINDOW};
+    let d = dict.channels;
+    let count = frames.len() / d.max(1);
+    let qmax = dict.lengths.iter().copied().max()?;
+    let options = StreamOptions {
+        window: Some((2 * qmax).min(MAX_WINDOW)),
+        delta: Some(delta),
+        ..StreamOptions::default()
+    };
+    let run = stream_frames(dict, frames, d, mask, &options, |_| {}).ok()?;
+    let a = dense_activations(dict, count, &run.finals);
+    a.iter().any(|&v| v != 0.0).then_some(a)
 }
 
 /// `ŷ` of `frames` frames (in the dictionary's channels) from activations

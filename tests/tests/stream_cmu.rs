@@ -356,3 +356,115 @@ fn a_walk_sent_into_a_pty_at_120_hz_gives_the_file_run_events_within_50_ms() {
     let median = summary["delay_ms_median"].as_f64().unwrap();
     assert!(median < 50.0, "{summary}");
 }
+
+/// Every frame of the certified stream on real walking at its window's
+/// optimum: the first `FRAMES` frames of 35_02 through the demo dictionary
+/// at a window of twice its primitive's length (latency 134); at each frame
+/// the problem of SPEC §8 (the frames seen so far, the activations the
+/// stream made final fixed at the values it emitted, every coverage at
+/// most δ) solved by Clarabel, and the stream's objective there with its
+/// live activations within the DESIGN row's tolerance of it both ways,
+/// plus `f32` rounding. Unlike a comparison of whole paths, this does not
+/// depend on which of several optimal points an earlier window took: the
+/// window optima of a smooth primitive's shifts are far from unique.
+#[test]
+fn each_frame_of_the_certified_stream_on_walking_is_at_its_window_optimum() {
+    use stprim::infer::stream::{config_for, fixed_dictionary, new_encoder};
+    use stprim_core::stream::Output;
+    const FRAMES: usize = 240;
+    let dict = demo_dictionary();
+    let q = dict.lengths[0];
+    let (raw, v) = trial(dict, "35_02");
+    let (raw, v) = (&raw[..FRAMES * 59], &v[..FRAMES * 2]);
+    let inst = Instance {
+        channels: 2,
+        lengths: dict.lengths.clone(),
+        weights: dict.weights.clone(),
+        stride: q * 2,
+        frames: v.to_vec(),
+        mask: None,
+        delta: dict.delta.unwrap(),
+    };
+    let latency = q;
+    let options = StreamOptions {
+        window: Some(2 * q),
+        iterations: Some(500),
+        certify: true,
+        ..Default::default()
+    };
+    let fixed = fixed_dictionary(dict).unwrap();
+    let (config, _) = config_for(&fixed, &options).unwrap();
+    let mut encoder = new_encoder(&fixed, config).unwrap();
+    let acts = inst.activations();
+    let index = |p: usize, s: i64| {
+        acts.iter()
+            .position(|&(k, o)| k == p && o as i64 == s)
+            .expect("an activation of the instance")
+    };
+    let row = stprim_tests::design_row("CMU 35_02's first 240 frames, each frame");
+    let stated = stprim_tests::cell_numbers(&row[1]);
+    // Windows of a primitive's length or more within `settled` both ways;
+    // shorter ones (every support partly seen) at most `early` above and
+    // `settled` below.
+    let (settled, early) = (stated[2], stated[7]);
+    assert!(settled > 0.0 && early >= settled && early < 0.01, "{row:?}");
+    let floor = 2e-7 * inst.energy();
+    let mut emitted = vec![0.0f64; acts.len()];
+    let (mut worst_over, mut worst_under, mut not_optimal) = (0.0f64, 0.0f64, 0usize);
+    let mut full_over = 0.0f64;
+    for t in 0..FRAMES {
+        let frame: Vec<f32> = raw[t * 59..(t + 1) * 59]
+            .iter()
+            .map(|&x| x as f32)
+            .collect();
+        let before = encoder.counters().optimal;
+        encoder
+            .push_raw(&fixed, t as i64, &frame, |o| {
+                if let Output::Activation(a) = o {
+                    emitted[index(a.primitive, a.onset)] = f64::from(a.strength);
+                }
+            })
+            .expect("a valid frame");
+        not_optimal += usize::from(encoder.counters().optimal == before);
+        let oldest = t as i64 - latency as i64;
+        let (mut lo, mut hi) = (vec![0.0; acts.len()], vec![1.0; acts.len()]);
+        let mut ours = vec![0.0; acts.len()];
+        for (k, &(p, o)) in acts.iter().enumerate() {
+            let o = o as i64;
+            if o < oldest {
+                // A hair inside, as the receding-horizon oracle does:
+                // Clarabel needs an interior.
+                let a = emitted[k] * (1.0 - 1e-7);
+                (lo[k], hi[k], ours[k]) = (a, a, emitted[k]);
+            } else if o <= t as i64 {
+                ours[k] = f64::from(encoder.live(p, o).expect("live").strength);
+            } else {
+                hi[k] = 0.0;
+            }
+        }
+        let mut window = inst.clone();
+        window.mask = Some((0..FRAMES).map(|u| u <= t).collect());
+        let oracle = stprim_tests::oracle_within(&window, &lo, &hi);
+        let value = window.dense_objective(&ours);
+        if t >= latency {
+            full_over = full_over.max((value - oracle.objective) / oracle.objective);
+        }
+        worst_over = worst_over.max((value - oracle.objective - floor) / oracle.objective);
+        worst_under = worst_under.max((oracle.objective - value - floor) / oracle.objective);
+        let above = if t >= latency { settled } else { early };
+        assert!(
+            value - oracle.objective <= above * oracle.objective + floor
+                && oracle.objective - value <= settled * oracle.objective + floor,
+            "frame {t}: the stream's window objective {value} vs Clarabel's {} ({:?}): docs/DESIGN.md states at most {above} above and {settled} below",
+            oracle.objective,
+            oracle.status
+        );
+    }
+    println!(
+        "35_02, {FRAMES} frames, latency {latency}: every window at most {worst_over:.2e} above (those of {latency} frames or more {full_over:.2e}) and {worst_under:.2e} below Clarabel's optimum, relative, beyond rounding; {not_optimal} frames not certified optimal"
+    );
+    assert_eq!(
+        not_optimal, 0,
+        "every frame's solve ends optimal at 500 iterations"
+    );
+}

@@ -6,12 +6,8 @@
 # ~/.cache/stprim-alphacsc) the first time.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-venv=${VENV:-$HOME/.cache/stprim-alphacsc}
-if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c 'import alphacsc' 2>/dev/null; then
-    python3 -m venv "$venv"
-    "$venv/bin/pip" install -q alphacsc==0.4.1
-fi
-cargo build --release -q -p stprim
+# shellcheck source=scripts/alphacsc_env.sh
+. scripts/alphacsc_env.sh
 dir=$(mktemp -d)
 trap 'rm -rf "$dir"' EXIT
 target/release/stprim synth --channels 8 --lengths 64,64,64,64 --frames 2000 \

@@ -265,6 +265,54 @@ pub fn oracle(inst: &Instance) -> OracleSolution {
     oracle_within(inst, &vec![0.0; n], &vec![1.0; n])
 }
 
+/// One frame's window of a stream, in the order of
+/// [`Instance::activations`]: the box of its problem for [`oracle_within`]
+/// and the stream's activations in it.
+pub struct StreamedWindow {
+    /// Lower bounds.
+    pub lo: Vec<f64>,
+    /// Upper bounds.
+    pub hi: Vec<f64>,
+    /// The stream's activations: finals as emitted, live ones as they are.
+    pub ours: Vec<f64>,
+    /// Live (free in the box).
+    pub free: Vec<bool>,
+}
+
+/// The window of the frame `now` of a stream whose onsets before `oldest`
+/// are final: those fixed a hair inside where the stream emitted them
+/// (`emitted`; Clarabel needs an interior, as in [`receding_horizon`]),
+/// onsets `oldest..=now` live at `live(p, s)` and free in the box, later
+/// ones held at 0.
+pub fn streamed_window(
+    acts: &[(usize, isize)],
+    oldest: i64,
+    now: i64,
+    emitted: &[f64],
+    live: impl Fn(usize, i64) -> f64,
+) -> StreamedWindow {
+    let n = acts.len();
+    let mut w = StreamedWindow {
+        lo: vec![0.0; n],
+        hi: vec![1.0; n],
+        ours: vec![0.0; n],
+        free: vec![false; n],
+    };
+    for (k, &(p, o)) in acts.iter().enumerate() {
+        let o = o as i64;
+        if o < oldest {
+            let a = emitted[k] * (1.0 - 1e-7);
+            (w.lo[k], w.hi[k], w.ours[k]) = (a, a, emitted[k]);
+        } else if o <= now {
+            w.ours[k] = live(p, o);
+            w.free[k] = true;
+        } else {
+            w.hi[k] = 0.0;
+        }
+    }
+    w
+}
+
 /// As [`oracle`], with the box `lo ≤ a ≤ hi` instead of `0 ≤ a ≤ 1`
 /// (`lo = hi` fixes an activation), in the order of
 /// [`Instance::activations`].

@@ -117,6 +117,28 @@ fn demo_dictionary() -> &'static Dictionary {
     })
 }
 
+/// Frames of 35_02 the Clarabel comparisons take.
+const FRAMES: usize = 240;
+
+/// The first [`FRAMES`] raw frames of 35_02 and the instance of their
+/// projection through `dict` (one primitive, 2-D PCA).
+fn first_frames_of_35_02(dict: &Dictionary) -> (Vec<f64>, Instance) {
+    let q = dict.lengths[0];
+    let (mut raw, mut v) = trial(dict, "35_02");
+    raw.truncate(FRAMES * 59);
+    v.truncate(FRAMES * 2);
+    let inst = Instance {
+        channels: 2,
+        lengths: dict.lengths.clone(),
+        weights: dict.weights.clone(),
+        stride: q * 2,
+        frames: v,
+        mask: None,
+        delta: dict.delta.unwrap(),
+    };
+    (raw, inst)
+}
+
 /// The held-out walks of subject 35.
 fn held_out_walks() -> Vec<String> {
     (2..=13).map(|k| format!("35_{k:02}")).collect()
@@ -214,21 +236,11 @@ fn held_out_walks_stream_within_one_percent_with_the_demo_dictionary() {
 /// above the batch optimum, and Clarabel's batch optimum is the product's.
 #[test]
 fn certified_stream_on_walking_is_the_exact_receding_horizon() {
-    const FRAMES: usize = 240;
     let dict = demo_dictionary();
     let q = dict.lengths[0];
-    let (raw, v) = trial(dict, "35_02");
-    let (raw, v) = (&raw[..FRAMES * 59], &v[..FRAMES * 2]);
-    let delta = dict.delta.unwrap();
-    let inst = Instance {
-        channels: 2,
-        lengths: dict.lengths.clone(),
-        weights: dict.weights.clone(),
-        stride: q * 2,
-        frames: v.to_vec(),
-        mask: None,
-        delta,
-    };
+    let (raw, inst) = first_frames_of_35_02(dict);
+    let (raw, v) = (&raw[..], &inst.frames[..]);
+    let delta = inst.delta;
     let options = StreamOptions {
         window: Some(2 * q),
         iterations: Some(500),
@@ -371,20 +383,9 @@ fn a_walk_sent_into_a_pty_at_120_hz_gives_the_file_run_events_within_50_ms() {
 fn each_frame_of_the_certified_stream_on_walking_is_at_its_window_optimum() {
     use stprim::infer::stream::{config_for, fixed_dictionary, new_encoder};
     use stprim_core::stream::Output;
-    const FRAMES: usize = 240;
     let dict = demo_dictionary();
     let q = dict.lengths[0];
-    let (raw, v) = trial(dict, "35_02");
-    let (raw, v) = (&raw[..FRAMES * 59], &v[..FRAMES * 2]);
-    let inst = Instance {
-        channels: 2,
-        lengths: dict.lengths.clone(),
-        weights: dict.weights.clone(),
-        stride: q * 2,
-        frames: v.to_vec(),
-        mask: None,
-        delta: dict.delta.unwrap(),
-    };
+    let (raw, inst) = first_frames_of_35_02(dict);
     let latency = q;
     let options = StreamOptions {
         window: Some(2 * q),
@@ -427,21 +428,10 @@ fn each_frame_of_the_certified_stream_on_walking_is_at_its_window_optimum() {
             .expect("a valid frame");
         not_optimal += usize::from(encoder.counters().optimal == before);
         let oldest = t as i64 - latency as i64;
-        let (mut lo, mut hi) = (vec![0.0; acts.len()], vec![1.0; acts.len()]);
-        let mut ours = vec![0.0; acts.len()];
-        for (k, &(p, o)) in acts.iter().enumerate() {
-            let o = o as i64;
-            if o < oldest {
-                // A hair inside, as the receding-horizon oracle does:
-                // Clarabel needs an interior.
-                let a = emitted[k] * (1.0 - 1e-7);
-                (lo[k], hi[k], ours[k]) = (a, a, emitted[k]);
-            } else if o <= t as i64 {
-                ours[k] = f64::from(encoder.live(p, o).expect("live").strength);
-            } else {
-                hi[k] = 0.0;
-            }
-        }
+        let stprim_tests::StreamedWindow { lo, hi, ours, .. } =
+            stprim_tests::streamed_window(&acts, oldest, t as i64, &emitted, |p, o| {
+                f64::from(encoder.live(p, o).expect("live").strength)
+            });
         let mut window = inst.clone();
         window.mask = Some((0..FRAMES).map(|u| u <= t).collect());
         let oracle = stprim_tests::oracle_within(&window, &lo, &hi);

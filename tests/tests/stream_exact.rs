@@ -346,23 +346,10 @@ fn each_frame_of_the_certified_stream_is_at_its_window_optimum() {
             // Onsets before the oldest live one are final: fixed where the
             // stream left them; live ones free in the box.
             let oldest = t as i64 - latency as i64;
-            let (mut lo, mut hi) = (vec![0.0; acts.len()], vec![1.0; acts.len()]);
-            let mut ours = vec![0.0; acts.len()];
-            let mut free = vec![false; acts.len()];
-            for (k, &(p, o)) in acts.iter().enumerate() {
-                let o = o as i64;
-                if o < oldest {
-                    // A hair inside, as the receding-horizon oracle does:
-                    // Clarabel needs an interior.
-                    let a = emitted[k] * (1.0 - 1e-7);
-                    (lo[k], hi[k], ours[k]) = (a, a, emitted[k]);
-                } else if o <= t as i64 {
-                    ours[k] = f64::from(encoder.live(p, o).expect("live").strength);
-                    free[k] = true;
-                } else {
-                    hi[k] = 0.0;
-                }
-            }
+            let stprim_tests::StreamedWindow { lo, hi, ours, free } =
+                stprim_tests::streamed_window(&acts, oldest, t as i64, &emitted, |p, o| {
+                    f64::from(encoder.live(p, o).expect("live").strength)
+                });
             let mut window = inst.clone();
             window.mask = Some(
                 (0..frames)

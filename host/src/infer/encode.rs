@@ -208,14 +208,25 @@ fn encode_from(
     })
 }
 
+/// The shortest sequence, in lengths of the longest primitive, that
+/// [`streamed_start`] streams. The stream ends by solving its last window
+/// (two lengths) to the end, so on a short sequence it does most of the
+/// batch solve's work again, from a worse start: on five CMU walks of about
+/// three lengths each (the demo dictionary) the streamed start took 0.63 s
+/// against 0.39 s cold. On the reference instance it paid from 7.8 lengths
+/// on (104 against 137 ms at 500 frames, 212 against 377 at 1 000, 445
+/// against 668 at 2 000).
+const STREAMED_START_LENGTHS: usize = 6;
+
 /// A start for a cold solve: the final activations of the streaming
 /// encoder run over the frames at a window of twice the longest primitive,
 /// near the optimum on the recordings measured (within a few per cent of
 /// its objective) and found at a fraction of the batch solve's cost, so the
 /// batch solve's first round starts from about the optimum's support rather
-/// than from the data's correlations. `None` when the dictionary does not
-/// fit the host's streaming encoder, or the stream fails: the solve then
-/// starts cold; either way it certifies the same optimum.
+/// than from the data's correlations. `None` for a sequence shorter than
+/// [`STREAMED_START_LENGTHS`], a dictionary that does not fit the host's
+/// streaming encoder, or a stream that fails: the solve then starts cold;
+/// either way it certifies the same optimum.
 fn streamed_start(
     dict: &Dictionary,
     frames: &[f64],
@@ -226,6 +237,9 @@ fn streamed_start(
     let d = dict.channels;
     let count = frames.len() / d.max(1);
     let qmax = dict.lengths.iter().copied().max()?;
+    if count < STREAMED_START_LENGTHS * qmax {
+        return None;
+    }
     let options = StreamOptions {
         window: Some((2 * qmax).min(MAX_WINDOW)),
         delta: Some(delta),

@@ -3,6 +3,26 @@
 
 use stprim_tests::{oracle, random_instance, run_cli, seed_base, temp_dir, Shape};
 
+/// `stprim encode --dict DICT --input FRAMES [--mask MASK] EXTRA.. --json`:
+/// its one JSON object, or what it printed on standard error.
+fn encode_json(
+    dict: &str,
+    frames: &str,
+    mask: Option<&str>,
+    extra: &[&str],
+) -> Result<serde_json::Value, String> {
+    let mut args = vec!["encode", "--dict", dict, "--input", frames, "--json"];
+    if let Some(m) = mask {
+        args.extend(["--mask", m]);
+    }
+    args.extend(extra);
+    let (code, stdout, stderr) = run_cli(&args);
+    if code != 0 {
+        return Err(stderr);
+    }
+    serde_json::from_str(stdout.trim()).map_err(|e| format!("not one JSON object: {e}"))
+}
+
 #[test]
 fn encode_json_objective_matches_oracle() {
     let base = seed_base(1000);
@@ -24,17 +44,13 @@ fn encode_json_objective_matches_oracle() {
         let out = dir.join("a.csv");
         let out_s = out.display().to_string();
         let delta_s = delta.to_string();
-        let mut args = vec![
-            "encode", "--dict", &dict, "--input", &frames, "--delta", &delta_s, "--out", &out_s,
-            "--json",
-        ];
-        if let Some(m) = &mask {
-            args.push("--mask");
-            args.push(m);
-        }
-        let (code, stdout, stderr) = run_cli(&args);
-        assert_eq!(code, 0, "seed {seed}: {stderr}");
-        let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+        let v = encode_json(
+            &dict,
+            &frames,
+            mask.as_deref(),
+            &["--delta", &delta_s, "--out", &out_s],
+        )
+        .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
         for key in [
             "objective",
             "gap",
@@ -728,25 +744,13 @@ fn encode_certifies_the_tolerance_asked_for() {
         let delta_s = shape.delta.to_string();
         for tolerance in [1e-5, 1e-9] {
             let tol_s = tolerance.to_string();
-            let mut args = vec![
-                "encode",
-                "--dict",
+            let v = encode_json(
                 &dict,
-                "--input",
                 &frames,
-                "--delta",
-                &delta_s,
-                "--tolerance",
-                &tol_s,
-                "--json",
-            ];
-            if let Some(m) = &mask {
-                args.push("--mask");
-                args.push(m);
-            }
-            let (code, stdout, stderr) = run_cli(&args);
-            assert_eq!(code, 0, "seed {seed}: {stderr}");
-            let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+                mask.as_deref(),
+                &["--delta", &delta_s, "--tolerance", &tol_s],
+            )
+            .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
             let (ours, gap) = (v["objective"].as_f64().unwrap(), v["gap"].as_f64().unwrap());
             let floor = 1e-14 * inst.energy();
             assert!(

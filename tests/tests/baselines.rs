@@ -103,6 +103,18 @@ fn every_method_trains_encodes_and_means_the_same_by_its_csv() {
         // It explains the data better than nothing.
         let zero = 0.5 * frames.iter().map(|v| v * v).sum::<f64>();
         assert!(again < 0.8 * zero, "{method}: {again} vs {zero}");
+        // A bad --tolerance is refused for a baseline's dictionary too,
+        // though its method does not use it.
+        let (code, _, err) = run_cli(&[
+            "encode",
+            "--dict",
+            dict_path.to_str().unwrap(),
+            "--input",
+            frames_path.to_str().unwrap(),
+            "--tolerance=0",
+        ]);
+        assert_ne!(code, 0, "{method}: --tolerance 0 was accepted");
+        assert!(err.contains("--tolerance"), "{method}: {err}");
     }
 }
 

@@ -28,7 +28,9 @@ pub(super) struct Args {
     pub delta: Option<f64>,
     /// Relative gap the solve certifies: the objective is at most this
     /// share above the optimum (plus 1e-14 of the data's energy, the
-    /// rounding level of an exact fit). Looser is faster.
+    /// rounding level of an exact fit). Looser is faster. A baseline's
+    /// dictionary (`mp`, `sc`) is encoded by its own method, which has its
+    /// own stopping rule.
     #[arg(long, default_value_t = 1e-8, value_name = "REL")]
     pub tolerance: f64,
     /// Write the nonzero activations as CSV `primitive,onset,strength`.
@@ -91,6 +93,12 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
             "--delta {delta}: expected a finite number ≥ 0"
         )));
     }
+    if !(a.tolerance.is_finite() && a.tolerance > 0.0 && a.tolerance < 1.0) {
+        return Err(Error::new(format!(
+            "--tolerance {}: expected a relative gap between 0 and 1 (exclusive)",
+            a.tolerance
+        )));
+    }
     let method = crate::baselines::Method::of(&dict);
     if method != crate::baselines::Method::Ours {
         let start = Instant::now();
@@ -122,12 +130,6 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
                 ),
             )
         };
-    }
-    if !(a.tolerance.is_finite() && a.tolerance > 0.0 && a.tolerance < 1.0) {
-        return Err(Error::new(format!(
-            "--tolerance {}: expected a relative gap between 0 and 1 (exclusive)",
-            a.tolerance
-        )));
     }
     let settings = Settings {
         tolerance: a.tolerance,

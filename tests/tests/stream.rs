@@ -890,3 +890,60 @@ fn the_reference_figures_docs_design_states_hold() {
         );
     }
 }
+
+/// `stream --certify` reports the largest gap its frames certified (text
+/// and `--json`); without `--certify` there is none.
+#[test]
+fn certified_stream_reports_its_largest_gap() {
+    let dir = stprim_tests::temp_dir("certified-gap");
+    let d = dir.to_str().unwrap();
+    let seed = stprim_tests::seed_base(31).to_string();
+    let (code, out, err) = stprim_tests::run_cli(&[
+        "synth",
+        "--channels",
+        "3",
+        "--lengths",
+        "12,20",
+        "--frames",
+        "300",
+        "--seed",
+        &seed,
+        "--out-dir",
+        d,
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    let (dict, frames) = (format!("{d}/dict.json"), format!("{d}/frames.csv"));
+    let summary = |extra: &[&str]| {
+        let mut args = vec![
+            "stream", "--dict", &dict, "--input", &frames, "--window", "48",
+        ];
+        args.extend_from_slice(extra);
+        let (code, out, err) = stprim_tests::run_cli(&args);
+        assert_eq!(code, 0, "{out}{err}");
+        out
+    };
+    let json: serde_json::Value = serde_json::from_str(
+        summary(&["--certify", "--iterations", "200", "--json"])
+            .lines()
+            .last()
+            .unwrap(),
+    )
+    .unwrap();
+    let gap = &json["summary"]["certified_gap"];
+    let (largest, frame) = (
+        gap["largest"].as_f64().unwrap(),
+        gap["frame"].as_i64().unwrap(),
+    );
+    let objective = json["summary"]["objective"].as_f64().unwrap();
+    assert!(
+        largest.is_finite() && largest >= 0.0 && largest < 1e-3 * objective,
+        "{gap} against the stream's objective {objective}"
+    );
+    assert!((0..300).contains(&frame), "{gap}");
+    let text = summary(&["--certify", "--iterations", "200"]);
+    assert!(text.contains(&format!("at frame {frame})")), "{text}");
+    let plain: serde_json::Value =
+        serde_json::from_str(summary(&["--json"]).lines().last().unwrap()).unwrap();
+    assert!(plain["summary"]["certified_gap"].is_null(), "{plain}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -373,16 +373,20 @@ fn a_walk_sent_into_a_pty_at_120_hz_gives_the_file_run_events_within_50_ms() {
 /// optimum: the first `FRAMES` frames of 35_02 through the demo dictionary
 /// at a window of twice its primitive's length (latency 134); at each frame
 /// the problem of SPEC §8 (the frames seen so far, the activations the
-/// stream made final fixed at the values it emitted, every coverage at
-/// most δ) solved by Clarabel, and the stream's objective there with its
-/// live activations within the DESIGN row's tolerance of it both ways,
-/// plus `f32` rounding. Unlike a comparison of whole paths, this does not
-/// depend on which of several optimal points an earlier window took: the
-/// window optima of a smooth primitive's shifts are far from unique.
+/// stream made final fixed at the values it emitted) solved by Clarabel
+/// twice. With every coverage at most the bound the stream keeps, δ less
+/// [`COVERAGE_MARGIN`](stprim_core::stream::COVERAGE_MARGIN), the stream's
+/// objective with its live activations is within the DESIGN row's
+/// tolerance of it both ways; with δ itself, it is above the optimum by at
+/// most the gap the stream certified for that frame, and that gap is
+/// within the row's share of the objective; each plus `f32` rounding.
+/// Unlike a comparison of whole paths, this does not depend on which of
+/// several optimal points an earlier window took: the window optima of a
+/// smooth primitive's shifts are far from unique.
 #[test]
 fn each_frame_of_the_certified_stream_on_walking_is_at_its_window_optimum() {
     use stprim::infer::stream::{config_for, fixed_dictionary, new_encoder};
-    use stprim_core::stream::Output;
+    use stprim_core::stream::{Output, COVERAGE_MARGIN};
     let dict = demo_dictionary();
     let q = dict.lengths[0];
     let (raw, inst) = first_frames_of_35_02(dict);
@@ -404,22 +408,30 @@ fn each_frame_of_the_certified_stream_on_walking_is_at_its_window_optimum() {
     };
     let row = stprim_tests::design_row("CMU 35_02's first 240 frames, each frame");
     let stated = stprim_tests::cell_numbers(&row[1]);
-    // Windows of a primitive's length or more within `settled` both ways;
-    // shorter ones (every support partly seen) at most `early` above and
-    // `settled` below.
-    let (settled, early) = (stated[2], stated[7]);
-    assert!(settled > 0.0 && early >= settled && early < 0.01, "{row:?}");
-    let floor = 2e-7 * inst.energy();
+    // Within `kept` of the optimum at the coverage the stream keeps; at δ,
+    // at most the certified gap above it, a gap of at most `share` of the
+    // window's objective and `energy_share` of the data's energy.
+    let (kept, rounding, share, energy_share) = (stated[0], stated[2], stated[4], stated[5]);
+    assert!(
+        kept > 0.0
+            && share > kept
+            && share < 0.01
+            && energy_share < 1e-5
+            && rounding < 1e-6
+            && (f64::from(COVERAGE_MARGIN) - stated[1]).abs() < 1e-12,
+        "{row:?}"
+    );
+    let floor = rounding * inst.energy();
     let mut emitted = vec![0.0f64; acts.len()];
-    let (mut worst_over, mut worst_under, mut not_optimal) = (0.0f64, 0.0f64, 0usize);
-    let mut full_over = 0.0f64;
+    let (mut worst_kept, mut worst_share, mut tightest, mut not_optimal) =
+        (0.0f64, 0.0f64, f64::INFINITY, 0usize);
     for t in 0..FRAMES {
         let frame: Vec<f32> = raw[t * 59..(t + 1) * 59]
             .iter()
             .map(|&x| x as f32)
             .collect();
         let before = encoder.counters().optimal;
-        encoder
+        let report = encoder
             .push_raw(&fixed, t as i64, &frame, |o| {
                 if let Output::Activation(a) = o {
                     emitted[index(a.primitive, a.onset)] = f64::from(a.strength);
@@ -427,6 +439,7 @@ fn each_frame_of_the_certified_stream_on_walking_is_at_its_window_optimum() {
             })
             .expect("a valid frame");
         not_optimal += usize::from(encoder.counters().optimal == before);
+        let gap = f64::from(report.gap.expect("a certified stream reports its gap"));
         let oldest = t as i64 - latency as i64;
         let stprim_tests::StreamedWindow { lo, hi, ours, .. } =
             stprim_tests::streamed_window(&acts, oldest, t as i64, &emitted, |p, o| {
@@ -434,24 +447,31 @@ fn each_frame_of_the_certified_stream_on_walking_is_at_its_window_optimum() {
             });
         let mut window = inst.clone();
         window.mask = Some((0..FRAMES).map(|u| u <= t).collect());
-        let oracle = stprim_tests::oracle_within(&window, &lo, &hi);
         let value = window.dense_objective(&ours);
-        if t >= latency {
-            full_over = full_over.max((value - oracle.objective) / oracle.objective);
-        }
-        worst_over = worst_over.max((value - oracle.objective - floor) / oracle.objective);
-        worst_under = worst_under.max((oracle.objective - value - floor) / oracle.objective);
-        let above = if t >= latency { settled } else { early };
+        let oracle = stprim_tests::oracle_within(&window, &lo, &hi);
+        let mut narrower = window.clone();
+        narrower.delta *= 1.0 - f64::from(COVERAGE_MARGIN);
+        let own = stprim_tests::oracle_within(&narrower, &lo, &hi);
+        worst_kept = worst_kept.max((value - own.objective).abs() / floor);
+        worst_share =
+            worst_share.max(gap / (share * oracle.objective + energy_share * inst.energy()));
+        tightest = tightest.min(gap + floor - (value - oracle.objective));
         assert!(
-            value - oracle.objective <= above * oracle.objective + floor
-                && oracle.objective - value <= settled * oracle.objective + floor,
-            "frame {t}: the stream's window objective {value} vs Clarabel's {} ({:?}): docs/DESIGN.md states at most {above} above and {settled} below",
+            (value - own.objective).abs() <= kept * own.objective + floor,
+            "frame {t}: the stream's window objective {value} vs Clarabel's {} ({:?}) at the coverage it keeps: docs/DESIGN.md states within {kept}",
+            own.objective,
+            own.status
+        );
+        assert!(
+            value - oracle.objective <= gap + floor
+                && gap <= share * oracle.objective + energy_share * inst.energy(),
+            "frame {t}: the stream's window objective {value} vs Clarabel's {} ({:?}) at δ, its certified gap {gap}: docs/DESIGN.md states the gap bounds it and is at most {share} of it plus {energy_share} of the data's energy",
             oracle.objective,
             oracle.status
         );
     }
     println!(
-        "35_02, {FRAMES} frames, latency {latency}: every window at most {worst_over:.2e} above (those of {latency} frames or more {full_over:.2e}) and {worst_under:.2e} below Clarabel's optimum, relative, beyond rounding; {not_optimal} frames not certified optimal"
+        "35_02, {FRAMES} frames, latency {latency}: at the kept coverage Clarabel's optimum at most {worst_kept:.2e} rounding terms away; at δ the certified gap at most {worst_share:.2} of its stated bound, and above the excess by at least {tightest:.2e} with rounding; {not_optimal} frames not certified optimal"
     );
     assert_eq!(
         not_optimal, 0,

@@ -295,6 +295,7 @@ fn each_frame_of_the_certified_stream_is_at_its_window_optimum() {
     use stprim_core::stream::Output;
     let base = stprim_tests::seed_base(400);
     let (mut frames_checked, mut unfinished, mut worst) = (0usize, 0usize, 0.0f64);
+    let mut widest = 0.0f64;
     for seed in base..base + 3 {
         // The last instance with frames missing (a gap longer than a
         // primitive, and every seventh frame): its free sets' Hessians
@@ -397,6 +398,15 @@ fn each_frame_of_the_certified_stream_is_at_its_window_optimum() {
                 "seed {seed}, frame {t}: window objective {value} below Clarabel's optimum {}",
                 oracle.objective
             );
+            // The gap the stream certifies bounds its distance to the
+            // optimum, whether the frame ended optimal or not.
+            let certified = f64::from(report.gap.expect("a certified stream reports its gap"));
+            assert!(
+                value - oracle.objective <= certified + floor,
+                "seed {seed}, frame {t}: window objective {value} vs Clarabel {}, beyond the stream's certified gap {certified:.3e}",
+                oracle.objective
+            );
+            widest = widest.max(certified / (1e-5 * oracle.objective + floor));
             if optimal {
                 worst = worst.max((value - oracle.objective) / (1e-5 * oracle.objective + floor));
             }
@@ -404,7 +414,7 @@ fn each_frame_of_the_certified_stream_is_at_its_window_optimum() {
         }
     }
     println!(
-        "{frames_checked} windows, {unfinished} not optimal; the optimal ones over Clarabel's optimum by at most {worst:.2} × (1e-5 of it + rounding)"
+        "{frames_checked} windows, {unfinished} not optimal; the optimal ones over Clarabel's optimum by at most {worst:.2} × (1e-5 of it + rounding); the certified gaps at most {widest:.2} × that"
     );
     assert!(frames_checked > 200);
     assert!(

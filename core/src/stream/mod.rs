@@ -73,7 +73,7 @@ pub use config::{
 };
 pub use occurrence::{Event, OccurrenceConfig};
 pub use report::{Counters, FinalActivation, FrameReport, Output};
-pub use solver::{SolverCounters, CERTIFIED_OPTIMALITY, OPTIMALITY};
+pub use solver::{SolverCounters, CERTIFIED_OPTIMALITY, COVERAGE_MARGIN, OPTIMALITY};
 
 /// The encoder: capacity `D` channels, `P` primitives of up to `Q`
 /// frames, a window of `N` frames, a free set of `F` activations.
@@ -380,6 +380,7 @@ impl<
             iterations: 0,
             finals: 0,
             events: 0,
+            gap: None,
         };
         if !self.started {
             self.start(index);
@@ -404,7 +405,7 @@ impl<
         let iterations = self.config.iterations;
         let (pricing, certify, mut cursor) =
             (self.config.pricing, self.config.certify, self.cursor);
-        let (outcome, iterations) = {
+        let solve = {
             let mut solver = self.solver(&prims, false);
             if refresh {
                 solver.refresh();
@@ -413,8 +414,9 @@ impl<
             solver.run(iterations, 4 * iterations, certify)
         };
         self.cursor = cursor;
-        self.count(outcome, iterations);
-        report.iterations = iterations;
+        self.count(solve.outcome, solve.iterations);
+        report.iterations = solve.iterations;
+        report.gap = solve.gap;
         report.residual_norm = self.residual_norm(&prims, index);
         self.counters.frames += 1;
         Ok(report)
@@ -479,16 +481,17 @@ impl<
             return;
         }
         let prims = dict.primitives();
-        let (outcome, iterations) =
-            self.solver(&prims, true)
-                .run(FLUSH_ITERATIONS, usize::MAX, true);
-        self.count(outcome, iterations);
+        let solve = self
+            .solver(&prims, true)
+            .run(FLUSH_ITERATIONS, usize::MAX, true);
+        self.count(solve.outcome, solve.iterations);
         let mut report = FrameReport {
             index: self.now,
             residual_norm: 0.0,
             iterations: 0,
             finals: 0,
             events: 0,
+            gap: None,
         };
         let oldest = self.now - self.config.latency as i64;
         for s in oldest..=self.now {

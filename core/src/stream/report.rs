@@ -40,6 +40,11 @@ pub struct FrameReport {
     pub finals: usize,
     /// Events emitted.
     pub events: usize,
+    /// With [`StreamConfig::certify`](super::StreamConfig::certify): a
+    /// bound on how far the window's objective (over the frames seen, the
+    /// final activations fixed) is above its optimum, from exact gradients
+    /// (`f32` arithmetic: plus its rounding).
+    pub gap: Option<f32>,
 }
 
 /// Counters over the encoder's life.

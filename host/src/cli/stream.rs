@@ -82,7 +82,9 @@ pub(super) struct Args {
     #[arg(long)]
     pub free_limit: Option<usize>,
     /// Certify every frame's receding-horizon optimum (exact pricing on
-    /// every frame; slower).
+    /// every frame; slower): each frame's window objective is then bounded
+    /// above its optimum by a gap computed from exact gradients, and the
+    /// summary gives the largest.
     #[arg(long)]
     pub certify: bool,
     /// Occurrences at least this strong (their activations' total) are
@@ -189,6 +191,13 @@ fn stream(a: &Args, options: &StreamOptions, out: &mut dyn Write) -> Result<()> 
         write_file(p, format_activations(&run.finals).as_bytes())?;
     }
     let fps = run.reports.len() as f64 / run.seconds.max(1e-9);
+    // With --certify, the frame whose window is furthest from its optimum
+    // by the gap it certified.
+    let widest = run
+        .reports
+        .iter()
+        .filter_map(|r| r.gap.map(|g| (r.index, g)))
+        .max_by(|a, b| a.1.total_cmp(&b.1));
     let summary = json!({
         "summary": {
             "frames": run.reports.len(),
@@ -221,6 +230,7 @@ fn stream(a: &Args, options: &StreamOptions, out: &mut dyn Write) -> Result<()> 
             "batch_objective": batch,
             "ratio": batch.map(|b| objective / b),
             "max_violation": violation,
+            "certified_gap": widest.map(|(index, gap)| json!({"largest": gap, "frame": index})),
             "frames_per_second": fps,
             "seconds": run.seconds,
         }
@@ -242,7 +252,12 @@ fn stream(a: &Args, options: &StreamOptions, out: &mut dyn Write) -> Result<()> 
                 run.finals.len(),
                 run.events.len(),
                 batch.map_or(String::new(), |b| format!(", batch optimum {b:.6e}, ratio {:.4}", objective / b))
-            ) + &window_solves(&run.counters),
+            ) + &window_solves(&run.counters)
+                + &widest.map_or(String::new(), |(index, gap)| {
+                    format!(
+                        "\ncertified: every window's objective within {gap:.3e} of its optimum (the largest gap, at frame {index})"
+                    )
+                }),
         )
     }
 }

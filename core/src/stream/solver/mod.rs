@@ -91,8 +91,14 @@ const RELATIVE_ROUNDING: f32 = 1e-5;
 /// are satisfied to about this).
 const COVERAGE_ROUNDING: f32 = 1e-6;
 
-/// The coverage the solver keeps is this fraction inside δ.
-const COVERAGE_MARGIN: f32 = 3e-5;
+/// The coverage the solver keeps is this fraction inside δ, so that what
+/// it emits is feasible in exact arithmetic too (sums of hundreds of
+/// activations in `f32` were measured 1e-5 of δ off on CMU walking). Where
+/// the coverage binds, this costs each held frame its multiplier times
+/// `COVERAGE_MARGIN · δ` of objective: on walking most of what the
+/// certified gap ([`FrameReport::gap`](crate::stream::FrameReport::gap))
+/// bounds.
+pub const COVERAGE_MARGIN: f32 = 3e-5;
 
 /// Iterations between two sums of the coverage ring afresh: each adds at
 /// most a few half-ulps of δ to a frame's coverage (moves far below δ's
@@ -168,6 +174,17 @@ pub(crate) enum Outcome {
     Budget,
     /// The free set or the held frames are at capacity.
     Full,
+}
+
+/// How a frame's solve ended.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Solve {
+    pub outcome: Outcome,
+    /// Iterations taken.
+    pub iterations: usize,
+    /// With `certify`: a bound on the window objective's distance to its
+    /// optimum ([`Solver::window_gap`], every gradient exact).
+    pub gap: Option<f32>,
 }
 
 /// The frames the objective and the constraints range over.
@@ -724,11 +741,19 @@ impl<
     /// `certify` renews every gradient on a bound before each pricing pass
     /// (so that `Optimal` is the receding-horizon optimum to the
     /// tolerance). Returns how they ended and how many ran.
-    pub fn run(&mut self, iterations: usize, exact: usize, certify: bool) -> (Outcome, usize) {
-        let result = self.iterate(iterations, exact, certify);
+    pub fn run(&mut self, iterations: usize, exact: usize, certify: bool) -> Solve {
+        let (outcome, iterations) = self.iterate(iterations, exact, certify);
         // Between frames the residuals are exact.
         self.flush_residuals();
-        result
+        let gap = certify.then(|| {
+            self.renew_all();
+            self.window_gap()
+        });
+        Solve {
+            outcome,
+            iterations,
+            gap,
+        }
     }
 
     fn iterate(&mut self, iterations: usize, exact: usize, certify: bool) -> (Outcome, usize) {

@@ -279,4 +279,48 @@ impl<
             done += 1;
         }
     }
+
+    /// A bound on how far the window's objective is above its optimum,
+    /// from the stored gradients (exact ones make it a certificate): the
+    /// gap of the Lagrangian's linearisation, the held frames' multipliers
+    /// (those of the right sign) on the coverage and the box `[0, 1]` kept.
+    /// For any feasible `y`, `f(y) ≥ f(x) + g·(y − x) ≥ f(x) + r·y − μ·δ −
+    /// g·x` with `r = g + Aᵀμ`, and `r·y ≥ Σ min(0, r)` over the box, so
+    /// `f(x) − f* ≤ Σ (r x − min(0, r)) + Σ μ (δ − c)`.
+    // Cold: once a frame, and only when certifying; kept small for a
+    // device's flash.
+    #[cold]
+    #[inline(never)]
+    pub(crate) fn window_gap(&self) -> f32 {
+        let oldest = self.horizon.oldest();
+        let mut gap = 0.0f32;
+        // Held frames as offsets from the oldest live onset, in `usize`
+        // (see `constrained_offsets`); pruned ones are not older.
+        let mut held = [(0usize, 0.0f32); H];
+        for (k, h) in held.iter_mut().enumerate().take(self.set.held_len) {
+            let t = self.set.held[k];
+            let mu = self.set.multipliers[k].max(0.0);
+            *h = ((t - oldest).max(0) as usize, mu);
+            gap += mu * (self.horizon.delta - self.rings.coverage[slot::<N>(t)]).max(0.0);
+        }
+        let held = &held[..self.set.held_len];
+        for p in 0..self.prims.count() {
+            let q = self.prims.length(p);
+            let first = oldest.max(self.horizon.first - q as i64 + 1);
+            let count = (self.horizon.now - first + 1).max(0) as usize;
+            let skip = (first - oldest) as usize;
+            let mut k = slot::<N>(first);
+            for i in skip..skip + count {
+                let mut r = self.rings.gradients[p][k];
+                for &(t, mu) in held {
+                    if i <= t && t < i + q {
+                        r += mu;
+                    }
+                }
+                gap += r * self.rings.activations[p][k] - r.min(0.0);
+                k = (k + 1) & (N - 1);
+            }
+        }
+        gap
+    }
 }

@@ -112,7 +112,10 @@ pub fn stream(data: &[u8]) {
     let mut dict = Box::new(Dictionary::<8, 4, 64, 0>::new());
     // The built-in blob carries no projection: `M = 0` takes it.
     dict.load(builtin_blob()).expect("the built-in dictionary");
-    let config = StreamConfig::for_dictionary(&*dict, 128);
+    let mut config = StreamConfig::for_dictionary(&*dict, 128);
+    // One input in eight certifies every frame (a correlation of the
+    // window a pricing pass): its gaps are bounds, finite and ≥ 0.
+    config.certify = data.get(1).is_some_and(|b| b & 7 == 7);
     let delta = config.delta;
     let mut encoder =
         Box::new(StreamEncoder::<8, 4, 64, 128>::new(&*dict, config).expect("config"));
@@ -138,7 +141,13 @@ pub fn stream(data: &[u8]) {
             *v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
         }
         pushes += 1;
-        let _ = encoder.push(&*dict, index, &frame, &mut finals);
+        if let Ok(report) = encoder.push(&*dict, index, &frame, &mut finals) {
+            assert_eq!(report.gap.is_some(), config.certify, "{report:?}");
+            assert!(
+                report.gap.is_none_or(|g| g.is_finite() && g >= 0.0),
+                "{report:?}"
+            );
+        }
     }
     // The end of a stream runs the certified solve to the last frame's
     // optimum (hundreds of times a frame's work): every other input.

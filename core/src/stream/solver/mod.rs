@@ -746,7 +746,11 @@ impl<
         // Between frames the residuals are exact.
         self.flush_residuals();
         let gap = certify.then(|| {
-            self.renew_all();
+            // A frame that ended optimal priced last, with every gradient
+            // renewed and nothing moved since.
+            if outcome != Outcome::Optimal {
+                self.renew_all();
+            }
             self.window_gap()
         });
         Solve {

@@ -357,6 +357,10 @@ pub(crate) fn prefix_sums<T: Real>(v: &[T], prefix: &mut [T]) {
     }
 }
 
+/// The partial sums of [`dot`]: term `k` goes to lane `k % DOT_LANES`, the
+/// last `len % DOT_LANES` terms to a tail.
+pub(crate) const DOT_LANES: usize = 8;
+
 /// Inner product of two equally long slices.
 ///
 /// Eight independent partial sums let the compiler use SIMD lanes (a single
@@ -365,11 +369,11 @@ pub(crate) fn prefix_sums<T: Real>(v: &[T], prefix: &mut [T]) {
 pub fn dot<T: Real>(a: &[T], b: &[T]) -> T {
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
-    let mut acc = [T::ZERO; 8];
-    let mut ca = a.chunks_exact(8);
-    let mut cb = b.chunks_exact(8);
+    let mut acc = [T::ZERO; DOT_LANES];
+    let mut ca = a.chunks_exact(DOT_LANES);
+    let mut cb = b.chunks_exact(DOT_LANES);
     for (x, y) in (&mut ca).zip(&mut cb) {
-        for k in 0..8 {
+        for k in 0..DOT_LANES {
             acc[k] += x[k] * y[k];
         }
     }

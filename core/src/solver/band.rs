@@ -2,20 +2,31 @@
 //! `i − b ≤ j ≤ i`, of an `n × n` symmetric matrix with half-bandwidth `b`
 //! sits at `i·(b+1) + j + b − i`.
 
-use crate::model::dot;
+use crate::model::{dot, DOT_LANES};
 use crate::real::Real;
 
 /// In-place Cholesky factorisation `K = LLᵀ` of a symmetric band matrix in
 /// row-major lower band storage (half-bandwidth `b`); `false` on a
 /// nonpositive pivot.
-pub(crate) fn cholesky_band<T: Real>(a: &mut [T], n: usize, b: usize) -> bool {
+///
+/// Only each row's envelope is worked on: row `i` of `K` is zero before
+/// column `envelope[i]` (the caller knows it from the structure), and so is
+/// row `i` of `L` (fill stays inside the envelope), so those entries are
+/// left as the zeros they are and the dot products skip them. The
+/// interior-point method's Newton matrices fill a quarter to a half of
+/// their band on the reference instance (the band is set by the densest
+/// stretch of candidates). The dot products skip whole blocks of [`dot`]'s
+/// lanes ([`DOT_LANES`]), so every sum adds the same nonzero terms in the
+/// same lanes as over the whole band: the factor is the same, bit for bit.
+pub(crate) fn cholesky_band<T: Real>(a: &mut [T], n: usize, b: usize, envelope: &[usize]) -> bool {
     let w = b + 1;
     for i in 0..n {
         let j0 = i.saturating_sub(b);
-        for j in j0..=i {
-            let k0 = j0.max(j.saturating_sub(b));
-            // L[i][k] at i·w + k + b − i; L[j][k] at j·w + k + b − j.
-            let ri = i * w + b - i;
+        // L[i][k] at i·w + k + b − i; L[j][k] at j·w + k + b − j.
+        let ri = i * w + b - i;
+        let first = envelope[i].clamp(j0, i);
+        for j in first..=i {
+            let k0 = lane_aligned(j0.max(j.saturating_sub(b)), first);
             let rj = j * w + b - j;
             let s = a[ri + j] - dot(&a[ri + k0..ri + j], &a[rj + k0..rj + j]);
             if j == i {
@@ -31,19 +42,29 @@ pub(crate) fn cholesky_band<T: Real>(a: &mut [T], n: usize, b: usize) -> bool {
     true
 }
 
-/// Solves `LLᵀ x = r` in place with a factor from [`cholesky_band`].
-pub(crate) fn band_solve<T: Real>(l: &[T], n: usize, b: usize, r: &mut [T]) {
+/// The latest start at or before `first` whose distance from `start` is a
+/// whole number of [`dot`]'s lanes: a dot product from there adds each term
+/// in the lane it had from `start`.
+#[inline]
+fn lane_aligned(start: usize, first: usize) -> usize {
+    start + first.saturating_sub(start) / DOT_LANES * DOT_LANES
+}
+
+/// Solves `LLᵀ x = r` in place with a factor from [`cholesky_band`] (and
+/// the same envelope).
+pub(crate) fn band_solve<T: Real>(l: &[T], n: usize, b: usize, envelope: &[usize], r: &mut [T]) {
     let w = b + 1;
     for i in 0..n {
         let j0 = i.saturating_sub(b);
+        let k0 = lane_aligned(j0, envelope[i].clamp(j0, i));
         let ri = i * w + b - i;
-        let s = r[i] - dot(&l[ri + j0..ri + i], &r[j0..i]);
+        let s = r[i] - dot(&l[ri + k0..ri + i], &r[k0..i]);
         r[i] = s / l[i * w + b];
     }
     for i in (0..n).rev() {
         let xi = r[i] / l[i * w + b];
         r[i] = xi;
-        let j0 = i.saturating_sub(b);
+        let j0 = envelope[i].clamp(i.saturating_sub(b), i);
         let ri = i * w + b - i;
         for (rk, &lik) in r[j0..i].iter_mut().zip(&l[ri + j0..ri + i]) {
             *rk -= lik * xi;
@@ -151,10 +172,11 @@ mod tests {
     fn cholesky_solves_band_systems() {
         for (n, b) in [(1, 0), (5, 1), (20, 4), (33, 32), (40, 7)] {
             let (dense, mut band) = random_band(n, b, n as u64 * 31 + b as u64, true);
-            assert!(cholesky_band(&mut band, n, b));
+            let whole: Vec<usize> = (0..n).map(|i| i.saturating_sub(b)).collect();
+            assert!(cholesky_band(&mut band, n, b, &whole));
             let r: Vec<f64> = (0..n).map(|i| (i as f64).sin()).collect();
             let mut x = r.clone();
-            band_solve(&band, n, b, &mut x);
+            band_solve(&band, n, b, &whole, &mut x);
             assert!(residual(&dense, n, &x, &r) < 1e-12, "n {n} b {b}");
         }
     }
@@ -171,9 +193,93 @@ mod tests {
         }
     }
 
+    /// The factorisation and solve over the whole band, as they were before
+    /// they kept to each row's envelope.
+    fn cholesky_whole_band(a: &mut [f64], n: usize, b: usize) -> bool {
+        let w = b + 1;
+        for i in 0..n {
+            let j0 = i.saturating_sub(b);
+            for j in j0..=i {
+                let k0 = j0.max(j.saturating_sub(b));
+                let ri = i * w + b - i;
+                let rj = j * w + b - j;
+                let s = a[ri + j] - dot(&a[ri + k0..ri + j], &a[rj + k0..rj + j]);
+                if j == i {
+                    if s <= 0.0 || !s.is_finite() {
+                        return false;
+                    }
+                    a[i * w + b] = s.sqrt();
+                } else {
+                    a[ri + j] = s / a[j * w + b];
+                }
+            }
+        }
+        true
+    }
+
+    fn solve_whole_band(l: &[f64], n: usize, b: usize, r: &mut [f64]) {
+        let w = b + 1;
+        for i in 0..n {
+            let j0 = i.saturating_sub(b);
+            let ri = i * w + b - i;
+            let s = r[i] - dot(&l[ri + j0..ri + i], &r[j0..i]);
+            r[i] = s / l[i * w + b];
+        }
+        for i in (0..n).rev() {
+            let xi = r[i] / l[i * w + b];
+            r[i] = xi;
+            let j0 = i.saturating_sub(b);
+            let ri = i * w + b - i;
+            for (rk, &lik) in r[j0..i].iter_mut().zip(&l[ri + j0..ri + i]) {
+                *rk -= lik * xi;
+            }
+        }
+    }
+
+    fn same_bits(a: &[f64], b: &[f64]) -> bool {
+        a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+    }
+
+    #[test]
+    fn the_envelope_factor_and_solve_are_the_whole_band_ones_bit_for_bit() {
+        // Rows whose envelope starts anywhere in the band (ragged, as the
+        // interior-point method's candidates make them), at bandwidths
+        // around multiples of the dot product's lanes.
+        for (n, b) in [(60, 7), (80, 8), (90, 17), (120, 40), (50, 49)] {
+            let (dense, mut band) = random_band(n, b, n as u64 * 13 + b as u64, true);
+            let mut dense = dense;
+            let w = b + 1;
+            let mut state = b as u64 + 5;
+            let mut envelope = vec![0; n];
+            for i in 0..n {
+                state = state
+                    .wrapping_mul(2862933555777941757)
+                    .wrapping_add(3037000493);
+                let j0 = i.saturating_sub(b);
+                envelope[i] = (j0 + (state >> 33) as usize % (b + 1)).min(i);
+                for j in j0..envelope[i] {
+                    band[i * w + j + b - i] = 0.0;
+                    dense[i * n + j] = 0.0;
+                    dense[j * n + i] = 0.0;
+                }
+            }
+            let mut whole = band.clone();
+            assert!(cholesky_whole_band(&mut whole, n, b));
+            assert!(cholesky_band(&mut band, n, b, &envelope));
+            assert!(same_bits(&band, &whole), "n {n} b {b}: the factors differ");
+            let r: Vec<f64> = (0..n).map(|i| (i as f64 * 0.3).sin()).collect();
+            let (mut x, mut y) = (r.clone(), r.clone());
+            band_solve(&band, n, b, &envelope, &mut x);
+            solve_whole_band(&whole, n, b, &mut y);
+            assert!(same_bits(&x, &y), "n {n} b {b}: the solutions differ");
+            assert!(residual(&dense, n, &x, &r) < 1e-12, "n {n} b {b}");
+        }
+    }
+
     #[test]
     fn cholesky_rejects_indefinite() {
         let (_, mut band) = random_band(10, 2, 3, false);
-        assert!(!cholesky_band(&mut band, 10, 2));
+        let whole: Vec<usize> = (0..10usize).map(|i| i.saturating_sub(2)).collect();
+        assert!(!cholesky_band(&mut band, 10, 2, &whole));
     }
 }

@@ -78,6 +78,10 @@ pub(super) struct Ipm<'p, 'a, 'w, T> {
     // at each interior-point position covers.
     support_lo: &'w mut [usize],
     support_hi: &'w mut [usize],
+    // The first member whose support overlaps that of the member at each
+    // interior-point position: the rows of the Newton matrix, and of its
+    // factor, are zero before it (their envelope).
+    envelope: &'w mut [usize],
     /// Activations in the interior-point order: the round's candidates
     /// whose support sees an observed frame.
     members: usize,
@@ -143,6 +147,7 @@ impl<'p, 'a, 'w, T: Real> Ipm<'p, 'a, 'w, T> {
             position: k.next(),
             support_lo: k.next(),
             support_hi: k.next(),
+            envelope: k.next(),
             members: 0,
             bandwidth: 0,
             reduced: false,

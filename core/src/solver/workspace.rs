@@ -16,7 +16,7 @@ use crate::real::Real;
 /// Scalar buffers of a solve, in carving order.
 pub(super) const REAL_BUFFERS: usize = 28;
 /// Index buffers of a solve, in carving order.
-pub(super) const INDEX_BUFFERS: usize = 9;
+pub(super) const INDEX_BUFFERS: usize = 10;
 
 /// The length of every buffer a solve carves from its [`Workspace`](super::Workspace).
 pub(super) struct Layout {
@@ -76,6 +76,7 @@ impl Layout {
                 n,     // position
                 n,     // support_lo
                 n,     // support_hi
+                n,     // envelope
             ],
         }
     }

@@ -62,6 +62,16 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
             bandwidth = bandwidth.max(reach - i);
         }
         self.bandwidth = bandwidth;
+        // Supports start in position order, so the first member still
+        // overlapping member i only moves forward with i.
+        let mut first = 0;
+        for i in 0..self.members {
+            let lo = self.support_lo[i];
+            while first < i && self.support_hi[first] <= lo {
+                first += 1;
+            }
+            self.envelope[i] = first;
+        }
         for k in 0..self.n() {
             if self.free[k] == 0 {
                 self.x[k] = T::ZERO;
@@ -214,7 +224,7 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
             self.chol[i * w + b] += ridge;
             self.kdiag[i] = self.chol[i * w + b] - self.hess[i * w + b] - self.cov_diag(i);
         }
-        cholesky_band(self.chol, n, b)
+        cholesky_band(self.chol, n, b, self.envelope)
     }
 
     /// Solves `K dx = rhs` (public layout) into `dxa` (affine) or `dx`, with
@@ -229,13 +239,13 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
             self.rhs_int[i] = v;
             self.sol[i] = v;
         }
-        band_solve(self.chol, n, b, self.sol);
+        band_solve(self.chol, n, b, self.envelope, self.sol);
         for _ in 0..REFINEMENT_ROUNDS {
             self.apply_newton_matrix();
             for i in 0..n {
                 self.tmp[i] = self.rhs_int[i] - self.tmp[i];
             }
-            band_solve(self.chol, n, b, self.tmp);
+            band_solve(self.chol, n, b, self.envelope, self.tmp);
             for i in 0..n {
                 self.sol[i] += self.tmp[i];
             }
@@ -259,7 +269,8 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
             self.tmp[i] = self.kdiag[i] * self.sol[i];
         }
         for i in 0..n {
-            let j0 = i.saturating_sub(b);
+            // Zero before the envelope: skipping it adds no term.
+            let j0 = self.envelope[i];
             let row = &self.hess[i * w..i * w + w];
             let mut acc = row[b] * self.sol[i];
             for j in j0..i {

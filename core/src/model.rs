@@ -259,12 +259,15 @@ impl<'a, T: Real> Primitives<'a, T> {
                 let s = first + k as isize;
                 let q_lo = (-s).max(0) as usize;
                 let q_hi = q_len.min((frames as isize - s) as usize);
-                for q in q_lo..q_hi {
-                    let t = (s + q as isize) as usize;
-                    let w = self.column(p, q);
-                    for (o, &wv) in out[t * d..(t + 1) * d].iter_mut().zip(w) {
-                        *o += a * wv;
-                    }
+                if q_lo >= q_hi {
+                    continue;
+                }
+                // The support's frames and the primitive's columns are both
+                // contiguous, frame-major: one update over the whole span.
+                let t_lo = (s + q_lo as isize) as usize;
+                let w = &self.primitive(p)[q_lo * d..q_hi * d];
+                for (o, &wv) in out[t_lo * d..(t_lo + q_hi - q_lo) * d].iter_mut().zip(w) {
+                    *o += a * wv;
                 }
             }
             offset += acts.len();
@@ -295,9 +298,16 @@ impl<'a, T: Real> Primitives<'a, T> {
         let q_lo = (-s).max(0) as usize;
         let q_hi = self.lengths[p].min((frames as isize - s).max(0) as usize);
         let mut acc = T::ZERO;
-        for q in q_lo..q_hi {
-            let t = (s + q as isize) as usize;
-            acc += dot(&residual[t * d..(t + 1) * d], self.column(p, q));
+        if q_lo >= q_hi || d == 0 {
+            return acc;
+        }
+        let t_lo = (s + q_lo as isize) as usize;
+        let r = &residual[t_lo * d..(t_lo + q_hi - q_lo) * d];
+        let w = &self.primitive(p)[q_lo * d..q_hi * d];
+        // One frame at a time, as the sum is defined (its rounding is the
+        // solver's).
+        for (rt, wq) in r.chunks_exact(d).zip(w.chunks_exact(d)) {
+            acc += dot(rt, wq);
         }
         acc
     }

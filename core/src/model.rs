@@ -418,3 +418,87 @@ pub fn masked_half_sq_error<T: Real>(
     }
     acc * T::of(0.5)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `ŷ` and `Φᵀr` one frame of one support at a time, as SPEC §1
+    /// writes them: the sums the whole-span forms must reproduce bit for bit.
+    fn per_column(
+        prims: &Primitives<'_, f64>,
+        a: &[f64],
+        r: &[f64],
+        frames: usize,
+    ) -> (Vec<f64>, Vec<f64>) {
+        let d = prims.channels();
+        let mut yhat = vec![0.0; frames * d];
+        let mut corr = vec![0.0; a.len()];
+        let mut offset = 0;
+        for p in 0..prims.count() {
+            for k in 0..prims.onsets(p, frames) {
+                let s = prims.first_onset(p) + k as isize;
+                for q in 0..prims.length(p) {
+                    let t = s + q as isize;
+                    if t < 0 || t >= frames as isize {
+                        continue;
+                    }
+                    let t = t as usize;
+                    let w = prims.column(p, q);
+                    if a[offset + k] != 0.0 {
+                        for (o, &wv) in yhat[t * d..(t + 1) * d].iter_mut().zip(w) {
+                            *o += a[offset + k] * wv;
+                        }
+                    }
+                    corr[offset + k] += dot(&r[t * d..(t + 1) * d], w);
+                }
+            }
+            offset += prims.onsets(p, frames);
+        }
+        (yhat, corr)
+    }
+
+    #[test]
+    fn whole_span_reconstruction_and_correlation_are_the_per_frame_sums_bit_for_bit() {
+        let mut state = 7u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        // Channels below, at and above the dot product's lanes; primitives
+        // longer than the sequence; onsets before its start and past its end.
+        for (d, lengths, frames) in [
+            (3, vec![5, 2], 20),
+            (8, vec![7, 4, 9], 30),
+            (10, vec![12], 9),
+            (17, vec![3, 6], 14),
+        ] {
+            let stride = lengths.iter().max().unwrap() * d + 1;
+            let weights: Vec<f64> = (0..lengths.len() * stride).map(|_| next()).collect();
+            let prims = Primitives::new(d, &lengths, &weights, stride).unwrap();
+            let n: usize = (0..lengths.len()).map(|p| prims.onsets(p, frames)).sum();
+            let a: Vec<f64> = (0..n)
+                .map(|_| {
+                    let v = next();
+                    if v < 0.0 {
+                        0.0
+                    } else {
+                        v
+                    }
+                })
+                .collect();
+            let r: Vec<f64> = (0..frames * d).map(|_| next()).collect();
+            let (yhat_ref, corr_ref) = per_column(&prims, &a, &r, frames);
+            let mut yhat = vec![f64::NAN; frames * d];
+            prims.reconstruct(&a, &mut yhat);
+            let mut corr = vec![f64::NAN; n];
+            prims.correlate(&r, &mut corr);
+            let same =
+                |x: &[f64], y: &[f64]| x.iter().zip(y).all(|(u, v)| u.to_bits() == v.to_bits());
+            assert!(same(&yhat, &yhat_ref), "D {d}: reconstructions differ");
+            assert!(same(&corr, &corr_ref), "D {d}: correlations differ");
+        }
+    }
+}

@@ -20,23 +20,34 @@ use crate::real::Real;
 /// same lanes as over the whole band: the factor is the same, bit for bit.
 pub(crate) fn cholesky_band<T: Real>(a: &mut [T], n: usize, b: usize, envelope: &[usize]) -> bool {
     let w = b + 1;
-    for i in 0..n {
-        let j0 = i.saturating_sub(b);
+    // Column by column: the entries of a column divide by the same pivot and
+    // do not depend on each other, so their divisions overlap where a row
+    // at a time waits for each one. Every entry is the same expression of
+    // the same finished entries in either order, so the factor is too.
+    for j in 0..n {
         // L[i][k] at i·w + k + b − i; L[j][k] at j·w + k + b − j.
-        let ri = i * w + b - i;
-        let first = envelope[i].clamp(j0, i);
-        for j in first..=i {
-            let k0 = lane_aligned(j0.max(j.saturating_sub(b)), first);
-            let rj = j * w + b - j;
-            let s = a[ri + j] - dot(&a[ri + k0..ri + j], &a[rj + k0..rj + j]);
-            if j == i {
-                if s <= T::ZERO || !s.is_finite() {
-                    return false;
-                }
-                a[i * w + b] = s.sqrt();
-            } else {
-                a[ri + j] = s / a[j * w + b];
+        let rj = j * w + b - j;
+        let j0 = j.saturating_sub(b);
+        let first = envelope[j].clamp(j0, j);
+        let k0 = lane_aligned(j0, first);
+        let s = a[rj + j] - dot(&a[rj + k0..rj + j], &a[rj + k0..rj + j]);
+        if s <= T::ZERO || !s.is_finite() {
+            return false;
+        }
+        let pivot = s.sqrt();
+        a[rj + j] = pivot;
+        let below = j + 1..n.min(j + b + 1);
+        for (i, &row_first) in below.clone().zip(&envelope[below]) {
+            let i0 = i - b.min(i);
+            let first = row_first.clamp(i0, i);
+            if first > j {
+                // Before row i's envelope: a zero, left as it is.
+                continue;
             }
+            let ri = i * w + b - i;
+            let k0 = lane_aligned(i0.max(j.saturating_sub(b)), first);
+            let s = a[ri + j] - dot(&a[ri + k0..ri + j], &a[rj + k0..rj + j]);
+            a[ri + j] = s / pivot;
         }
     }
     true

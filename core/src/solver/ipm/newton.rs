@@ -124,10 +124,16 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
         for t in 0..self.l {
             self.items[t + 1] = self.items[t] + usize::from(self.problem.observed(t));
         }
+        // Entries before a row's envelope are zero in H and in K (their
+        // supports do not overlap) and stay zero in K's factor: they are
+        // cleared once a round, and each factorisation writes the envelope
+        // only.
+        self.hess[..self.members * w].fill(T::ZERO);
+        self.chol[..self.members * w].fill(T::ZERO);
         for i in 0..self.members {
             let (pa, sa) = self.position(i);
             let ea = sa + prims.length(pa) as isize;
-            for j in i.saturating_sub(b)..=i {
+            for j in self.envelope[i]..=i {
                 let (pb, sb) = self.position(j);
                 let eb = sb + prims.length(pb) as isize;
                 // The supports' overlap, and the part inside the sequence.
@@ -198,8 +204,8 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
         for i in 0..n {
             let (lo_i, hi_i) = self.support(i);
             let pi = self.public[i];
-            let j0 = i.saturating_sub(b);
-            for j in j0..=i {
+            // Before the envelope K stays the zero `assemble_hessian` left.
+            for j in self.envelope[i]..=i {
                 let (lo_j, hi_j) = self.support(j);
                 let lo = lo_i.max(lo_j);
                 let hi = hi_i.min(hi_j);

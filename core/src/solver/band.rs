@@ -83,6 +83,74 @@ pub(crate) fn band_solve<T: Real>(l: &[T], n: usize, b: usize, envelope: &[usize
     }
 }
 
+/// `out += K x` for a symmetric band matrix `K` in row-major lower band
+/// storage (half-bandwidth `b`) whose row `i` is zero before column
+/// `envelope[i]`.
+///
+/// Rows go in pairs: a row's sum is a chain of dependent additions, and
+/// two chains side by side overlap. Every entry of `out` takes the same
+/// terms in the same order as a row at a time would give it (its own row's
+/// sum, then the rows below in turn), so the product is the same bit for
+/// bit.
+pub(crate) fn band_symv_add<T: Real>(
+    a: &[T],
+    n: usize,
+    b: usize,
+    envelope: &[usize],
+    x: &[T],
+    out: &mut [T],
+) {
+    let w = b + 1;
+    let mut i = 0;
+    while i + 1 < n {
+        // Row i covers columns [e0, i], row i + 1 columns [e1, i + 1].
+        let e0 = envelope[i].clamp(i.saturating_sub(b), i);
+        let e1 = envelope[i + 1].clamp((i + 1).saturating_sub(b), i + 1);
+        let row0 = &a[i * w + b - i..];
+        let row1 = &a[(i + 1) * w + b - i - 1..];
+        let (x0, x1) = (x[i], x[i + 1]);
+        let mut acc0 = row0[i] * x0;
+        let mut acc1 = row1[i + 1] * x1;
+        let shared = e0.max(e1).min(i);
+        for j in e0..shared {
+            let h = row0[j];
+            acc0 += h * x[j];
+            out[j] += h * x0;
+        }
+        for j in e1..shared {
+            let h = row1[j];
+            acc1 += h * x[j];
+            out[j] += h * x1;
+        }
+        for j in shared..i {
+            let (h0, h1) = (row0[j], row1[j]);
+            acc0 += h0 * x[j];
+            acc1 += h1 * x[j];
+            out[j] += h0 * x0;
+            out[j] += h1 * x1;
+        }
+        out[i] += acc0;
+        if e1 <= i {
+            let h = row1[i];
+            acc1 += h * x0;
+            out[i] += h * x1;
+        }
+        out[i + 1] += acc1;
+        i += 2;
+    }
+    if i < n {
+        let e = envelope[i].clamp(i.saturating_sub(b), i);
+        let row = &a[i * w + b - i..];
+        let mut acc = row[i] * x[i];
+        for j in e..i {
+            let h = row[j];
+            acc += h * x[j];
+            out[j] += h * x[i];
+        }
+        out[i] += acc;
+    }
+}
+
 /// In-place `LDLᵀ` factorisation of a symmetric quasi-definite band matrix
 /// (row-major lower band storage, half-bandwidth `b`); `D` goes on the
 /// diagonal. `false` on a zero or non-finite pivot.
@@ -284,6 +352,71 @@ mod tests {
             solve_whole_band(&whole, n, b, &mut y);
             assert!(same_bits(&x, &y), "n {n} b {b}: the solutions differ");
             assert!(residual(&dense, n, &x, &r) < 1e-12, "n {n} b {b}");
+        }
+    }
+
+    /// `out += K x` a row at a time over the whole band, as the
+    /// interior-point method's products were computed before they went in
+    /// pairs of rows.
+    fn symv_add_whole_band(a: &[f64], n: usize, b: usize, x: &[f64], out: &mut [f64]) {
+        let w = b + 1;
+        for i in 0..n {
+            let row = &a[i * w..i * w + w];
+            let mut acc = row[b] * x[i];
+            for j in i.saturating_sub(b)..i {
+                let h = row[j + b - i];
+                acc += h * x[j];
+                out[j] += h * x[i];
+            }
+            out[i] += acc;
+        }
+    }
+
+    #[test]
+    fn the_paired_band_product_is_the_row_at_a_time_one_bit_for_bit() {
+        // Odd and even sizes (a row left over, or none), envelopes that rise
+        // as the interior-point order's do and ragged ones that do not.
+        for (n, b) in [(1, 0), (2, 1), (7, 3), (60, 7), (81, 8), (90, 17), (50, 49)] {
+            for monotone in [true, false] {
+                let (dense, mut band) = random_band(n, b, n as u64 * 17 + b as u64, true);
+                let mut dense = dense;
+                let w = b + 1;
+                let mut state = n as u64 * 3 + b as u64;
+                let mut envelope = vec![0; n];
+                for i in 0..n {
+                    state = state
+                        .wrapping_mul(2862933555777941757)
+                        .wrapping_add(3037000493);
+                    let j0 = i.saturating_sub(b);
+                    let drawn = (j0 + (state >> 33) as usize % (b + 1)).min(i);
+                    envelope[i] = if monotone && i > 0 {
+                        drawn.max(envelope[i - 1])
+                    } else {
+                        drawn
+                    };
+                    for j in j0..envelope[i] {
+                        band[i * w + j + b - i] = 0.0;
+                        dense[i * n + j] = 0.0;
+                        dense[j * n + i] = 0.0;
+                    }
+                }
+                let x: Vec<f64> = (0..n).map(|i| (i as f64 * 0.7 + 0.2).sin()).collect();
+                let start: Vec<f64> = (0..n).map(|i| (i as f64 * 0.4).cos()).collect();
+                let (mut paired, mut rows) = (start.clone(), start.clone());
+                band_symv_add(&band, n, b, &envelope, &x, &mut paired);
+                symv_add_whole_band(&band, n, b, &x, &mut rows);
+                assert!(
+                    same_bits(&paired, &rows),
+                    "n {n} b {b} monotone {monotone}: the products differ"
+                );
+                for i in 0..n {
+                    let kx: f64 = (0..n).map(|j| dense[i * n + j] * x[j]).sum();
+                    assert!(
+                        (paired[i] - start[i] - kx).abs() < 1e-12,
+                        "n {n} b {b} row {i}"
+                    );
+                }
+            }
         }
     }
 

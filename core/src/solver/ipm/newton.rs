@@ -3,7 +3,7 @@
 //! entries, their coverage weights and the barrier terms), its banded
 //! Cholesky factor, and the solves and products of each Newton step.
 
-use super::super::band::{band_solve, cholesky_band};
+use super::super::band::{band_solve, band_symv_add, cholesky_band};
 use super::super::workspace::lags;
 use super::{is_candidate, Ipm, OUTSIDE, REFINEMENT_ROUNDS};
 use crate::model::{dot, prefix_sums};
@@ -270,22 +270,10 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
     pub(super) fn apply_newton_matrix(&mut self) {
         let n = self.m();
         let b = self.b();
-        let w = b + 1;
         for i in 0..n {
             self.tmp[i] = self.kdiag[i] * self.sol[i];
         }
-        for i in 0..n {
-            // Zero before the envelope: skipping it adds no term.
-            let j0 = self.envelope[i];
-            let row = &self.hess[i * w..i * w + w];
-            let mut acc = row[b] * self.sol[i];
-            for j in j0..i {
-                let h = row[j + b - i];
-                acc += h * self.sol[j];
-                self.tmp[j] += h * self.sol[i];
-            }
-            self.tmp[i] += acc;
-        }
+        band_symv_add(self.hess, n, b, self.envelope, self.sol, self.tmp);
         // Aᵀ W A sol through a difference array over frames.
         let l = self.l;
         self.prefix.iter_mut().for_each(|v| *v = T::ZERO);
@@ -309,18 +297,14 @@ impl<T: Real> Ipm<'_, '_, '_, T> {
     /// `sol = H rhs_int` (interior-point order, free activations only).
     pub(super) fn hess_matvec(&mut self) {
         let n = self.m();
-        let b = self.b();
-        let w = b + 1;
         self.sol[..n].iter_mut().for_each(|v| *v = T::ZERO);
-        for i in 0..n {
-            let row = &self.hess[i * w..i * w + w];
-            let mut acc = row[b] * self.rhs_int[i];
-            for j in i.saturating_sub(b)..i {
-                let h = row[j + b - i];
-                acc += h * self.rhs_int[j];
-                self.sol[j] += h * self.rhs_int[i];
-            }
-            self.sol[i] += acc;
-        }
+        band_symv_add(
+            self.hess,
+            n,
+            self.b(),
+            self.envelope,
+            self.rhs_int,
+            self.sol,
+        );
     }
 }

@@ -228,7 +228,14 @@ impl Horizon {
     /// `a_p(s)` is live: not final, and an onset of this stream.
     #[inline]
     pub fn live(&self, q: usize, s: i64) -> bool {
-        s >= self.oldest() && s <= self.now && s > self.first - q as i64
+        s >= self.oldest_live(q) && s <= self.now
+    }
+
+    /// The oldest live onset of a primitive of length `q`: not final, and
+    /// its support not wholly before the stream's first frame.
+    #[inline]
+    pub fn oldest_live(&self, q: usize) -> i64 {
+        self.oldest().max(self.first - q as i64 + 1)
     }
 
     /// Frame `τ`'s coverage is constrained.

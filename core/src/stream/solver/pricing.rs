@@ -152,7 +152,7 @@ impl<
                 let q = self.prims.length(p);
                 // The live onsets, counted in `usize` (see
                 // `constrained_offsets`).
-                let oldest = self.horizon.oldest().max(self.horizon.first - q as i64 + 1);
+                let oldest = self.horizon.oldest_live(q);
                 let count = (self.horizon.now - oldest + 1).max(0) as usize;
                 let mut k = slot::<N>(oldest);
                 for i in 0..count {
@@ -306,7 +306,7 @@ impl<
         let held = &held[..self.set.held_len];
         for p in 0..self.prims.count() {
             let q = self.prims.length(p);
-            let first = oldest.max(self.horizon.first - q as i64 + 1);
+            let first = self.horizon.oldest_live(q);
             let count = (self.horizon.now - first + 1).max(0) as usize;
             let skip = (first - oldest) as usize;
             let mut k = slot::<N>(first);

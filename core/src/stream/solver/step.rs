@@ -445,9 +445,8 @@ impl<
         if lo > hi {
             return false;
         }
-        // The frames' slots run from `lo`'s, wrapping at `N` (the span is
-        // at most `N` frames).
-        // (A span is at most `N` frames: `Λ + max Q ≤ N`.)
+        // The frames' slots run from `lo`'s, wrapping at `N` (a span is at
+        // most `N` frames: `Λ + max Q ≤ N`).
         let (start, len) = (slot::<N>(lo), ((hi - lo + 1) as usize).min(N));
         let first_run = len.min(N - start);
         self.scratch[start..start + first_run].fill(0.0);

@@ -319,29 +319,50 @@ mod tests {
         a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
     }
 
+    /// A random definite band matrix (dense and band storage) whose rows
+    /// are zero before a drawn envelope (`envelope_seed`), as the
+    /// interior-point method's candidates make them; with `rising`, each
+    /// row's envelope starts at or after the row above's, as in the
+    /// interior-point order.
+    fn enveloped_band(
+        n: usize,
+        b: usize,
+        seed: u64,
+        envelope_seed: u64,
+        rising: bool,
+    ) -> (Vec<f64>, Vec<f64>, Vec<usize>) {
+        let (mut dense, mut band) = random_band(n, b, seed, true);
+        let w = b + 1;
+        let mut state = envelope_seed;
+        let mut envelope = vec![0; n];
+        for i in 0..n {
+            state = state
+                .wrapping_mul(2862933555777941757)
+                .wrapping_add(3037000493);
+            let j0 = i.saturating_sub(b);
+            let drawn = (j0 + (state >> 33) as usize % (b + 1)).min(i);
+            envelope[i] = if rising && i > 0 {
+                drawn.max(envelope[i - 1])
+            } else {
+                drawn
+            };
+            for j in j0..envelope[i] {
+                band[i * w + j + b - i] = 0.0;
+                dense[i * n + j] = 0.0;
+                dense[j * n + i] = 0.0;
+            }
+        }
+        (dense, band, envelope)
+    }
+
     #[test]
     fn the_envelope_factor_and_solve_are_the_whole_band_ones_bit_for_bit() {
         // Rows whose envelope starts anywhere in the band (ragged, as the
         // interior-point method's candidates make them), at bandwidths
         // around multiples of the dot product's lanes.
         for (n, b) in [(60, 7), (80, 8), (90, 17), (120, 40), (50, 49)] {
-            let (dense, mut band) = random_band(n, b, n as u64 * 13 + b as u64, true);
-            let mut dense = dense;
-            let w = b + 1;
-            let mut state = b as u64 + 5;
-            let mut envelope = vec![0; n];
-            for i in 0..n {
-                state = state
-                    .wrapping_mul(2862933555777941757)
-                    .wrapping_add(3037000493);
-                let j0 = i.saturating_sub(b);
-                envelope[i] = (j0 + (state >> 33) as usize % (b + 1)).min(i);
-                for j in j0..envelope[i] {
-                    band[i * w + j + b - i] = 0.0;
-                    dense[i * n + j] = 0.0;
-                    dense[j * n + i] = 0.0;
-                }
-            }
+            let (dense, mut band, envelope) =
+                enveloped_band(n, b, n as u64 * 13 + b as u64, b as u64 + 5, false);
             let mut whole = band.clone();
             assert!(cholesky_whole_band(&mut whole, n, b));
             assert!(cholesky_band(&mut band, n, b, &envelope));
@@ -378,28 +399,13 @@ mod tests {
         // as the interior-point order's do and ragged ones that do not.
         for (n, b) in [(1, 0), (2, 1), (7, 3), (60, 7), (81, 8), (90, 17), (50, 49)] {
             for monotone in [true, false] {
-                let (dense, mut band) = random_band(n, b, n as u64 * 17 + b as u64, true);
-                let mut dense = dense;
-                let w = b + 1;
-                let mut state = n as u64 * 3 + b as u64;
-                let mut envelope = vec![0; n];
-                for i in 0..n {
-                    state = state
-                        .wrapping_mul(2862933555777941757)
-                        .wrapping_add(3037000493);
-                    let j0 = i.saturating_sub(b);
-                    let drawn = (j0 + (state >> 33) as usize % (b + 1)).min(i);
-                    envelope[i] = if monotone && i > 0 {
-                        drawn.max(envelope[i - 1])
-                    } else {
-                        drawn
-                    };
-                    for j in j0..envelope[i] {
-                        band[i * w + j + b - i] = 0.0;
-                        dense[i * n + j] = 0.0;
-                        dense[j * n + i] = 0.0;
-                    }
-                }
+                let (dense, band, envelope) = enveloped_band(
+                    n,
+                    b,
+                    n as u64 * 17 + b as u64,
+                    n as u64 * 3 + b as u64,
+                    monotone,
+                );
                 let x: Vec<f64> = (0..n).map(|i| (i as f64 * 0.7 + 0.2).sin()).collect();
                 let start: Vec<f64> = (0..n).map(|i| (i as f64 * 0.4).cos()).collect();
                 let (mut paired, mut rows) = (start.clone(), start.clone());

@@ -13,6 +13,10 @@
 //! cargo run --release -p stprim-tests --example model_selection -- [FIRST] [COUNT]
 //! ```
 //!
+//! `STPRIM_TRAIN_ARGS` adds options to every `stprim train` (to compare
+//! settings), `STPRIM_MODEL_SELECTION_DIR` names the working directory
+//! under the system's temporary one (to run two comparisons at once).
+//!
 //! Each draw: 1-5 primitives of 15-120 frames, D 2-32, each primitive
 //! Gaussian-smoothed white noise under a taper (none, raised cosine, sin²,
 //! or an asymmetric ramp), 6-10 occurrences of each at amplitudes 0.5-1
@@ -200,7 +204,11 @@ fn main() {
         .collect();
     let first = args.first().copied().unwrap_or(1);
     let count = args.get(1).copied().unwrap_or(40);
-    let dir = std::env::temp_dir().join("stprim-model-selection");
+    let extra = std::env::var("STPRIM_TRAIN_ARGS").unwrap_or_default();
+    let dir = std::env::temp_dir().join(match std::env::var("STPRIM_MODEL_SELECTION_DIR") {
+        Ok(name) => name,
+        Err(_) => "stprim-model-selection".into(),
+    });
     std::fs::create_dir_all(&dir).unwrap();
     let mut right = 0;
     for seed in first..first + count {
@@ -225,6 +233,7 @@ fn main() {
             .args(["--primitives", &(k + 1).to_string()])
             .args(["--length", &start.to_string(), "--json", "--out"])
             .arg(&dict_path)
+            .args(extra.split_whitespace())
             .output()
             .unwrap();
         let seconds = started.elapsed().as_secs_f64();

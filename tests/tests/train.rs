@@ -55,6 +55,51 @@ fn objective_never_increases() {
     }
 }
 
+/// With a warm-up (η rising, δ falling to their values), what the summary
+/// reports after it is the trained objective: it never increases from the
+/// first iteration after it on (the warm-up's last activations are
+/// feasible at δ) and every started primitive lives through it; the
+/// objectives within it are at the smaller η and may rise. Selection is off
+/// here: its trials are what makes training slow, and their increases have
+/// their test above.
+#[test]
+fn after_the_warm_up_the_objective_never_increases() {
+    let base = stprim_tests::seed_base(640);
+    for k in 0..2u64 {
+        // Four primitives of 20-60 frames, started as five of 90 (as the
+        // `stprim synth` instance of DESIGN's training row, where the first
+        // W-step without a warm-up zeroes one).
+        let s = generate(&SynthSpec {
+            channels: 4,
+            lengths: vec![20, 60, 30, 45],
+            frames: 1500,
+            noise: 0.05,
+            seed: base + k,
+            ..Default::default()
+        });
+        let warmup = 5;
+        let options = TrainOptions {
+            lengths: vec![90; 5],
+            warmup,
+            max_iterations: warmup + 3,
+            tolerance: 0.0,
+            prune: -1.0,
+            seed: base + k,
+            ..Default::default()
+        };
+        let mut alive = Vec::new();
+        let (_, report) = train(std::slice::from_ref(&s.frames), 4, &options, |_, _, n| {
+            alive.push(n)
+        })
+        .unwrap();
+        println!("k {k}: {:?}, alive {alive:?}", report.objective);
+        assert!(alive[..=warmup].iter().all(|&n| n == 5), "{alive:?}");
+        for (i, w) in report.objective.windows(2).enumerate().skip(warmup) {
+            assert!(w[1] <= w[0] * (1.0 + 1e-12), "increase at {i}: {w:?}");
+        }
+    }
+}
+
 /// Synthetic ground truth (two smooth primitives of
 /// 30 and 45 frames, non-overlapping occurrences at random gaps and
 /// strengths, 5 % noise). Training starts with three primitives of 60 frames

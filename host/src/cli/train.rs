@@ -7,7 +7,7 @@ use crate::error::{write_file, Error, Result};
 use crate::io::input::{is_mocap, InputFormat};
 use crate::learn::data::{load_training, TrainingData};
 use crate::learn::lengths::{auto_lengths, parse_lengths};
-use crate::learn::train::{Init, Stop, TrainOptions};
+use crate::learn::train::{Init, Stop, TrainOptions, DEFAULT_WARMUP};
 use crate::learn::wstep::{GroupNorm, Loss};
 use crate::report::write_training_report;
 use std::io::Write;
@@ -44,6 +44,12 @@ pub(super) struct Args {
     /// Group-norm weight η.
     #[arg(long, default_value_t = 0.05)]
     pub eta: f64,
+    /// Iterations over which η rises from η/(N+1) to its value at the
+    /// start of training, so that primitives started far from any motion
+    /// have time to find one before the group norm can zero them (0: η
+    /// from the first iteration, as the paper does).
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_WARMUP)]
+    pub warmup: usize,
     /// Coverage bound during training (δ_train).
     #[arg(long, default_value_t = 1.0)]
     pub delta: f64,
@@ -85,6 +91,11 @@ pub(super) struct Args {
     /// motion that recurs (0 keeps them, as the paper's experiments do).
     #[arg(long, default_value_t = 0.5)]
     pub min_strength: f64,
+    /// Selection: remove a primitive shorter than this fraction of the
+    /// longest, whatever it costs: a primitive of a few frames patches
+    /// what the others miss rather than describing a motion (0 keeps them).
+    #[arg(long, default_value_t = crate::learn::train::DEFAULT_MIN_LENGTH)]
+    pub min_length: f64,
     /// Output dictionary (JSON).
     #[arg(long, value_name = "D.json")]
     pub out: PathBuf,
@@ -106,6 +117,7 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         length,
         lambda,
         eta,
+        warmup,
         delta,
         norm,
         method,
@@ -116,6 +128,7 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         restarts,
         prune,
         min_strength,
+        min_length,
         out: path,
         report: report_dir,
         json,
@@ -142,6 +155,7 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         lengths,
         lambda,
         eta,
+        warmup,
         delta,
         norm,
         loss,
@@ -152,6 +166,7 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
         restarts,
         prune,
         min_strength,
+        min_length,
         ..Default::default()
     };
     let mut progress = Progress::new(max_iters, err);

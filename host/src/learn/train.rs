@@ -8,7 +8,8 @@
 //! of a primitive are dropped (a zero tail would still use up coverage), and
 //! each primitive is scaled down with its activations scaled up as far as
 //! the constraints allow. So the objective never increases from one
-//! iteration to the next.
+//! iteration to the next (after the warm-up, [`TrainOptions::warmup`],
+//! when there is one).
 //!
 //! Selection, once alternation settles: the objective alone does not pick
 //! the number of primitives, since a short primitive can always fit some of
@@ -71,6 +72,17 @@ pub struct TrainOptions {
     pub init: Init,
     /// Seed of the initialization.
     pub seed: u64,
+    /// Iterations at the start over which the group-norm weight rises in
+    /// equal steps from `η / (warmup + 1)` to η, and the coverage bound
+    /// falls in equal steps from near `P · δ` to δ, reached at the
+    /// warm-up's last iteration (a continuation: the objective trained is
+    /// the same). At the full η and δ from the first iteration, primitives
+    /// started longer than any motion compete for each frame's coverage,
+    /// and the group norm zeroes those left without activations before
+    /// they had a chance to find a motion (on issue 16's generator, 6 of 6
+    /// started primitives down to 2 after one iteration). `0` (the
+    /// default) starts at the full η and δ, as the paper does.
+    pub warmup: usize,
     /// Cap on alternating iterations.
     pub max_iterations: usize,
     /// Cap on alternations in all, selection's trial alternations included
@@ -121,6 +133,7 @@ impl Default for TrainOptions {
             loss: Loss::Squared,
             init: Init::Sines,
             seed: 1,
+            warmup: 0,
             max_iterations: 50,
             max_alternations: None,
             tolerance: 1e-4,
@@ -268,6 +281,9 @@ pub(crate) fn unit_rms(sequences: &[Vec<f64>]) -> Result<(f64, Vec<Vec<f64>>)> {
 /// doubles or more; a piece that only fits noise in the coverage other
 /// primitives leave free saves well under 1%).
 pub const DEFAULT_PRUNE: f64 = 0.05;
+
+/// The `stprim train` command's [`TrainOptions::warmup`].
+pub const DEFAULT_WARMUP: usize = 0;
 
 /// Default of [`TrainOptions::min_length`].
 pub const DEFAULT_MIN_LENGTH: f64 = 0.25;
@@ -442,11 +458,32 @@ fn train_once(
             stop = Stop::AlternationBudget;
             break;
         }
-        let mut f = state.alternate(&scaled, d, options, &mut worst_gap)?;
+        // The warm-up's objectives are at a smaller η: neither comparable
+        // with the next nor a sign of convergence.
+        let warming = iteration < options.warmup;
+        let warm;
+        let step = if warming {
+            // η rises to its value at the first iteration after the
+            // warm-up; δ falls from P·δ to δ at the warm-up's last, whose
+            // activations are then feasible for the iterations after it.
+            let rise = (iteration + 1) as f64 / (options.warmup + 1) as f64;
+            let fall = 1.0 - (iteration + 1) as f64 / options.warmup as f64;
+            let others = state.lengths.len().saturating_sub(1) as f64;
+            warm = TrainOptions {
+                eta: options.eta * rise,
+                delta: options.delta * (1.0 + others * fall),
+                ..options.clone()
+            };
+            &warm
+        } else {
+            options
+        };
+        let mut f = state.alternate(&scaled, d, step, &mut worst_gap)?;
         state.drop_zero_ends(d, &scaled);
-        state.rescale(d, &scaled, options.delta);
-        let converged =
-            previous.is_finite() && (previous - f) <= options.tolerance * previous.abs();
+        state.rescale(d, &scaled, step.delta);
+        let converged = !warming
+            && previous.is_finite()
+            && (previous - f) <= options.tolerance * previous.abs();
         // Selection, once the alternation has settled and while the
         // cheapest removal costs at most `prune` of the objective (after
         // the others had room and time to take over what it covered): a
@@ -575,7 +612,7 @@ fn train_once(
             };
             break;
         }
-        previous = if removed { f64::INFINITY } else { f };
+        previous = if removed || warming { f64::INFINITY } else { f };
     }
     // What selection would remove whatever it costs (too short, or
     // diffuse) but had no budget left to: left out of the dictionary.
@@ -647,6 +684,11 @@ fn train_once(
         "initial_lengths": options.lengths,
         "report": report.to_json(),
     }));
+    if options.warmup > 0 {
+        if let Some(t) = dict.training.as_mut() {
+            t["warmup"] = json!(options.warmup);
+        }
+    }
     Ok((dict, report))
 }
 

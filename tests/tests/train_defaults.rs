@@ -233,6 +233,34 @@ fn lengths_longer_than_the_data_are_refused() {
     );
 }
 
+/// A warm-up as long as the iteration cap would end training at a smaller
+/// η than asked: refused before anything is trained.
+#[test]
+fn a_warm_up_as_long_as_the_cap_is_refused() {
+    let dir = temp_dir("train-warmup");
+    let (csv, _) = gapped_recording(seed_base(4450), 30, &QUIET);
+    let input = dir.join("motif.csv");
+    std::fs::write(&input, &csv).unwrap();
+    let out = dir.join("d.json");
+    let (code, _, err) = run_cli(&[
+        "train",
+        "--input",
+        input.to_str().unwrap(),
+        "--warmup",
+        "20",
+        "--max-iters",
+        "20",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("--warmup 20: must be below --max-iters (20)"),
+        "{err}"
+    );
+    assert!(!out.exists());
+}
+
 /// The README's "Your own data" steps as written, with the default
 /// options, on a recording a newcomer brings: a 50-frame motif ten times
 /// with random gaps of 5-40 frames and noise, three channels under a

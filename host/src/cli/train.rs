@@ -136,6 +136,12 @@ pub(super) fn run(a: Args, out: &mut dyn Write, err: &mut dyn Write) -> Result<(
     if primitives == 0 {
         return Err(Error::new("--primitives: at least 1"));
     }
+    if warmup > 0 && warmup >= max_iters {
+        // Training would end inside the warm-up, at a smaller η than asked.
+        return Err(Error::new(format!(
+            "--warmup {warmup}: must be below --max-iters ({max_iters})"
+        )));
+    }
     let TrainingData {
         sequences: seqs,
         channels,

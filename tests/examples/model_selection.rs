@@ -205,10 +205,10 @@ fn main() {
     let first = args.first().copied().unwrap_or(1);
     let count = args.get(1).copied().unwrap_or(40);
     let extra = std::env::var("STPRIM_TRAIN_ARGS").unwrap_or_default();
-    let dir = std::env::temp_dir().join(match std::env::var("STPRIM_MODEL_SELECTION_DIR") {
-        Ok(name) => name,
-        Err(_) => "stprim-model-selection".into(),
-    });
+    let dir = std::env::temp_dir().join(
+        std::env::var("STPRIM_MODEL_SELECTION_DIR")
+            .unwrap_or_else(|_| "stprim-model-selection".into()),
+    );
     std::fs::create_dir_all(&dir).unwrap();
     let mut right = 0;
     for seed in first..first + count {

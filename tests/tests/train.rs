@@ -66,9 +66,10 @@ fn objective_never_increases() {
 fn after_the_warm_up_the_objective_never_increases() {
     let base = stprim_tests::seed_base(640);
     for k in 0..2u64 {
-        // Four primitives of 20-60 frames, started as five of 90 (as the
-        // `stprim synth` instance of DESIGN's training row, where the first
-        // W-step without a warm-up zeroes one).
+        // Four primitives of 20-60 frames, started as five of 90: the
+        // shapes of the `stprim synth` instance in DESIGN's training row
+        // (whose first W-step without a warm-up zeroes one; these seeds'
+        // need not).
         let s = generate(&SynthSpec {
             channels: 4,
             lengths: vec![20, 60, 30, 45],

@@ -44,10 +44,11 @@ pub(super) struct Args {
     /// Group-norm weight η.
     #[arg(long, default_value_t = 0.05)]
     pub eta: f64,
-    /// Iterations over which η rises from η/(N+1) to its value at the
-    /// start of training, so that primitives started far from any motion
-    /// have time to find one before the group norm can zero them (0: η
-    /// from the first iteration, as the paper does).
+    /// Iterations at the start of training over which η rises from
+    /// η/(N+1) to its value and the coverage bound falls from near P·δ to
+    /// δ, so that primitives started far from any motion have time to find
+    /// one before the group norm can zero them; fewer than --max-iters (0:
+    /// both at their values from the first iteration, as the paper does).
     #[arg(long, value_name = "N", default_value_t = DEFAULT_WARMUP)]
     pub warmup: usize,
     /// Coverage bound during training (δ_train).

@@ -133,7 +133,7 @@ impl Default for TrainOptions {
             loss: Loss::Squared,
             init: Init::Sines,
             seed: 1,
-            warmup: 0,
+            warmup: DEFAULT_WARMUP,
             max_iterations: 50,
             max_alternations: None,
             tolerance: 1e-4,
@@ -282,7 +282,7 @@ pub(crate) fn unit_rms(sequences: &[Vec<f64>]) -> Result<(f64, Vec<Vec<f64>>)> {
 /// primitives leave free saves well under 1%).
 pub const DEFAULT_PRUNE: f64 = 0.05;
 
-/// The `stprim train` command's [`TrainOptions::warmup`].
+/// Default of [`TrainOptions::warmup`] (the `stprim train` command's too).
 pub const DEFAULT_WARMUP: usize = 0;
 
 /// Default of [`TrainOptions::min_length`].
@@ -684,6 +684,8 @@ fn train_once(
         "initial_lengths": options.lengths,
         "report": report.to_json(),
     }));
+    // Only when there is one: the dictionaries and results trained without
+    // keep the keys they were committed with.
     if options.warmup > 0 {
         if let Some(t) = dict.training.as_mut() {
             t["warmup"] = json!(options.warmup);

@@ -13,7 +13,8 @@
 //! cargo run --release -p stprim-tests --example model_selection -- [FIRST] [COUNT]
 //! ```
 //!
-//! `STPRIM_TRAIN_ARGS` adds options to every `stprim train` (to compare
+//! `STPRIM_BIN` names the `stprim` binary to run (default: the release
+//! build above). `STPRIM_TRAIN_ARGS` adds options to every `stprim train` (to compare
 //! settings), `STPRIM_MODEL_SELECTION_DIR` names the working directory
 //! under the system's temporary one (to run two comparisons at once).
 //!
@@ -193,8 +194,12 @@ fn span(w: &[Vec<f64>]) -> usize {
     last + 1 - first
 }
 
+/// The `stprim` binary: `STPRIM_BIN`, else the workspace's release build
+/// (a copy named by `STPRIM_BIN` lets the workspace be rebuilt meanwhile).
 fn stprim() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/release/stprim")
+    std::env::var_os("STPRIM_BIN")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/release/stprim"))
 }
 
 fn main() {

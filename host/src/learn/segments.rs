@@ -43,6 +43,12 @@ pub const SIGNIFICANT: f64 = 2.0;
 /// Quiet frames in a row inside a motif that its extent bridges.
 pub const BRIDGE: usize = 2;
 
+/// A delimited motif keeps `1 / TAILS` of its extent more at either end: a
+/// tapered motif's first and last frames are part of it but under the
+/// noise's threshold, and training drops the ends the group norm zeroes
+/// sooner than it grows ends back.
+pub const TAILS: usize = 8;
+
 /// A window of `q` frames of the data: its sequence, first frame and
 /// energy.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -236,20 +242,26 @@ impl Average {
 ///
 /// 1. the window of `q` frames that explains most of its [`MATCHES`] best
 ///    matches elsewhere (`⟨x, y⟩² / |x|²`, matches at least half a window
-///    from the window and from each other), none sharing more than a
-///    quarter of its frames with what an earlier pick took: a window holding
-///    the whole motif explains most;
+///    from the window and from each other), in the data with the frames
+///    earlier picks took zeroed: a window holding the whole motif explains
+///    most;
 /// 2. its occurrences (the window, its matches and every window at least
 ///    [`OCCURS`] alike) averaged, each with a quarter of `q` more at either
 ///    end: the motif with less noise, and around it what the occurrences'
 ///    neighbours have in common (little, unless the motion is periodic);
+///    where the motif reaches one end of that span and not the other (the
+///    window caught it off centre), averaged again with `q` more at either
+///    end;
 /// 3. of the average, the frames that stand out of the occurrences' noise
-///    ([`SIGNIFICANT`]) around the loudest: the motif, at its own length,
-///    which takes them from later picks; where they reach the span's ends
-///    (periodic motion), its loudest `q`.
+///    ([`SIGNIFICANT`]) around the loudest, with [`TAILS`] more at either
+///    end: the motif, at its own length, which takes them from later picks;
+///    where they reach the span's ends (periodic motion), its loudest `q`.
 pub fn recurring(scaled: &[Vec<f64>], d: usize, lengths: &[usize]) -> Vec<Option<Vec<f64>>> {
-    // What earlier picks took: (sequence, first frame, last frame).
-    let mut taken: Vec<(usize, usize, usize)> = Vec::new();
+    // The data with what earlier picks took zeroed, so that a later pick
+    // finds another motif (keeping out the windows that overlap a pick
+    // would not do: a motif much shorter than the window overlaps too
+    // little of a window around it, and is picked again).
+    let mut unexplained: Vec<Vec<f64>> = scaled.to_vec();
     let mut picks = vec![None; lengths.len()];
     let mut first_score: Option<f64> = None;
     let mut order: Vec<usize> = (0..lengths.len()).collect();
@@ -259,12 +271,7 @@ pub fn recurring(scaled: &[Vec<f64>], d: usize, lengths: &[usize]) -> Vec<Option
         if q == 0 || d == 0 {
             continue;
         }
-        let free = |k: usize, t: usize| {
-            !taken
-                .iter()
-                .any(|&(j, a, b)| j == k && (t + q).min(b + 1).saturating_sub(t.max(a)) > q / 4)
-        };
-        let windows: Vec<Window> = scaled
+        let windows: Vec<Window> = unexplained
             .iter()
             .enumerate()
             .flat_map(|(k, s)| {
@@ -278,10 +285,9 @@ pub fn recurring(scaled: &[Vec<f64>], d: usize, lengths: &[usize]) -> Vec<Option
                     })
                 })
             })
-            .filter(|w| free(w.sequence, w.first))
             .collect();
         let search = Search {
-            scaled,
+            scaled: &unexplained,
             d,
             q,
             windows,
@@ -293,25 +299,50 @@ pub fn recurring(scaled: &[Vec<f64>], d: usize, lengths: &[usize]) -> Vec<Option
             continue;
         }
         let members = search.occurrences(&x, &matches);
-        let margin = q / 4;
-        let average = Average::of(scaled, d, &members, q, margin);
-        let Some((first, last)) = average.extent() else {
-            taken.extend(
-                members
-                    .iter()
-                    .map(|w| (w.sequence, w.first, w.first + q - 1)),
-            );
+        let (margin, average) = {
+            let margin = q / 4;
+            let average = Average::of(&unexplained, d, &members, q, margin);
+            match average.extent() {
+                // Reaching one end of the span and not the other: the
+                // window caught the motif off centre (its matches spaced
+                // about as it recurs), and the motif goes on past that end.
+                Some((first, last)) if (first == 0) != (last + 1 == q + 2 * margin) => {
+                    (q, Average::of(&unexplained, d, &members, q, q))
+                }
+                _ => (margin, average),
+            }
+        };
+        let span = q + 2 * margin;
+        let extent = average.extent().map(|(first, last)| {
+            if first > 0 && last + 1 < span {
+                let pad = (last + 1 - first).div_ceil(TAILS);
+                (first.saturating_sub(pad).max(1), (last + pad).min(span - 2))
+            } else {
+                (first, last)
+            }
+        });
+        // What this pick takes: (sequence, first frame, last frame).
+        let took: Vec<(usize, usize, usize)> = match extent {
+            Some((first, last)) => members
+                .iter()
+                .map(|w| {
+                    let from = (w.first + first).saturating_sub(margin);
+                    (w.sequence, from, (w.first + last).saturating_sub(margin))
+                })
+                .collect(),
+            None => members
+                .iter()
+                .map(|w| (w.sequence, w.first, w.first + q - 1))
+                .collect(),
+        };
+        for &(k, from, to) in &took {
+            let frames = &mut unexplained[k];
+            let end = ((to + 1) * d).min(frames.len());
+            frames[(from * d).min(end)..end].fill(0.0);
+        }
+        let Some((first, last)) = extent else {
             continue;
         };
-        taken.extend(members.iter().map(|w| {
-            let from = (w.first + first).saturating_sub(margin);
-            (
-                w.sequence,
-                from,
-                w.first + last - margin.min(w.first + last),
-            )
-        }));
-        let span = q + 2 * margin;
         let delimited = first > 0 && last + 1 < span;
         let (start, length) = if delimited || last + 1 - first <= q {
             (first, last + 1 - first)
@@ -325,4 +356,133 @@ pub fn recurring(scaled: &[Vec<f64>], d: usize, lengths: &[usize]) -> Vec<Option
         picks[p] = Some(average.mean[start * d..(start + length) * d].to_vec());
     }
     picks
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{recurring, TAILS};
+    use crate::synth::SplitMix;
+
+    /// An untapered motif of `q` frames: white noise smoothed by a
+    /// Gaussian of a sixth of its length, frame-major.
+    fn motif(rng: &mut SplitMix, q: usize, d: usize) -> Vec<f64> {
+        let sigma = q as f64 / 6.0;
+        let margin = (3.0 * sigma).ceil() as usize;
+        let raw: Vec<f64> = (0..(q + 2 * margin) * d).map(|_| rng.normal()).collect();
+        (0..q)
+            .flat_map(|t| {
+                let raw = &raw;
+                (0..d).map(move |c| {
+                    (0..q + 2 * margin)
+                        .map(|j| {
+                            let x = (j as f64 - (t + margin) as f64) / sigma;
+                            (-0.5 * x * x).exp() * raw[j * d + c]
+                        })
+                        .sum::<f64>()
+                        / sigma
+                })
+            })
+            .collect()
+    }
+
+    /// `count` occurrences of each motif in a random order, at amplitudes
+    /// 0.5-1, 5-40 quiet frames apart, with noise of standard deviation
+    /// `noise`.
+    fn recording(
+        rng: &mut SplitMix,
+        motifs: &[Vec<f64>],
+        d: usize,
+        count: usize,
+        noise: f64,
+    ) -> Vec<f64> {
+        let mut order: Vec<usize> = (0..motifs.len()).flat_map(|m| vec![m; count]).collect();
+        for i in (1..order.len()).rev() {
+            order.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
+        }
+        let mut out = Vec::new();
+        for m in order {
+            let gap = 5 + (rng.next_u64() % 36) as usize;
+            out.extend(std::iter::repeat_n(0.0, gap * d));
+            let amplitude = rng.range(0.5, 1.0);
+            out.extend(motifs[m].iter().map(|v| amplitude * v));
+        }
+        out.extend(std::iter::repeat_n(0.0, 20 * d));
+        out.iter().map(|v| v + noise * rng.normal()).collect()
+    }
+
+    /// The cosine similarity of `pick` with `motif` at the best lag.
+    fn similarity(pick: &[f64], motif: &[f64], d: usize) -> f64 {
+        let (a, b) = if pick.len() <= motif.len() {
+            (pick, motif)
+        } else {
+            (motif, pick)
+        };
+        let na: f64 = a.iter().map(|v| v * v).sum::<f64>().sqrt();
+        (0..=(b.len() - a.len()) / d)
+            .map(|lag| {
+                let part = &b[lag * d..lag * d + a.len()];
+                let dot: f64 = a.iter().zip(part).map(|(x, y)| x * y).sum();
+                let nb: f64 = part.iter().map(|v| v * v).sum::<f64>().sqrt();
+                dot / (na * nb).max(f64::MIN_POSITIVE)
+            })
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    /// Whether a pick of `q` frames is a motif of `want` at its own length:
+    /// within 15 % of it, beside the tails it keeps at either end.
+    fn about_its_length(q: usize, want: usize) -> bool {
+        let tails = 2 * want.div_ceil(TAILS);
+        (q as f64) >= 0.85 * want as f64 && (q as f64) <= 1.15 * want as f64 + tails as f64
+    }
+
+    /// Two motifs much shorter than the windows: each is picked once, at
+    /// about its own length, not the first one again for every primitive.
+    #[test]
+    fn motifs_shorter_than_the_window_are_each_picked_once() {
+        for seed in 1..=4 {
+            let mut rng = SplitMix::new(seed);
+            let d = 3;
+            let motifs = [motif(&mut rng, 16, d), motif(&mut rng, 36, d)];
+            let y = recording(&mut rng, &motifs, d, 8, 0.05);
+            let picks = recurring(&[y], d, &[60, 60, 60]);
+            let mut found = [false; 2];
+            for pick in picks.iter().flatten() {
+                let (best, s) = (0..2)
+                    .map(|m| (m, similarity(pick, &motifs[m], d)))
+                    .fold((0, f64::NEG_INFINITY), |b, c| if c.1 > b.1 { c } else { b });
+                let (q, want) = (pick.len() / d, motifs[best].len() / d);
+                assert!(
+                    s > 0.9,
+                    "seed {seed}: a pick of {q} frames is no motif ({s:.2})"
+                );
+                assert!(
+                    !found[best],
+                    "seed {seed}: the motif of {want} frames picked twice"
+                );
+                assert!(
+                    about_its_length(q, want),
+                    "seed {seed}: the motif of {want} frames picked at {q}"
+                );
+                found[best] = true;
+            }
+            assert_eq!(found, [true, true], "seed {seed}");
+        }
+    }
+
+    /// A long motif whose best window starts inside it (the window is half
+    /// as long again, the gaps short): the pick is still the whole motif.
+    #[test]
+    fn a_motif_caught_off_centre_is_picked_whole() {
+        for seed in 1..=8 {
+            let mut rng = SplitMix::new(seed);
+            let d = 12;
+            let motifs = [motif(&mut rng, 112, d)];
+            let y = recording(&mut rng, &motifs, d, 7, 0.02);
+            let picks = recurring(&[y], d, &[168]);
+            let pick = picks[0].as_ref().expect("a pick");
+            let q = pick.len() / d;
+            assert!(about_its_length(q, 112), "seed {seed}: picked {q} frames");
+            assert!(similarity(pick, &motifs[0], d) > 0.9, "seed {seed}");
+        }
+    }
 }

@@ -180,8 +180,8 @@ fn every_readme_command_runs_and_the_worked_example_prints_what_it_shows() {
         }
     }
     assert!(ran >= 10, "{ran} README commands found");
-    // The worked example says what it finds: the nine occurrences, each 2.5
-    // to 3.3 frames (to the hundredth) after its true onset.
+    // The worked example says what it finds: the nine occurrences, each 2
+    // to 3 frames (to the hundredth) after its true onset.
     let truth = std::fs::read_to_string(repo("data/example/truth.csv")).unwrap();
     let found = std::fs::read_to_string(dir.join("example-occurrences.csv")).unwrap();
     let onsets = |text: &str| -> Vec<(usize, f64)> {
@@ -199,7 +199,7 @@ fn every_readme_command_runs_and_the_worked_example_prints_what_it_shows() {
         assert!(
             found
                 .iter()
-                .any(|(q, t)| q == p && (2.495..=3.349).contains(&(t - s))),
+                .any(|(q, t)| q == p && (1.995..=3.149).contains(&(t - s))),
             "true onset {s} of primitive {p} not found: {found:?}"
         );
     }

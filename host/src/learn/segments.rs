@@ -43,12 +43,6 @@ pub const SIGNIFICANT: f64 = 2.0;
 /// Quiet frames in a row inside a motif that its extent bridges.
 pub const BRIDGE: usize = 2;
 
-/// A delimited motif keeps `1 / TAILS` of its extent more at either end: a
-/// tapered motif's first and last frames are part of it but under the
-/// noise's threshold, and training drops the ends the group norm zeroes
-/// sooner than it grows ends back.
-pub const TAILS: usize = 8;
-
 /// A window of `q` frames of the data: its sequence, first frame and
 /// energy.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -253,9 +247,9 @@ impl Average {
 ///    window caught it off centre), averaged again with `q` more at either
 ///    end;
 /// 3. of the average, the frames that stand out of the occurrences' noise
-///    ([`SIGNIFICANT`]) around the loudest, with [`TAILS`] more at either
-///    end: the motif, at its own length, which takes them from later picks;
-///    where they reach the span's ends (periodic motion), its loudest `q`.
+///    ([`SIGNIFICANT`]) around the loudest: the motif, at its own length,
+///    which takes them from later picks; where they reach the span's ends
+///    (periodic motion), its loudest `q`.
 pub fn recurring(scaled: &[Vec<f64>], d: usize, lengths: &[usize]) -> Vec<Option<Vec<f64>>> {
     // The data with what earlier picks took zeroed, so that a later pick
     // finds another motif (keeping out the windows that overlap a pick
@@ -313,14 +307,7 @@ pub fn recurring(scaled: &[Vec<f64>], d: usize, lengths: &[usize]) -> Vec<Option
             }
         };
         let span = q + 2 * margin;
-        let extent = average.extent().map(|(first, last)| {
-            if first > 0 && last + 1 < span {
-                let pad = (last + 1 - first).div_ceil(TAILS);
-                (first.saturating_sub(pad).max(1), (last + pad).min(span - 2))
-            } else {
-                (first, last)
-            }
-        });
+        let extent = average.extent();
         // What this pick takes: (sequence, first frame, last frame).
         let took: Vec<(usize, usize, usize)> = match extent {
             Some((first, last)) => members
@@ -360,7 +347,7 @@ pub fn recurring(scaled: &[Vec<f64>], d: usize, lengths: &[usize]) -> Vec<Option
 
 #[cfg(test)]
 mod tests {
-    use super::{recurring, TAILS};
+    use super::recurring;
     use crate::synth::SplitMix;
 
     /// An untapered motif of `q` frames: white noise smoothed by a
@@ -429,10 +416,9 @@ mod tests {
     }
 
     /// Whether a pick of `q` frames is a motif of `want` at its own length:
-    /// within 15 % of it, beside the tails it keeps at either end.
+    /// within 15 % of it.
     fn about_its_length(q: usize, want: usize) -> bool {
-        let tails = 2 * want.div_ceil(TAILS);
-        (q as f64) >= 0.85 * want as f64 && (q as f64) <= 1.15 * want as f64 + tails as f64
+        q.abs_diff(want) as f64 <= 0.15 * want as f64
     }
 
     /// Two motifs much shorter than the windows: each is picked once, at

@@ -19,13 +19,6 @@ use std::path::PathBuf;
 /// whatever its removal cost.
 pub const MIN_STRENGTH: f64 = 0.25;
 
-/// `--min-length`'s default, lower than the library's
-/// ([`crate::learn::train::DEFAULT_MIN_LENGTH`], which the paper's
-/// experiments keep): a user's motions can differ in length eightfold (15
-/// and 120 frames), and a short primitive that is only a patch still has
-/// to pay for itself under `--prune`.
-pub const MIN_LENGTH: f64 = 0.1;
-
 #[derive(Debug, clap::Args)]
 pub(super) struct Args {
     /// Training sequences: AMC motions (with their ASF), BVH files or CSV
@@ -108,7 +101,7 @@ pub(super) struct Args {
     /// Selection: remove a primitive shorter than this fraction of the
     /// longest, whatever it costs: a primitive of a few frames patches
     /// what the others miss rather than describing a motion (0 keeps them).
-    #[arg(long, default_value_t = MIN_LENGTH)]
+    #[arg(long, default_value_t = crate::learn::train::DEFAULT_MIN_LENGTH)]
     pub min_length: f64,
     /// Output dictionary (JSON).
     #[arg(long, value_name = "D.json")]

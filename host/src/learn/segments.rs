@@ -293,7 +293,7 @@ pub fn recurring(scaled: &[Vec<f64>], d: usize, lengths: &[usize]) -> Vec<Option
             continue;
         }
         let members = search.occurrences(&x, &matches);
-        let (margin, average) = {
+        let (margin, average, extent) = {
             let margin = q / 4;
             let average = Average::of(&unexplained, d, &members, q, margin);
             match average.extent() {
@@ -301,31 +301,22 @@ pub fn recurring(scaled: &[Vec<f64>], d: usize, lengths: &[usize]) -> Vec<Option
                 // window caught the motif off centre (its matches spaced
                 // about as it recurs), and the motif goes on past that end.
                 Some((first, last)) if (first == 0) != (last + 1 == q + 2 * margin) => {
-                    (q, Average::of(&unexplained, d, &members, q, q))
+                    let wider = Average::of(&unexplained, d, &members, q, q);
+                    let extent = wider.extent();
+                    (q, wider, extent)
                 }
-                _ => (margin, average),
+                extent => (margin, average, extent),
             }
         };
         let span = q + 2 * margin;
-        let extent = average.extent();
-        // What this pick takes: (sequence, first frame, last frame).
-        let took: Vec<(usize, usize, usize)> = match extent {
-            Some((first, last)) => members
-                .iter()
-                .map(|w| {
-                    let from = (w.first + first).saturating_sub(margin);
-                    (w.sequence, from, (w.first + last).saturating_sub(margin))
-                })
-                .collect(),
-            None => members
-                .iter()
-                .map(|w| (w.sequence, w.first, w.first + q - 1))
-                .collect(),
-        };
-        for &(k, from, to) in &took {
-            let frames = &mut unexplained[k];
-            let end = ((to + 1) * d).min(frames.len());
-            frames[(from * d).min(end)..end].fill(0.0);
+        // What this pick takes, as span indices: the motif, or the whole
+        // window where nothing stands out.
+        let (lo, hi) = extent.unwrap_or((margin, margin + q - 1));
+        for w in &members {
+            let frames = &mut unexplained[w.sequence];
+            let end = (((w.first + hi).saturating_sub(margin) + 1) * d).min(frames.len());
+            let from = ((w.first + lo).saturating_sub(margin) * d).min(end);
+            frames[from..end].fill(0.0);
         }
         let Some((first, last)) = extent else {
             continue;
@@ -348,7 +339,7 @@ pub fn recurring(scaled: &[Vec<f64>], d: usize, lengths: &[usize]) -> Vec<Option
 #[cfg(test)]
 mod tests {
     use super::recurring;
-    use crate::synth::SplitMix;
+    use crate::synth::{align, SplitMix};
 
     /// An untapered motif of `q` frames: white noise smoothed by a
     /// Gaussian of a sixth of its length, frame-major.
@@ -397,22 +388,11 @@ mod tests {
         out.iter().map(|v| v + noise * rng.normal()).collect()
     }
 
-    /// The cosine similarity of `pick` with `motif` at the best lag.
+    /// How alike `pick` and `motif` (frame-major) are at the best lag
+    /// ([`align`]).
     fn similarity(pick: &[f64], motif: &[f64], d: usize) -> f64 {
-        let (a, b) = if pick.len() <= motif.len() {
-            (pick, motif)
-        } else {
-            (motif, pick)
-        };
-        let na: f64 = a.iter().map(|v| v * v).sum::<f64>().sqrt();
-        (0..=(b.len() - a.len()) / d)
-            .map(|lag| {
-                let part = &b[lag * d..lag * d + a.len()];
-                let dot: f64 = a.iter().zip(part).map(|(x, y)| x * y).sum();
-                let nb: f64 = part.iter().map(|v| v * v).sum::<f64>().sqrt();
-                dot / (na * nb).max(f64::MIN_POSITIVE)
-            })
-            .fold(f64::NEG_INFINITY, f64::max)
+        let columns = |w: &[f64]| w.chunks(d).map(<[f64]>::to_vec).collect::<Vec<_>>();
+        align(&columns(motif), &columns(pick)).0
     }
 
     /// Whether a pick of `q` frames is a motif of `want` at its own length:
